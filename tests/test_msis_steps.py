@@ -8,7 +8,7 @@ from sonarkit.core import Beam, PolarImage, PoseTrack, SensorSettings, bin_range
 from sonarkit.msis.corners import (CornerParams, corner_candidates, corner_candidates_oracle, detect_corners)
 from sonarkit.msis.motion import compensate
 from sonarkit.msis.scans import ScanAssembler, ScanParams, assemble_scans, repair_times
-from sonarkit.msis.segment import (AverageParams, SegmentParams, average_ranges, cfar_mask, counts_threshold,
+from sonarkit.msis.segment import (AverageParams, SegmentParams, average_image, average_ranges, cfar_mask, counts_threshold,
                                    segment_beams)
 from sonarkit.msis.walls import WallParams, extract_walls, wall_corners
 
@@ -420,12 +420,14 @@ def _corner_echo(corner=(6.0, 2.0), n=5, beam_deg=3.0):
 
 
 def test_wall_extension_rules_on_a_corner_whose_walls_stop_3m_short():
-    x, y = _two_walls(stop_m=3.0, length_m=2.0)
+    x, y = _two_walls(stop_m=3.0, length_m=1.2)
     walls = extract_walls(x, y)
     assert len(walls) == 2
     # today's joining rule alone: the walls end 3 m from their meeting point, beyond 1.2 m + 10 cm/m
     assert wall_corners(walls, WallParams(extend=False), points=(x, y)) == []
-    # short walls, no echo: 3 m of extension on 2 m walls is not supported
+    # short walls, no echo: 3 m of extension on 1.2 m walls (more than twice their length) is not
+    # supported; on 2 m walls it is
+    assert len(wall_corners(extract_walls(*_two_walls(stop_m=3.0, length_m=2.0)), WallParams())) == 1
     st_ = {}
     assert wall_corners(walls, WallParams(), points=(x, y), stats=st_) == []
     assert st_["rejected_evidence"] == 1
@@ -502,13 +504,14 @@ def test_noise_levels_keep_the_same_returns_at_minus_and_plus_6_db():
 
 
 def test_adjacent_walls_rule_is_a_closed_tank_option():
-    # two 2 m walls ending 3 m short of their corner, no echo: not enough evidence by default
+    # two 2 m walls ending 3 m short of their corner, no echo: with the length rule at 0.75 of a
+    # wall's length (the default allows twice), not enough evidence
     x, y = _two_walls(stop_m=3.0, length_m=2.0)
     walls = extract_walls(x, y)
-    wp = WallParams(max_range_m=10.0)
+    wp = WallParams(max_range_m=10.0, extend_ratio=0.75)
     assert wall_corners(walls, wp, points=(x, y)) == []
     # neighbours round the sonar with the meeting point in the gap between them: a tank's corner
-    cs = wall_corners(walls, WallParams(max_range_m=10.0, adjacent=True), points=(x, y))
+    cs = wall_corners(walls, WallParams(max_range_m=10.0, extend_ratio=0.75, adjacent=True), points=(x, y))
     assert len(cs) == 1 and cs[0].rule == "extended_adjacent"
     assert math.hypot(cs[0].x - 6.0, cs[0].y - 2.0) < 0.15
     # a third wall showing in that gap (bearings 0..5 degrees, 9 m away, off the corner's sight
@@ -520,11 +523,11 @@ def test_adjacent_walls_rule_is_a_closed_tank_option():
     w3 = extract_walls(px, py)
     assert len(w3) == 3
     st_ = {}
-    got = wall_corners(w3, WallParams(max_range_m=10.0, adjacent=True, extend_min_length_m=0.3), points=(px, py),
+    got = wall_corners(w3, WallParams(max_range_m=10.0, extend_ratio=0.75, adjacent=True, extend_min_length_m=0.3), points=(px, py),
                        stats=st_)
     assert all(math.hypot(c.x - 6.0, c.y - 2.0) > 0.5 for c in got) and st_["rejected_evidence"] >= 1
     # beyond 85 % of the range the rule does not speak
-    assert wall_corners(walls, WallParams(max_range_m=7.0, adjacent=True), points=(x, y)) == []
+    assert wall_corners(walls, WallParams(max_range_m=7.0, extend_ratio=0.75, adjacent=True), points=(x, y)) == []
 
 
 def test_wall_continued_past_its_corner_by_its_mirror_image_still_makes_the_corner():
@@ -554,3 +557,81 @@ def test_wall_continued_past_its_corner_by_its_mirror_image_still_makes_the_corn
     st_ = {}
     assert wall_corners(w2, WallParams(), points=(x2, y2), stats=st_) == []
     assert st_["rejected_crossing"] + st_["rejected_wedge"] == 1
+
+
+def _ringing_scan(seed=4, wall_bins=None, wall_excess=40.0):
+    """200 beams of speckle with ringing in every beam to 1.2 m (bins 0..71 of 600 over 10 m,
+    each beam's ringing level jittered), optionally a wall echo ``wall_excess`` counts over the
+    ringing at ``wall_bins`` (beam slice, bin)."""
+    rng = np.random.default_rng(seed)
+    ranges = bin_ranges(600, 10.0)
+    img = rng.exponential(8.0, (200, 600))
+    ring = ranges < 1.2
+    img[:, ring] += (150.0 * (1.0 - ranges[ring] / 1.2))[None, :] + 30.0 + rng.normal(0, 3.0, (200, 1))
+    if wall_bins is not None:
+        rows, col = wall_bins
+        img[rows, col - 1:col + 2] += wall_excess
+    img = average_image(np.clip(img, 0, 255).astype(np.uint8), AverageParams(bins=5))   # as the pipeline
+    return PolarImage(img, np.deg2rad(np.arange(200) * 1.8), ranges, np.arange(200) * 0.1,
+                      settings=SensorSettings(db_per_count=80 / 255))
+
+
+def test_dering_finds_a_wall_inside_the_ringing_and_nothing_in_ringing_alone():
+    from sonarkit.msis.segment import dering, scan_levels
+
+    p = SegmentParams()
+    # ringing alone: the blanking ends with it, and looking inside it finds (almost) nothing
+    scan = _ringing_scan()
+    lv = scan_levels(scan, p)
+    assert lv[1] >= 1.2
+    s2, lv2 = dering(scan, lv, p)
+    assert lv2[1] == pytest.approx(p.min_blanking_m)
+    r = segment_beams(s2, p, lv2)
+    # (a lower blanking alone would pick the ringing in all 200 beams)
+    assert np.count_nonzero(r.range < 1.2) <= 10
+    # a wall 0.6 m away (bin 36) on 20 beams, 60 counts over the ringing: hidden by the blanking,
+    # found by looking inside the ringing; gone again when dering is off
+    scan = _ringing_scan(wall_bins=(slice(90, 110), 36), wall_excess=60.0)
+    lv = scan_levels(scan, p)
+    hidden = segment_beams(scan, p, lv)
+    assert not np.any(hidden.range < 1.0)
+    s2, lv2 = dering(scan, lv, p)
+    got = segment_beams(s2, p, lv2)
+    near = got.beam[np.abs(got.bin - 36) <= 1]
+    assert set(range(90, 110)) <= set(near.tolist())
+    off = SegmentParams(dering=False)
+    assert dering(scan, lv, off)[0] is scan
+    # fixed levels (document A) and narrow sectors leave the scan alone
+    assert dering(scan, lv, SegmentParams(level="fixed"))[0] is scan
+    few = PolarImage(scan.intensities[:20], scan.bearings[:20], scan.ranges, scan.times[:20], settings=scan.settings)
+    assert dering(few, scan_levels(few, p), p)[0] is few
+
+
+def test_ring_mask_spares_a_wall_seen_square_on_at_the_rings_range():
+    from sonarkit.msis.segment import Returns, mask_rings, ring_spared_beams
+
+    n = 400
+    bear = np.deg2rad(np.arange(n) * 0.9)
+    rng = np.random.default_rng(2)
+    # the ring at 3.4 m in scattered beams 0..399 (every third), a wall's smile centred on beam
+    # 200 at 3.39 m over 40 consecutive beams
+    rb = np.arange(0, n, 3)
+    rb = rb[np.abs(rb - 200) > 25]
+    rr = 3.4 + rng.normal(0, 0.03, len(rb))
+    wb = np.arange(180, 220)
+    wr = 3.39 / np.cos(np.deg2rad((wb - 200) * 0.9)) + rng.normal(0, 0.004, len(wb))
+    b_ = np.concatenate([rb, wb])
+    r_ = np.concatenate([rr, wr])
+    o = np.argsort(b_)
+    ret = Returns(beam=b_[o], bin=np.zeros(len(b_), int), range=r_[o], bearing=bear[b_[o]],
+                  intensity=np.full(len(b_), 90), time=b_[o].astype(float))
+    rings = [(3.3, 3.5)]
+    spare = ring_spared_beams(ret, rings, n)
+    assert spare[185:216].all()                        # the smile's beams inside the band
+    assert not spare[rb].any()                         # the ring's own beams are masked
+    img = np.full((n, 600), 50, np.uint8)
+    scan = PolarImage(img, bear, bin_ranges(600, 10.0), np.arange(n) * 0.1)
+    m = mask_rings(scan, rings, spare).intensities
+    band = (scan.ranges >= 3.3) & (scan.ranges <= 3.5)
+    assert (m[200, band] == 50).all() and (m[0, band] == 0).all()
+    assert (mask_rings(scan, rings).intensities[200, band] == 0).all()     # no spares: every beam

@@ -20,7 +20,7 @@ from .corners import Corner, CornerParams, detect_corners
 from .motion import beam_poses, compensate, reference_index
 from .scans import ScanParams, assemble_scans
 from .segment import (AverageParams, Returns, SegmentParams, average_image, average_ranges, is_full_scan,
-                      mask_rings, ring_ranges, scan_levels, segment_beams)
+                      dering, mask_rings, ring_ranges, ring_spared_beams, scan_levels, segment_beams)
 from .walls import Wall, WallParams, drop_rings, extract_walls, wall_corners
 
 METHODS = ("window", "walls")
@@ -79,11 +79,13 @@ def scan_points(scan: PolarImage, params: MsisParams = MsisParams(), track: Opti
     if (avg.bins > 1 or avg.beams > 1) and img.size:
         scan = replace(scan, intensities=average_image(scan.intensities, avg))
     levels = scan_levels(scan, params.segment)
+    scan, levels = dering(scan, levels, params.segment)
     ret = segment_beams(scan, params.segment, levels)
     r_max = float(scan.ranges[-1] + scan.bin_length / 2) if len(scan.ranges) else None
     rings = ring_ranges(ret, scan.bin_length, params.segment, range_max_m=r_max)
     if rings:                       # pick the returns again with the surface / bottom rings masked
-        ret = segment_beams(mask_rings(scan, rings), params.segment, levels)
+        spare = ring_spared_beams(ret, rings, scan.n_beams, params.segment)
+        ret = segment_beams(mask_rings(scan, rings, spare), params.segment, levels)
     ret.levels = np.asarray(levels[0], dtype=float)
     closed = is_full_scan(scan.bearings)
     poses = beam_poses(scan, track) if params.compensate else None

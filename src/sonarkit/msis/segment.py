@@ -31,7 +31,7 @@ Beyond the document:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional
 
 import numpy as np
@@ -83,6 +83,11 @@ class SegmentParams:
     subbin: refine each return's range by a parabola through its bin and the two neighbours
         (beyond the document: the 1.7 cm bins of a 10 m / 600-bin scan otherwise quantise the
         range, which the window test's angles feel at the innermost pairs).
+    dering, dering_min_beams: (beyond the document, the default with ``level="noise"`` and
+        ``auto_blanking``) look inside the ringing as well (:func:`dering`): the ringing is the
+        same in every beam at a range, a wall is not, so inside the blanking each bin is compared
+        with the median over beams of its range, in units of that range's spread across beams;
+        only on scans of at least ``dering_min_beams`` beams (a narrow sector gives no median).
     cfar_train, cfar_guard, cfar_pfa: CA-CFAR training and guard cells (each side) and the false
         alarm probability (exponential power model: alpha = N (Pfa^(-1/N) - 1)). 48 / 12 cells
         (0.8 / 0.2 m at 600 bins over 10 m) were chosen on simulated scans: an oblique wall
@@ -111,6 +116,9 @@ class SegmentParams:
     cfar_train: int = 48
     cfar_guard: int = 12
     cfar_pfa: float = 1e-3
+    dering: bool = True
+    dering_k: float = 3.0
+    dering_min_beams: int = 32
 
 
 @dataclass
@@ -329,6 +337,47 @@ def ringing_end(scan: PolarImage, params: SegmentParams = SegmentParams(), noise
     return float(min(scan.ranges[j] if j < len(scan.ranges) else cap, cap))
 
 
+def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams()) -> tuple[PolarImage, tuple]:
+    """See through the transducer's ringing (beyond the document; ``SegmentParams.dering``).
+
+    A wall nearer than the ringing's end (a sonar a metre from a tank wall) echoes only there when
+    the wall is smooth, and :func:`ringing_end`'s blanking hides it. The ringing is the same in
+    every beam at a given range (the transducer rings whatever it points at), a wall's echo is
+    confined to the bearings that face it. So between ``min_blanking_m`` and the ringing's end
+    each bin is re-expressed as the beam's noise floor plus ``(v - m) s / max(s_r, s)``, where
+    ``m`` is the median over beams of that range, ``s_r`` its spread across beams (1.9 times
+    the upper quartile less the median) and ``s`` the scan's noise spread: the ordinary object level (floor
+    plus ``noise_k`` spreads) then asks a bin to stand ``noise_k`` of its own range's spreads above
+    the ringing, and the rings (the same range in every beam) vanish with it. Returns the scan
+    with those bins replaced (float intensities) and the levels with the blanking moved to
+    ``min_blanking_m``. Scans with fewer than ``dering_min_beams`` beams, fixed levels or no
+    ringing are returned unchanged.
+
+    >>> scan2, levels2 = dering(scan, scan_levels(scan))        # doctest: +SKIP
+    """
+    thr, blank = levels
+    if not (params.dering and params.level == "noise" and params.auto_blanking) \
+            or scan.n_beams < params.dering_min_beams:
+        return scan, levels
+    lo_m = min(params.min_blanking_m, blank)
+    lo, hi = first_bin(scan.ranges, lo_m), first_bin(scan.ranges, blank)
+    if hi - lo < 2:
+        return scan, levels
+    floor, thr_n = noise_levels(scan, params)
+    spread = float(np.median(thr_n - floor)) / max(params.noise_k, 1e-9)
+    if not spread > 0:
+        return scan, levels
+    img = np.array(scan.intensities, dtype=np.float32)
+    zone = img[:, lo:hi]
+    # the spread across beams from the quartile (x 1.9: the 90th percentile's distance for a
+    # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
+    q50, q75 = np.percentile(zone, [50.0, 75.0], axis=0)
+    s_r = np.maximum(1.9 * (q75 - q50), spread).astype(np.float32)
+    gain = (spread / s_r) * (params.noise_k / max(params.dering_k, 1e-9))
+    img[:, lo:hi] = floor[:, None].astype(np.float32) + (zone - q50[None, :].astype(np.float32)) * gain[None, :]
+    return replace(scan, intensities=img), (thr, float(lo_m))
+
+
 def scan_blanking(scan: PolarImage, params: SegmentParams = SegmentParams()) -> float:
     """The blanking range in force for a scan: :func:`ringing_end` with ``auto_blanking``, else
     the document's (capped) blanking."""
@@ -413,18 +462,44 @@ def ring_ranges(ret: "Returns", bin_length: float, params: SegmentParams = Segme
     return out
 
 
-def mask_rings(scan: PolarImage, rings: list[tuple[float, float]]) -> PolarImage:
-    """The scan with the bins of the ring bands set to zero (every beam)."""
+def ring_spared_beams(ret: "Returns", rings: list[tuple[float, float]], n_beams: int,
+                      params: SegmentParams = SegmentParams()) -> np.ndarray:
+    """Beams whose return inside a ring band belongs to a wall's smile (:func:`_ring_like_groups`):
+    a wall seen near normal incidence at the ring's range. :func:`mask_rings` leaves them alone, so
+    that masking the ring does not cut the brightest part of that wall out."""
+    spare = np.zeros(n_beams, bool)
+    if not rings or len(ret) == 0:
+        return spare
+    r = np.asarray(ret.range, dtype=float)
+    b = np.asarray(ret.beam)
+    bear = np.asarray(ret.bearing, dtype=float)
+    for lo, hi in rings:
+        sel = np.nonzero((r >= lo) & (r <= hi))[0]
+        if len(sel) == 0:
+            continue
+        # runs of consecutive beams only: a ring's returns are scattered between the walls in
+        # front of it, a wall's smile is every beam that faces it
+        ringy = _ring_like_groups(b[sel], r[sel], bear[sel], gap=1, min_r2=params.ring_smile_r2)
+        wall = b[sel][~ringy]
+        spare[wall[(wall >= 0) & (wall < n_beams)]] = True
+    return spare
+
+
+def mask_rings(scan: PolarImage, rings: list[tuple[float, float]], spare: Optional[np.ndarray] = None) -> PolarImage:
+    """The scan with the bins of the ring bands set to zero, in every beam but the ``spare`` ones
+    (:func:`ring_spared_beams`)."""
     if not rings:
         return scan
-    from dataclasses import replace as _replace
-
     img = np.array(scan.intensities, copy=True)
+    rows = slice(None) if spare is None or not spare.any() else np.nonzero(~spare)[0]
     for lo, hi in rings:
         j0 = int(np.searchsorted(scan.ranges, lo, side="left"))
         j1 = int(np.searchsorted(scan.ranges, hi, side="right"))
-        img[:, j0:j1] = 0
-    return _replace(scan, intensities=img)
+        if isinstance(rows, slice):
+            img[:, j0:j1] = 0
+        else:
+            img[rows, j0:j1] = 0
+    return replace(scan, intensities=img)
 
 
 def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> tuple[np.ndarray, np.ndarray]:
