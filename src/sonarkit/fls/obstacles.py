@@ -58,6 +58,16 @@ class ObstacleParams:
         Off by default: at ``rescue_k`` 2 it raised the recall of obstacles >= 1 m on the simulated
         seeds 2/3/4 from 36.0/41.6/66.4 % to 39.4/42.9/67.4 % at an equal or better precision, but
         costs ~4 ms a frame, over the 25 ms budget (issue 9).
+    detector: ``"old"`` (default): cells ``LocalParams.k_sigma`` local sigmas over their
+        surroundings, opened, clustered, at least ``min_pixels`` cells. ``"evidence"`` (an option,
+        :func:`significant_clusters`): candidates at ``k_low`` sigmas with no opening (thin walls
+        survive), and a cluster of at least ``min_cells`` is an obstacle when its peak reaches
+        ``k_peak`` sigmas, or ``k_peak_shadow`` with a shadow behind it (of the cells from
+        ``shadow_gap`` bins past its far edge over ``shadow_probe`` of the range, inside the fitted
+        ground, at least ``shadow_share`` darker than the level less ``shadow_dark_k`` sigmas, and
+        at least ``shadow_min_probe`` such cells). On the simulated seeds it doubles the precision
+        and cuts the ARIS frames' obstacles outside the boxes from 6.0 to 2.0 a frame, at about the
+        same recall, but costs about 2 ms a frame, over the 25 ms budget; so it is not the default.
     """
 
     link_px: int = 3
@@ -73,6 +83,16 @@ class ObstacleParams:
     rescue_min_pixels: int = 10
     probe_bins: int = 10
     probe_quantile: float = 0.1
+    detector: str = "old"
+    min_cells: int = 15
+    k_low: float = 2.5
+    k_peak: float = 6.0
+    k_peak_shadow: float = 4.0
+    shadow_probe: float = 0.05
+    shadow_gap: int = 2
+    shadow_dark_k: float = 1.5
+    shadow_share: float = 0.1
+    shadow_min_probe: int = 6
 
     def __post_init__(self):
         if self.link_px < 0 or self.min_area_m2 < 0 or self.min_pixels < 1 or self.open_px < 0:
@@ -623,7 +643,7 @@ def altitude_from_onset(onset_range_m: float, params: ObstacleParams = ObstacleP
 def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray] = None,
                    ground_mask: Optional[np.ndarray] = None, ground_onset_m: float = math.nan,
                    params: ObstacleParams = ObstacleParams(), ground_level: Optional[np.ndarray] = None,
-                   background=None, level=None):
+                   background=None, level=None, components=None):
     """Cluster the ``unexplained`` polar mask (n_beams, n_bins) of ``frame`` into obstacles.
 
     ``smoothed`` (the smoothed polar frame) and ``ground_mask`` (the fitted ground, polar) let the
@@ -632,7 +652,9 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     ``background`` (a model with per-bearing ``mu`` and ``sigma``) gives each obstacle its
     ``contrast_sigma``: the mean over its cells of ``(I - mu) / sigma`` (with ``smoothed``), and
     clusters below ``params.min_contrast_sigma`` are dropped; ``level`` (a :class:`LocalLevel`)
-    measures that contrast against the cells' local surroundings instead.
+    measures that contrast against the cells' local surroundings instead; ``components`` ``(n,
+    labels)``: the linked clusters of the mask already computed (as :func:`significant_clusters`
+    gives them; no opening then).
 
     Returns ``(obstacles, label_image)``: a list of dicts (``range_m``, ``bearing_deg``, ``area_m2``,
     ``size_m``, ``height_m``, ``n_pixels``, ``box`` (polar: beam0, beam1, bin0, bin1 inclusive),
@@ -643,14 +665,17 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
 
     m = np.ascontiguousarray(unexplained, dtype=np.uint8)
     nb, nr = m.shape
-    if params.open_px > 0:
+    if components is not None:
+        n, lab = components
+    elif params.open_px > 0:
         k = 2 * params.open_px + 1
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
     dr = frame.bin_length
     db = float(np.median(np.diff(frame.bearings))) if nb > 1 else 1.0
-    h = params.link_px // 2                 # dilating both by half the link joins cells link_px apart
-    linked = cv2.dilate(m, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else m
-    n, lab = cv2.connectedComponents(linked, connectivity=8)
+    if components is None:
+        h = params.link_px // 2             # dilating both by half the link joins cells link_px apart
+        linked = cv2.dilate(m, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else m
+        n, lab = cv2.connectedComponents(linked, connectivity=8)
     if n <= 1:
         return [], np.zeros((nb, nr), np.int32)
     cell_area = (np.abs(frame.ranges) * db * dr) if frame.units == "m" else np.ones(nr)
@@ -774,3 +799,121 @@ def _shadow_height(frame, smoothed, ground_mask, rr, cc, altitude, params, groun
     L = float(np.median(ends[ok])) * frame.bin_length
     r = float(frame.ranges[int(cc.max())])
     return float(altitude * L / (r + L)) if L > 0 else 0.0
+
+
+
+@njit(cache=True)
+def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dark_k):
+    """Per label ``1..n`` of ``lab`` (on the cells where ``m``): its cell count, its peak contrast ``max (s - L) / S``
+    against the local level ``lv`` and spread ``sv`` (grid decimated by ``bb`` x ``br``), and its
+    shadow support: the share of the probe cells behind it (on each of its bearings, the
+    ``probe[j]`` range bins from ``gap`` bins past its far edge ``j`` there, inside the fitted ground
+    ``gmask``) darker than ``L - dark_k S``, and the number of such probe cells. ``prof`` (per
+    range bin, empty: none) floors ``L`` (:class:`LocalParams` ``range_profile``)."""
+    nb, nr = lab.shape
+    has_p = len(prof) == nr
+    li, lj = lv.shape
+    count = np.zeros(n + 1, np.int64)
+    zmax = np.full(n + 1, -np.inf)
+    dark = np.zeros(n + 1, np.int64)
+    tot = np.zeros(n + 1, np.int64)
+    far = np.full(n + 1, -1, np.int64)
+    stamp = np.full(n + 1, -1, np.int64)
+    seen = np.empty(n + 1, np.int64)
+    for i in range(nb):
+        ii = min(i // bb, li - 1)
+        ns = 0
+        for j in range(nr):
+            k = lab[i, j] if m[i, j] else 0
+            if k > 0:
+                jj = min(j // br, lj - 1)
+                base = lv[ii, jj]
+                if has_p and prof[j] > base:
+                    base = prof[j]
+                z = (s[i, j] - base) / sv[ii, jj]
+                count[k] += 1
+                if z > zmax[k]:
+                    zmax[k] = z
+                if stamp[k] != i:
+                    stamp[k] = i
+                    seen[ns] = k
+                    ns += 1
+                far[k] = j
+        for t in range(ns):
+            k = seen[t]
+            f = far[k]
+            c0 = f + 1 + gap
+            c1 = min(c0 + probe[f], nr)
+            for c in range(c0, c1):
+                if m[i, c] or not gmask[i, c]:
+                    continue
+                jj = min(c // br, lj - 1)
+                tot[k] += 1
+                if s[i, c] < lv[ii, jj] - dark_k * sv[ii, jj]:
+                    dark[k] += 1
+    return count, zmax, dark, tot
+
+
+def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, level: "LocalLevel",
+                         ground_mask: Optional[np.ndarray] = None, params: "ObstacleParams" = None):
+    """The cells of the ``candidates`` mask (cells ``k_low`` local sigmas above their surroundings)
+    whose cluster (cells within ``link_px`` of each other) is an obstacle by the evidence of the whole
+    cluster rather than of single cells (see :class:`ObstacleParams`): at least ``min_cells`` cells
+    and a peak ``k_peak`` sigmas above the surroundings, or ``k_peak_shadow`` with a shadow behind it
+    on the fitted ground. Returns ``(mask uint8, info)``, ``info`` per kept cluster its peak and
+    shadow share (for tests and diagnostics)."""
+    import cv2
+
+    params = params or ObstacleParams()
+    m = np.ascontiguousarray(candidates, dtype=np.uint8)
+    nb, nr = m.shape
+    h = params.link_px // 2
+    linked = cv2.dilate(m, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else m
+    n, lab = cv2.connectedComponents(linked, connectivity=8)
+    if n <= 1:
+        return np.zeros((nb, nr), np.uint8), {"peak": np.zeros(0), "shadow": np.zeros(0), "count": np.zeros(0, np.int64),
+                                              "components": None}
+    # the shadow probe: a share of the range (a shadow's length grows with the range, L = H r / (h - H)),
+    # in bins, at least 3
+    rng = np.abs(np.asarray(frame.ranges, dtype=float)) if frame.units == "m" else np.arange(nr, dtype=float)
+    step = frame.bin_length if frame.units == "m" else 1.0
+    probe = np.clip(np.rint(params.shadow_probe * rng / max(step, 1e-9)), 3, params.max_shadow_bins).astype(np.int64)
+    gm = np.zeros((1, 1), np.bool_) if ground_mask is None else np.ascontiguousarray(ground_mask, dtype=np.bool_)
+    if gm.shape != (nb, nr):
+        gm = np.zeros((nb, nr), np.bool_)
+    count, zmax, dark, tot = _cluster_evidence(np.ascontiguousarray(smoothed, dtype=np.float32), m, lab, n - 1,
+                                               np.ascontiguousarray(level.level, dtype=np.float32),
+                                               np.ascontiguousarray(level.spread, dtype=np.float32),
+                                               level._prof(), int(level.bb), int(level.br), gm, probe, int(params.shadow_gap),
+                                               float(params.shadow_dark_k))
+    share = dark / np.maximum(tot, 1)
+    shadow = (tot >= params.shadow_min_probe) & (share >= params.shadow_share)
+    good = (count >= params.min_cells) & ((zmax >= params.k_peak) | (shadow & (zmax >= params.k_peak_shadow)))
+    good[0] = False
+    keep = _select(lab, m, good)
+    return keep, {"peak": zmax[good], "shadow": share[good], "count": count[good], "components": (n, lab)}
+
+
+def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParams = ObstacleParams(),
+                   local: LocalParams = LocalParams()):
+    """The chain's obstacle stage (:func:`~sonarkit.fls.pipeline.classify_frame`): ``(obstacles,
+    label_image, bright)``, ``bright`` the cells that stand out from their surroundings (no ground)."""
+    import dataclasses
+
+    level = local_level(s, bg, local)
+    onset = float(np.nanmedian(np.where(gmask.any(axis=1), frame.ranges[np.argmax(gmask, axis=1)], np.nan))) \
+        if gmask.any() else math.nan
+    if params.detector == "evidence":
+        cand = level.exceeds(s, params.k_low, observed)
+        keep, info = significant_clusters(cand, frame, s, level, gmask, params)
+        p2 = dataclasses.replace(params, open_px=0, min_pixels=1)
+        obstacles, olab = find_obstacles(keep, frame, s, gmask, onset, p2, g_level, bg, level=level,
+                                         components=info["components"])
+        return obstacles, olab, cand
+    bright = level.exceeds(s, local.k_sigma, observed)
+    obstacles, olab = find_obstacles(bright, frame, s, gmask, onset, params, g_level, bg, level=level)
+    if params.rescue_k > 0 and gmask.any() and g_level is not None:
+        # the shadow cue (issue 9): faint clusters with a dark ground behind them
+        faint = level.exceeds(s, params.rescue_k, observed & gmask)
+        obstacles, olab = shadow_rescue(obstacles, olab, faint, frame, s, gmask, onset, params, g_level, bg, level)
+    return obstacles, olab, bright

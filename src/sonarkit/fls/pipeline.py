@@ -38,7 +38,7 @@ from ..core.fls import LABELS, FLSFrame, fan_to_cartesian
 from ..core.jit import njit
 from .background import BackgroundParams, background_inside, fit_background_robust, smooth
 from .ground import EdgeParams, GroundParams
-from .obstacles import LocalParams, ObstacleParams, find_obstacles, local_level, shadow_rescue
+from .obstacles import LocalParams, ObstacleParams, obstacle_stage
 
 __all__ = ["ClassifyParams", "FrameResult", "classify_frame", "mixture", "frame_background", "row_median_iqr", "model_applies"]
 
@@ -378,19 +378,9 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
 
     t0 = time.perf_counter()
     # an object stands out from its local surroundings (the ground at its bearing and range, or
-    # the background) by k robust sigmas; texture at the surroundings' own level is not one
-    level = local_level(s, bg, params.local)
-    bright = level.exceeds(s, params.local.k_sigma, observed)
+    # the background); texture at the surroundings' own level is not one
+    obstacles, olab, bright = obstacle_stage(frame, s, bg, observed, gmask, g_level, params.obstacles, params.local)
     m_ground = gmask & ~bright
-    onset = float(np.nanmedian(np.where(gmask.any(axis=1), frame.ranges[np.argmax(gmask, axis=1)], np.nan))) \
-        if gmask.any() else math.nan
-    obstacles, olab = find_obstacles(bright, frame, s, gmask, onset, params.obstacles, g_level, bg,
-                                     level=level)
-    if params.obstacles.rescue_k > 0 and gmask.any() and g_level is not None:
-        # the shadow cue (issue 9): faint clusters with a dark ground behind them
-        faint = level.exceeds(s, params.obstacles.rescue_k, observed & gmask)
-        obstacles, olab = shadow_rescue(obstacles, olab, faint, frame, s, gmask, onset, params.obstacles, g_level,
-                                        bg, level)
     # the mixture (as _mixture_fast: every model scores 0 or its constant), then: unexplained
     # cells at their surroundings' level are ground texture the template missed; unexplained
     # specks too small to be a hazard are background; obstacles; cells outside the fan none

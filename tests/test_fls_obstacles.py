@@ -1,0 +1,128 @@
+"""The evidence obstacle detector (issue 9): a cluster is an obstacle by its peak contrast over the
+local ground model, or by a weaker peak with a shadow behind it on the fitted ground."""
+
+import math
+
+import numpy as np
+
+from sonarkit.core.fls import FLSFrame
+from sonarkit.fls.background import BackgroundModel, smooth
+from sonarkit.fls.obstacles import LocalParams, ObstacleParams, local_level, obstacle_stage, significant_clusters
+
+NB, NR = 256, 300
+
+
+def _frame(polar):
+    b = np.deg2rad(np.linspace(-45, 45, NB))
+    r = 2.0 + (np.arange(NR) + 0.5) * 0.1          # 2-32 m, 0.1 m bins
+    return FLSFrame(np.asarray(polar, np.float32), b, r)
+
+
+def _ground(seed=0, level=60.0):
+    """A speckled ground (Rayleigh amplitude, smoothed as the chain smooths) over the whole frame."""
+    rng = np.random.default_rng(seed)
+    return level * np.sqrt(rng.standard_exponential((NB, NR))) / 0.886
+
+
+def _bg():
+    return BackgroundModel(np.full(NB, 5.0), np.full(NB, 1.0), np.deg2rad(np.linspace(-45, 45, NB)))
+
+
+def _run(polar, gmask=None, params=ObstacleParams(detector="evidence")):
+    f = _frame(polar)
+    s = smooth(f.polar)
+    observed = np.ones(s.shape, bool)
+    gm = np.ones(s.shape, bool) if gmask is None else gmask
+    return obstacle_stage(f, s, _bg(), observed, gm, None, params)
+
+
+def _hits(olab, rows, cols):
+    return bool((olab[rows, cols] > 0).any())
+
+
+def test_a_bright_blob_over_speckled_ground_is_found():
+    img = _ground()
+    img[120:130, 150:158] *= 3.0                      # a compact echo three times the ground's
+    obs, olab, _ = _run(img)
+    assert _hits(olab, slice(120, 130), slice(150, 158))
+
+
+def test_plain_ground_as_bright_as_its_surroundings_gives_no_obstacle():
+    for seed in range(3):
+        img = _ground(seed)
+        img[100:140, 100:160] *= 1.05                 # a patch at the surroundings' level (5 %)
+        obs, olab, _ = _run(img)
+        assert not _hits(olab, slice(100, 140), slice(100, 160)), seed
+
+
+def test_the_old_cell_rule_finds_speckle_the_evidence_rule_rejects():
+    """The cell-level rule (3 sigma, 30 cells after an opening) is the baseline; on a strongly
+    speckled ground (K-like: a Rayleigh field times a coarse texture) the evidence rule must give no
+    more false obstacles than it."""
+    rng = np.random.default_rng(7)
+    tex = np.kron(rng.gamma(1.5, 1 / 1.5, (NB // 8, NR // 8 + 1)), np.ones((8, 8)))[:, :NR]
+    img = _ground(7) * np.sqrt(tex)
+    new, _, _ = _run(img)
+    old, _, _ = _run(img, params=ObstacleParams(detector="old"))
+    assert len(new) <= len(old)
+
+
+def _faint_blob_with_or_without_shadow(shadow):
+    img = _ground(3)
+    f = _frame(img)
+    s = smooth(f.polar)
+    lv = local_level(s, _bg())
+    L, S = lv.at(np.array([125]), np.array([150]))
+    # a blob whose peak over the local level is between k_peak_shadow (4) and k_peak (6) sigmas
+    img[122:128, 146:152] = float(L[0] + 6.5 * S[0])
+    if shadow:
+        img[122:128, 154:175] = 5.0                   # the bed behind it not ensonified: background level
+    return img
+
+
+def test_a_shadow_behind_a_faint_echo_raises_its_support():
+    p = ObstacleParams(detector="evidence")
+    res = {}
+    for shadow in (False, True):
+        img = _faint_blob_with_or_without_shadow(shadow)
+        f = _frame(img)
+        s = smooth(f.polar)
+        lv = local_level(s, _bg())
+        cand = lv.exceeds(s, p.k_low, np.ones(s.shape, bool))
+        keep, info = significant_clusters(cand, f, s, lv, np.ones(s.shape, bool), p)
+        at = bool(keep[122:128, 146:152].any())
+        peak = float(info["peak"][0]) if at else math.nan
+        res[shadow] = (at, peak, info["shadow"][0] if at else 0.0)
+    assert res[True][0], res                          # kept with its shadow
+    assert p.k_peak_shadow <= res[True][1] < p.k_peak  # by the shadow rule, not the peak rule
+    assert res[True][2] >= p.shadow_share
+    assert not res[False][0], res                     # the same echo without a shadow is not
+
+
+def test_no_shadow_support_without_a_fitted_ground():
+    img = _faint_blob_with_or_without_shadow(True)
+    f = _frame(img)
+    s = smooth(f.polar)
+    lv = local_level(s, _bg())
+    p = ObstacleParams(detector="evidence")
+    cand = lv.exceeds(s, p.k_low, np.ones(s.shape, bool))
+    keep, _ = significant_clusters(cand, f, s, lv, np.zeros(s.shape, bool), p)
+    assert not keep[122:128, 146:152].any()
+
+
+def test_a_wall_two_bins_thick_survives_without_the_opening():
+    img = _ground(5)
+    img[60:200, 200:202] *= 4.0                       # a thin wall across 140 beams, 2 bins deep
+    obs, olab, _ = _run(img)
+    assert _hits(olab, slice(60, 200), slice(199, 204))
+    o = [o for o in obs if o["box"][0] <= 130 <= o["box"][1]]
+    assert o and o[0]["box"][1] - o[0]["box"][0] >= 60   # one long obstacle, not specks
+
+
+def test_min_cells_and_peak_rules_are_honoured():
+    img = _ground(1)
+    img[120:130, 150:158] *= 3.0
+    _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", k_peak=1e6, k_peak_shadow=1e6))
+    assert not (olab > 0).any()
+    _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", min_cells=10_000))
+    assert not (olab > 0).any()
