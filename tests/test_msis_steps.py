@@ -635,3 +635,35 @@ def test_ring_mask_spares_a_wall_seen_square_on_at_the_rings_range():
     band = (scan.ranges >= 3.3) & (scan.ranges <= 3.5)
     assert (m[200, band] == 50).all() and (m[0, band] == 0).all()
     assert (mask_rings(scan, rings).intensities[200, band] == 0).all()     # no spares: every beam
+
+
+def test_square_on_near_wall_gives_its_corners_from_the_bearing():
+    from sonarkit.msis.walls import square_on_walls
+
+    rng = np.random.default_rng(7)
+    # a smooth wall 0.9 m away along x = -0.9, seen only over bearings 173-187 degrees (inside the
+    # ringing: 0.22 m of arc), brightest square on; a long wall along y = 4.2 from x = -0.2 to 2.5
+    ph = np.deg2rad(np.arange(173.0, 187.01, 0.9))
+    rn = 0.9 / np.abs(np.cos(ph)) + rng.normal(0, 0.003, len(ph))
+    nx_, ny_ = rn * np.cos(ph), rn * np.sin(ph)
+    ni = 120.0 - 3.0 * np.abs(np.rad2deg(ph) - 180.0)
+    t = np.arange(-0.2, 2.5, 0.05)
+    fx, fy = t, np.full_like(t, 4.2) + rng.normal(0, 0.005, len(t))
+    x, y = np.concatenate([nx_, fx]), np.concatenate([ny_, fy])
+    inten = np.concatenate([ni, np.full(len(t), 80.0)])
+    walls = extract_walls(fx, fy)
+    assert len(walls) == 1
+    sq = square_on_walls(x, y, inten, walls, max_range_m=1.2)
+    assert len(sq) == 1 and sq[0].square_on
+    assert sq[0].offset == pytest.approx(0.9, abs=0.01)
+    assert abs(sq[0].normal[0]) == pytest.approx(1.0, abs=1e-3)      # normal along the x axis
+    # the corner 4.2 m along the near wall, from a 0.22 m arc: within 10 cm
+    wp = WallParams(max_range_m=10.0)
+    cs = wall_corners(walls + sq, wp, points=(x, y, inten))
+    assert len(cs) == 1 and math.hypot(cs[0].x + 0.9, cs[0].y - 4.2) < 0.1
+    # the same arc as an ordinary wall is no wall at all (too short), so no corner
+    assert wall_corners(walls + extract_walls(nx_, ny_), wp, points=(x, y, inten)) == []
+    # the arc's points already on a wall, or an arc of under 12 degrees, make no square-on wall
+    assert square_on_walls(x, y, inten, walls + sq, max_range_m=1.2) == []
+    short = np.abs(np.rad2deg(ph) - 180.0) <= 5.0
+    assert square_on_walls(nx_[short], ny_[short], ni[short], [], max_range_m=1.2) == []

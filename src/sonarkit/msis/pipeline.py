@@ -21,7 +21,7 @@ from .motion import beam_poses, compensate, reference_index
 from .scans import ScanParams, assemble_scans
 from .segment import (AverageParams, Returns, SegmentParams, average_image, average_ranges, is_full_scan,
                       dering, mask_rings, ring_ranges, ring_spared_beams, scan_levels, segment_beams)
-from .walls import Wall, WallParams, drop_rings, extract_walls, wall_corners
+from .walls import Wall, WallParams, drop_rings, extract_walls, square_on_walls, wall_corners
 
 METHODS = ("window", "walls")
 
@@ -79,6 +79,7 @@ def scan_points(scan: PolarImage, params: MsisParams = MsisParams(), track: Opti
     if (avg.bins > 1 or avg.beams > 1) and img.size:
         scan = replace(scan, intensities=average_image(scan.intensities, avg))
     levels = scan_levels(scan, params.segment)
+    ringing = float(levels[1])
     scan, levels = dering(scan, levels, params.segment)
     ret = segment_beams(scan, params.segment, levels)
     r_max = float(scan.ranges[-1] + scan.bin_length / 2) if len(scan.ranges) else None
@@ -87,6 +88,7 @@ def scan_points(scan: PolarImage, params: MsisParams = MsisParams(), track: Opti
         spare = ring_spared_beams(ret, rings, scan.n_beams, params.segment)
         ret = segment_beams(mask_rings(scan, rings, spare), params.segment, levels)
     ret.levels = np.asarray(levels[0], dtype=float)
+    ret.ringing_m = ringing if levels[1] < ringing else 0.0
     closed = is_full_scan(scan.bearings)
     poses = beam_poses(scan, track) if params.compensate else None
     ref = poses[reference_index(scan.n_beams, params.frame)] if poses is not None and scan.n_beams else None
@@ -174,6 +176,8 @@ def process_scan(scan: PolarImage, params: MsisParams = MsisParams(), track: Opt
         wp = adapt_walls(params.walls, ret.range, scan.bearings, float(scan.ranges[-1] + scan.bin_length / 2),
                          float(scan.bin_length))
         walls = drop_rings(extract_walls(x, y, wp), x, y, wp) if len(x) >= wp.min_points else []
+        if wp.square_on and ret.ringing_m > 0:
+            walls = walls + square_on_walls(x, y, ret.intensity, walls, ret.ringing_m + wp.square_on_margin_m, wp)
         if not math.isfinite(wp.max_range_m):
             wp = replace(wp, max_range_m=float(scan.ranges[-1] + scan.bin_length / 2))
         if wp.min_range_m <= 0:

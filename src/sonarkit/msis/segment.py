@@ -132,6 +132,7 @@ class Returns:
     intensity: np.ndarray  # stored value
     time: np.ndarray       # seconds
     blanking_m: float = 0.0  # the blanking range that was in force
+    ringing_m: float = 0.0   # how far the ringing reached, where the returns were looked for inside it
     levels: Optional[np.ndarray] = None   # each beam's object level (stored units), when known
 
     def __len__(self) -> int:

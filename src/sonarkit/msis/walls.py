@@ -127,6 +127,11 @@ class WallParams:
     sigma_floor_m: float = 0.02
     adaptive: bool = True
     seed: int = 0
+    square_on: bool = True
+    square_on_margin_m: float = 0.0
+    square_on_min_deg: float = 12.0
+    square_on_tol_m: float = 0.03
+    square_on_max_ext_m: float = 6.0
 
 
 @dataclass
@@ -144,6 +149,7 @@ class Wall:
     cx: float = math.nan          # centroid of the wall's points
     cy: float = math.nan
     t_var: float = math.nan       # variance of the points' positions along the wall
+    square_on: bool = False       # a near wall seen square on (:func:`square_on_walls`)
 
     @property
     def length(self) -> float:
@@ -272,6 +278,77 @@ def extract_walls(x, y, params: WallParams = WallParams()) -> list[Wall]:
                      float(params.min_length_m), int(params.max_walls))
     return [Wall(float(r[0]), float(r[1]), float(r[2]), float(r[3]), (float(r[4]), float(r[5])), float(r[6]),
                  int(r[7]), float(r[8]), float(r[9]), float(r[10]), float(r[11])) for r in rows]
+
+
+def square_on_walls(x, y, intensity, walls: list[Wall], max_range_m: float,
+                    params: WallParams = WallParams()) -> list[Wall]:
+    """Near walls seen square on, inside the transducer's ringing (beyond the document).
+
+    A smooth wall a metre from the sonar echoes only where it faces it, and inside the ringing
+    only over 10-20 degrees of bearing: an arc of 0.2-0.3 m, too short for a RANSAC wall and of
+    nearly constant range (the ring test would drop it). Such a wall is the tangent to the arc at
+    its middle: its normal points along the arc's intensity-weighted mean bearing (a specular lobe
+    is symmetric about normal incidence) and its distance is the median of ``r cos(phi - phi0)``.
+    Runs of returns closer than ``max_range_m`` in consecutive bearings (gaps of at most three
+    steps), of at least ``params.min_points`` returns over ``square_on_min_deg`` degrees, whose
+    ``r cos(phi - phi0)`` agree within ``square_on_tol_m`` (RMS) and whose points no wall of
+    ``walls`` already holds, become walls with ``square_on`` set; :func:`wall_corners` extends them
+    up to ``square_on_max_ext_m``, since their direction comes from the bearing, not the chord.
+    The pipeline looks for them only inside the ringing it looked into (``Returns.ringing_m`` plus
+    ``square_on_margin_m``), where the rings, the same range in every beam, are subtracted: beyond
+    it a ring's remnant is an arc of constant range too. 12 degrees and no margin were chosen on
+    development scans (seed 11): with 8 degrees or a 0.3 m margin, ring remnants made walls that
+    blocked true corners' sight lines.
+
+    >>> extra = square_on_walls(x, y, intensity, walls, returns.ringing_m)   # doctest: +SKIP
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    r = np.hypot(x, y)
+    sel = np.nonzero((r <= max_range_m) & (r > 0))[0]
+    if len(sel) < params.min_points:
+        return []
+    phi = np.arctan2(y[sel], x[sel])
+    order = np.argsort(phi)
+    sel, phi = sel[order], phi[order]
+    steps = np.diff(phi)
+    step = float(np.median(steps[steps > 1e-9])) if np.any(steps > 1e-9) else 0.0
+    if not step > 0:
+        return []
+    # runs of consecutive bearings; one across the -pi/pi seam joins its two ends
+    cut = np.nonzero(steps > 3.5 * step)[0]
+    starts = np.concatenate([[0], cut + 1])
+    ends = np.concatenate([cut + 1, [len(sel)]])
+    runs = [np.arange(a, b) for a, b in zip(starts, ends)]
+    if len(runs) > 1 and phi[0] + 2 * math.pi - phi[-1] <= 3.5 * step:
+        runs = [np.concatenate([runs[-1], runs[0]])] + runs[1:-1]
+    out = []
+    w_int = np.asarray(intensity, dtype=float)
+    for run in runs:
+        idx = sel[run]
+        if len(idx) < params.min_points:
+            continue
+        ph = np.unwrap(np.arctan2(y[idx], x[idx]))
+        if ph.max() - ph.min() < math.radians(params.square_on_min_deg):
+            continue
+        w = np.maximum(w_int[idx] - w_int[idx].min(), 0.0) + 1e-9
+        phi0 = float(np.sum(w * ph) / np.sum(w))
+        dist = r[idx] * np.cos(ph - phi0)
+        d = float(np.median(dist))
+        rms = float(np.sqrt(np.mean((dist - d) ** 2)))
+        if rms > params.square_on_tol_m or not (ph.min() < phi0 < ph.max()):
+            continue
+        if any(np.mean(np.abs(x[idx] * W.normal[0] + y[idx] * W.normal[1] - W.offset) <= params.inlier_m) > 0.5
+               for W in walls):
+            continue                     # already a wall
+        nx, ny = math.cos(phi0), math.sin(phi0)
+        ux, uy = -ny, nx
+        t = x[idx] * ux + y[idx] * uy
+        cx, cy = nx * d + ux * float(t.mean()), ny * d + uy * float(t.mean())
+        out.append(Wall(nx * d + ux * float(t.min()), ny * d + uy * float(t.min()),
+                        nx * d + ux * float(t.max()), ny * d + uy * float(t.max()), (nx, ny), d, len(idx), rms,
+                        cx, cy, float(np.var(t)), square_on=True))
+    return out
 
 
 def _wall_frame(W: Wall):
@@ -543,6 +620,12 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
                 n_echo = int(np.count_nonzero(near))
                 long_enough = all(frames[q][2] >= params.extend_min_length_m and e <= params.extend_ratio * frames[q][2]
                                   for q, e in zip((a, b), exts))
+                if not long_enough and (A.square_on or B.square_on):
+                    # a near wall seen square on takes its direction from the bearing: it may be
+                    # extended far, when the other wall is long enough by itself
+                    long_enough = all((frames[q][2] >= params.extend_min_length_m and e <= params.extend_ratio * frames[q][2])
+                                      or (W.square_on and e <= params.square_on_max_ext_m)
+                                      for q, e, W in zip((a, b), exts, (A, B)))
                 if n_echo >= params.echo_min_points:
                     rule = "extended_echo"
                 elif long_enough:
