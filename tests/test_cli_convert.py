@@ -99,3 +99,26 @@ def test_atomic_write_refuses_non_regular_files_and_wraps_os_errors(tmp_path):
     with atomic_write(tmp_path / "f") as fh:                # a regular file is replaced as before
         fh.write(b"ok")
     assert (tmp_path / "f").read_bytes() == b"ok"
+
+
+def test_real_ping360_sweeps_converted_to_seanet_keep_their_sweeps(tmp_path, capsys):
+    """The Ping360 sector sample holds one beam of 2 samples over 3 mm, which SeaNet's RangeScale
+    (0.1 m steps) cannot store: it is left out with one warning, and the SeaNet copy, whose
+    sector the writer does not know, still gives the recording's two sweeps as scans."""
+    from conftest import real_file
+    from sonarkit.msis.scans import assemble_scans
+
+    src = real_file("ping360", "sector-201-251grad.ping360.bin")
+    out = tmp_path / "sweeps.v4log"
+    code, _, err = run(["convert", str(src), str(out), "--to", "seanet"], capsys)
+    assert code == 0, err
+    warn = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(warn) == 1 and "1 of 100 beams left out" in warn[0] and "RangeScale" in warn[0]
+    orig = list(read_beams(src))
+    back = list(read_beams(out))
+    assert len(back) == 99
+    # the same two sweeps (the first without the left-out beam), at the same bearings
+    so, sb = list(assemble_scans(orig)), list(assemble_scans(back))
+    assert [s.n_beams for s in so] == [51, 49] and [s.n_beams for s in sb] == [50, 49]
+    import numpy as np
+    assert np.allclose(np.cos(so[1].bearings), np.cos(sb[1].bearings), atol=2e-3)

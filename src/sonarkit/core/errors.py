@@ -16,3 +16,7 @@ class FormatError(InputError):
 
 class TruncatedDataWarning(UserWarning):
     """A recording is truncated or partly corrupt; the readable part was returned."""
+
+
+class BeamsLeftOutWarning(UserWarning):
+    """A writer left out beams that its format cannot store (the others were written)."""

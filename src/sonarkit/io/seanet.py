@@ -710,7 +710,7 @@ class _Encoder:
             range_m = float(r[-1] + (r[-1] - r[-2]) / 2) if len(r) > 1 else float(2 * r[0])
         rs = int(round(range_m * 10.0))
         if not 1 <= rs <= 0x3FFF:
-            raise InputError(f"seanet.write: range {range_m} m does not fit RangeScale (0.1..1638.3 m)")
+            raise _Unfit(f"range {range_m:.4g} m does not fit SeaNet's RangeScale (0.1..1638.3 m)")
         # bearing
         if b.bearing is not None and math.isfinite(b.bearing):
             mirrored = self.inverted
@@ -740,7 +740,10 @@ class _Encoder:
             hd = int(ex["hdctrl"])
         else:
             hd = HDCTRL["raw"] | HDCTRL["hasmot"] | HDCTRL["replyasl"]
-            if self.sector is None:
+            # continuous only when the beam says so (the simulator's ``sector_deg`` None): a
+            # beam of another format whose sector is unknown (a Ping360 device_data sweep) is not
+            # declared a full turn, or its one sweep would read back as a partial turn
+            if self.sector is None and "sector_deg" in (s.extra or {}) and s.extra["sector_deg"] is None:
                 hd |= HDCTRL["cont"]
             if delta is None or delta >= 0:
                 hd |= HDCTRL["scanright"]
@@ -796,6 +799,33 @@ def _packet(tx: int, params: bytes, data: bytes) -> bytes:
     return head + params + data + b"\n"
 
 
+class _Unfit(InputError):
+    """A beam SeaNet cannot store (:func:`write` leaves it out with one warning)."""
+
+
+def _encodable(enc: "_Encoder", beams: Iterable[Beam], out: dict) -> Iterator[tuple[Beam, tuple]]:
+    """The beams ``enc`` can encode, with their encoding; the others are counted in ``out``."""
+    for b in beams:
+        out["n"] += 1
+        try:
+            yield b, enc.encode(b)
+        except _Unfit as exc:
+            out["left"] += 1
+            out.setdefault("why", str(exc))
+
+
+def _warn_left_out(out: dict) -> None:
+    import warnings
+
+    from ..core.errors import BeamsLeftOutWarning
+
+    if out["left"] and out["left"] == out["n"]:
+        raise InputError(f"seanet.write: no beam can be stored: {out['why']}")
+    if out["left"]:
+        warnings.warn(BeamsLeftOutWarning(f"seanet.write: {out['left']} of {out['n']} beams left out: "
+                                          f"{out['why']}"), stacklevel=3)
+
+
 def write(path, beams: Iterable[Beam], *, kind: str = "v4log", zero_offset_deg: float = 180.0,
           inverted: Optional[bool] = None, bits: int = 8, sector_deg: Optional[tuple] = None,
           sound_speed: Optional[float] = None) -> None:
@@ -808,7 +838,8 @@ def write(path, beams: Iterable[Beam], *, kind: str = "v4log", zero_offset_deg: 
     (float64, well under a microsecond), a stream has no times.  ``bits=4`` packs two bins a byte
     (values are rounded to multiples of 17; an even bin count is needed).  ``sector_deg`` gives
     the left/right limits in instrument degrees; without it the limits of beams read from SeaNet
-    are kept, else a continuous 360 deg scan is declared.  Fields that beams read from SeaNet
+    are kept, else the whole circle is declared, continuous (HdCtrl ``cont``) only for beams whose
+    ``settings.extra["sector_deg"]`` is None (the simulator's full turns).  Fields that beams read from SeaNet
     carry in ``settings.extra`` (gain, ADSpan/ADLow, HdCtrl, ...) are written back.
 
     SeaNet's own V4LOG registry/config sections are not reproduced (a minimal registry text is
@@ -819,10 +850,11 @@ def write(path, beams: Iterable[Beam], *, kind: str = "v4log", zero_offset_deg: 
     enc = _Encoder(zero_offset_deg, inverted, bits, sector_deg, sound_speed)
     path = Path(path)
     with atomic_write(path, "wb") as fh:
+        left = {"n": 0, "left": 0}
         if kind == "stream":
-            for b in beams:
-                tx, params, data = enc.encode(b)
+            for b, (tx, params, data) in _encodable(enc, beams, left):
                 fh.write(_packet(tx, params, data))
+            _warn_left_out(left)
             return
         fh.write(b"\0" * _HEADER.size)
         fh.write(_REGISTRY_TEXT)
@@ -831,8 +863,7 @@ def write(path, beams: Iterable[Beam], *, kind: str = "v4log", zero_offset_deg: 
         t_first = t_last = 0.0
         pos = data_off
         rec_head = struct.Struct("<HdBBBBBH")
-        for b in beams:
-            tx, params, data = enc.encode(b)
+        for b, (tx, params, data) in _encodable(enc, beams, left):
             length = _V4REC_HEAD + len(data)
             if length > 0xFFFF:
                 raise InputError(f"seanet.write: {len(data)} data bytes do not fit a V4LOG record")
@@ -848,6 +879,7 @@ def write(path, beams: Iterable[Beam], *, kind: str = "v4log", zero_offset_deg: 
             fh.write(params)
             fh.write(data)
             pos += length
+        _warn_left_out(left)
         end = pos
         idx = np.asarray(offsets, dtype="<u4").tobytes()
         fh.write(idx)

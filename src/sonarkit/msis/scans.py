@@ -111,7 +111,8 @@ def device_sector(settings: SensorSettings) -> Optional[float]:
       ``start_angle`` / ``stop_angle`` in gradians; 0 to 399 is the whole circle. Plain
       ``device_data`` (2300) carries no limits.
 
-    Limits that span nothing (start equal to end) say nothing and give None.
+    Limits that span nothing (start equal to end), or SeaNet limits round the whole circle
+    without the ``cont`` bit, say nothing and give None.
     """
     ex = settings.extra or {}
     if "sector_deg" in ex:
@@ -130,7 +131,9 @@ def device_sector(settings: SensorSettings) -> Optional[float]:
             width = (float(ex["right_limit_deg"]) - float(ex["left_limit_deg"])) % 360.0
         except (TypeError, ValueError):
             return None
-        return math.radians(width) if width > 0 else None
+        # limits round the whole circle without the continuous bit say nothing about a sector
+        # (a writer that did not know it: a Ping360 device_data sweep converted to SeaNet)
+        return math.radians(width) if 0 < width < 359.5 else None
     if ex.get("message_id") == 2301 and "start_angle" in ex and "stop_angle" in ex:
         try:
             grad = (int(ex["stop_angle"]) - int(ex["start_angle"])) % 400
