@@ -357,9 +357,12 @@ def test_v4log_corrupt_record_length(tmp_path):
     data = bytearray(p.read_bytes())
     struct.pack_into("<H", data, full[3].offset, 3)
     p.write_bytes(bytes(data))
-    with pytest.warns(TruncatedDataWarning, match=rf"corrupt V4LOG record .* at byte {full[3].offset}"):
+    with pytest.warns(TruncatedDataWarning, match=rf"corrupt V4LOG record .*1 corrupt region.*5 beams returned in all "
+                                                  rf"at byte {full[3].offset}; 3 beams were read before it"):
         got = list(seanet.read(p))
-    assert len(got) == 3
+    # the reader resynchronises on the next two records that follow each other: only the
+    # corrupt record is lost
+    assert_same_beams(got, full[:3] + full[4:])
 
 
 def test_v4log_skips_other_message_types(tmp_path):
@@ -613,7 +616,7 @@ def test_float_intensities_are_clipped(tmp_path):
     np.testing.assert_array_equal(read_all(p)[0].intensities, [0, 10, 255, 255])
 
 
-def test_v4log_misframed_record_stops_with_warning(tmp_path):
+def test_v4log_misframed_record_resynchronises_with_warning(tmp_path):
     beams = synthetic_beams(n=6, n_bins=100)
     p = tmp_path / "a.v4log"
     seanet.write(p, beams)
@@ -623,4 +626,28 @@ def test_v4log_misframed_record_stops_with_warning(tmp_path):
     p.write_bytes(bytes(data))
     with pytest.warns(TruncatedDataWarning, match=rf"corrupt V4LOG record .* at byte {full[3].offset + 200}"):
         got = list(seanet.read(p))
-    assert_same_beams(got, full[:4])
+    # record 3 swallowed the head of record 4; the reader picks up again at record 5
+    assert_same_beams(got, full[:4] + full[5:])
+
+
+def test_v4log_resynchronises_past_garbage_in_the_real_sample(tmp_path):
+    """200 bytes of garbage written over the middle of the real V4LOG sample: the records they
+    hit are lost, every other beam is read back, and one warning says what was skipped."""
+    from conftest import real_file
+
+    src = real_file("tritech", "90degree_scan_target_moving_in.V4LOG")
+    full = list(seanet.read(src))
+    data = bytearray(src.read_bytes())
+    k = len(full) // 2
+    at = full[k].offset + 5
+    data[at:at + 200] = np.random.default_rng(3).integers(0, 256, 200, dtype=np.uint8).tobytes()
+    p = tmp_path / "garbled.v4log"
+    p.write_bytes(bytes(data))
+    with pytest.warns(TruncatedDataWarning, match=r"corrupt V4LOG record") as rec:
+        got = list(seanet.read(p))
+    assert len([w for w in rec if issubclass(w.category, TruncatedDataWarning)]) == 1
+    hit = [b for b in full if b.offset < at + 200 and b.offset + 31 + 15 + len(b.intensities) > at]
+    assert 1 <= len(hit) <= 2
+    kept = [b for b in full if all(b is not h for h in hit)]
+    assert len(got) == len(kept)
+    assert_same_beams(got, kept)

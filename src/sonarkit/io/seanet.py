@@ -451,14 +451,33 @@ def _read_v4log(path: Path, dec: _Decoder, chunk: int) -> Iterator[Beam]:
         buf = b""
         base = data_off            # file offset of buf[0]
         p = 0
+        skip = None                # the first corrupt record: [offset, length, beams before, regions, bytes]
         while True:
             avail = len(buf) - p
             if avail >= 15:
                 length = buf[p] | (buf[p + 1] << 8)
                 if length < 15 or buf[p + 14] != buf[p + 10]:
-                    # too short to hold a message, or its tx node is not repeated where it should be
-                    warn_truncated(path, base + p, f"corrupt V4LOG record (length {length})", n_ok)
-                    return
+                    # too short to hold a message, or its tx node is not repeated where it should
+                    # be: resynchronise on the next place where two records follow each other
+                    if skip is None:
+                        skip = [base + p, length, n_ok, 0, 0]
+                    q = _v4_resync(buf, p + 1, end - base)
+                    if q < 0:
+                        pos = base + len(buf)
+                        more = fh.read(min(chunk, end - pos)) if end > pos else b""
+                        if not more:
+                            skip[3] += 1
+                            skip[4] += len(buf) - p
+                            p = len(buf)
+                            break
+                        buf = buf[p:] + more               # search again with more of the file
+                        base += p
+                        p = 0
+                        continue
+                    skip[3] += 1
+                    skip[4] += q - p
+                    p = q
+                    continue
             else:
                 length = 15
             if length > avail:
@@ -482,11 +501,46 @@ def _read_v4log(path: Path, dec: _Decoder, chunk: int) -> Iterator[Beam]:
                     yield beam(key, f[23], buf, p + _V4REC_HEAD, ole_to_unix(f[1]), base + p)
                     n_ok += 1
             p += length
+        tail = None
         if len(buf) - p > 0:
-            warn_truncated(path, base + p, "file ends inside a V4LOG record", n_ok)
+            tail = (base + p, "file ends inside a V4LOG record")
         elif truncated_end:
-            what = f"file ends after {n_rec} of {n_lines} records" if n_lines else "file ends early"
-            warn_truncated(path, size, what, n_ok)
+            tail = (size, f"file ends after {n_rec} of {n_lines} records" if n_lines else "file ends early")
+        if skip is not None:              # one warning for the file, the end's trouble in it too
+            warn_truncated(path, skip[0], f"corrupt V4LOG record (length {skip[1]}): {skip[3]} corrupt region(s), "
+                           f"{skip[4]} bytes skipped, {n_ok} beams returned in all"
+                           + (f"; {tail[1]} at byte {tail[0]}" if tail else ""), skip[2])
+        elif tail is not None:
+            warn_truncated(path, tail[0], tail[1], n_ok)
+
+
+def _v4_record_ok(buf: bytes, q: int, stop: int) -> int:
+    """The length of a plausible V4LOG record at ``buf[q]`` (its length field at least 15 and
+    ending by ``stop``, its time an OLE date of the years 1900-9999 or 0, its tx node repeated
+    where the message header repeats it), else 0."""
+    if q + 15 > len(buf):
+        return 0
+    length = buf[q] | (buf[q + 1] << 8)
+    if length < 15 or q + length > stop or buf[q + 14] != buf[q + 10]:
+        return 0
+    t = struct.unpack_from("<d", buf, q + 2)[0]      # an OLE date: 0, or 1900..9999
+    if not (t == 0.0 or 1.0 <= t <= 2958465.0):
+        return 0
+    return length
+
+
+def _v4_resync(buf: bytes, start: int, stop: int) -> int:
+    """The first offset from ``start`` where a plausible record is followed by another (or ends
+    exactly at ``stop``, the end of the records), -1 if none in ``buf``."""
+    for q in range(start, len(buf) - 14):
+        n1 = _v4_record_ok(buf, q, stop)
+        if not n1:
+            continue
+        if q + n1 == stop or _v4_record_ok(buf, q + n1, stop):
+            return q
+        if q + n1 + 15 > len(buf):
+            return -1                      # the next record is not loaded yet: load more first
+    return -1
 
 
 def _read_stream(path: Path, dec: _Decoder, chunk: int, fh=None) -> Iterator[Beam]:
