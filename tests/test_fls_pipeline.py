@@ -175,6 +175,23 @@ def test_cli_classify_real_samples_with_boxes(tmp_path, capsys):
             assert 0 <= b["col"] <= 320 and 0 <= b["row"] <= 480
 
 
+def test_cli_classify_evidence_obstacles_on_the_aris_frames(tmp_path, capsys):
+    """``--obstacles evidence``: the same boxes are hit with fewer obstacles outside them than the
+    default detector finds on the same frames; an unknown detector is one error line."""
+    aris = real_file("aris", "boxes.json").parent
+    got = {}
+    for det in ("old", "evidence"):
+        out = tmp_path / det
+        code, _, err = run(["fls", "classify", str(aris), "--out", str(out), "--boxes", str(aris / "boxes.json"),
+                            "--no-images", "--obstacles", det], capsys)
+        assert code == 0, err
+        got[det] = json.loads((out / "frames.json").read_text())["boxes_summary"]
+    assert got["evidence"]["found"] == got["old"]["found"]
+    assert got["evidence"]["obstacles_outside_per_frame"] < got["old"]["obstacles_outside_per_frame"]
+    code, _, err = run(["fls", "classify", str(aris), "--out", str(tmp_path / "x"), "--obstacles", "best"], capsys)
+    assert code == 2 and err.strip().splitlines() == ["sonarkit: error: --obstacles must be old or evidence, not 'best'"]
+
+
 def test_the_mask_mixture_is_the_score_mixture():
     from sonarkit.fls.pipeline import _mixture_labels
     rng = np.random.default_rng(8)

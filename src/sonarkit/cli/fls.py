@@ -12,7 +12,7 @@ from typing import List, Optional
 
 import typer
 
-from .common import InputError, Staged, echo, progress_bar
+from .common import InputError, Staged, check_choice, echo, progress_bar
 
 fls_app = typer.Typer(no_args_is_help=True,
                       help="Forward-looking sonar (document E): background, interference, ground and obstacles.")
@@ -153,9 +153,17 @@ def _score_boxes(frame, result, boxes: list) -> dict:
 
 
 def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = None, boxes: Optional[Path] = None,
-                 images: bool = True, say=echo) -> dict:
-    """Classify every frame of ``inputs``; ``out/frames.json`` and a label PNG per frame."""
+                 images: bool = True, say=echo, obstacles: str = "old") -> dict:
+    """Classify every frame of ``inputs``; ``out/frames.json`` and a label PNG per frame.
+    ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence)."""
+    import dataclasses
+
     from ..fls.model import default_model, load_model
+    from ..fls.obstacles import ObstacleParams
+    from ..fls.pipeline import ClassifyParams
+
+    check_choice("--obstacles", obstacles, ["old", "evidence"])
+    cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles))
     from ..fls.pipeline import classify_frame, frame_background
 
     if not inputs:
@@ -190,7 +198,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
         task = bar.add_task("classifying", total=len(frames))
         for n, f in enumerate(frames):
             t0 = time.perf_counter()
-            res = classify_frame(f, model, background=bgs.get((f.source, f.polar.shape)))
+            res = classify_frame(f, model, cparams, background=bgs.get((f.source, f.polar.shape)))
             t_all.append(time.perf_counter() - t0)
             row = {"index": int(f.index), "source": f.source, "modem": bool(res.modem), "pulse": bool(res.pulse),
                    "ground_fit_score": None if math.isnan(res.ground_fit_score) else round(res.ground_fit_score, 1),
@@ -270,9 +278,11 @@ def fls_classify(
     boxes: Optional[Path] = typer.Option(None, "--boxes", help="annotated boxes JSON ({\"frames\": {NAME: [{x,y,w,h}]}}): "
                                                                 "which boxes our obstacles hit"),
     images: bool = typer.Option(True, "--images/--no-images", help="write a label PNG per frame"),
+    obstacles: str = typer.Option("old", "--obstacles", help="obstacle detector: old (default) | evidence "
+                                                             "(clusters by peak or shadow: fewer false obstacles, ~2 ms slower)"),
 ):
     """Per frame: background, modem, pulse, ground and obstacles; frames.json and a label PNG (document E's Fig. 31 colours)."""
-    run_classify(inputs, out, model_path=model, boxes=boxes, images=images)
+    run_classify(inputs, out, model_path=model, boxes=boxes, images=images, obstacles=obstacles)
 
 
 @fls_app.command("evaluate")
