@@ -146,3 +146,16 @@ def traces_fuzz_outcome(res, truncation_warnings, where) -> tuple:
     tw = truncation_warnings
     bad = len(tw) > 1 or res.n_pings < 1 or res.samples.shape[0] != res.n_pings
     return ("warned" if tw else "pings"), (f"{len(tw)} warnings, {res.n_pings} pings" if bad else None)
+
+
+@pytest.fixture(scope="session")
+def rough_campaign(tmp_path_factory):
+    """Document B's campaign, rough walls only (48 scans), simulated once for the session: the
+    folder of its scans."""
+    from sonarkit.cli import main
+
+    out = tmp_path_factory.mktemp("campaign") / "c"
+    with pytest.raises(SystemExit) as e:
+        main(["sim", "tank-campaign", "--out", str(out), "--echo", "rough", "--no-plots"])
+    assert e.value.code == 0
+    return out / "rough"

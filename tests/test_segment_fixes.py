@@ -94,12 +94,8 @@ def test_a_scan_renders_the_same_whichever_echo_models_are_asked_for():
 
 
 @pytest.fixture(scope="module")
-def one_scan(tmp_path_factory):
-    out = tmp_path_factory.mktemp("c") / "c"
-    with pytest.raises(SystemExit) as e:
-        main(["sim", "tank-campaign", "--out", str(out), "--echo", "rough", "--no-plots"])
-    assert e.value.code == 0
-    return out / "rough"
+def one_scan(rough_campaign):
+    return rough_campaign
 
 
 @pytest.mark.parametrize("field,value,says", [

@@ -183,12 +183,15 @@ def first_returns(scan: PolarImage, seg: SegmentParams = SegmentParams(), smooth
     return col, val, np.asarray(levels, dtype=float), np.asarray(floor, dtype=float)
 
 
-def ridge_detect(scan: PolarImage, params: RidgeParams = RidgeParams()) -> Clusters:
-    """Corners as the local maxima of the first return's range over bearing (:class:`RidgeParams`)."""
+def ridge_detect(scan: PolarImage, params: RidgeParams = RidgeParams(), returns: Optional[tuple] = None) -> Clusters:
+    """Corners as the local maxima of the first return's range over bearing (:class:`RidgeParams`).
+    ``returns``: :func:`first_returns` of the scan with ``params``' segmentation, if computed."""
     H = scan.n_beams
     if H < 3:
         return Clusters(np.zeros(0), np.zeros(0), np.zeros(0))
-    col, val, lev, floor = first_returns(scan, params.segment, params.smooth_bins)
+    if returns is None:
+        returns = first_returns(scan, params.segment, params.smooth_bins)
+    col, val, lev, floor = returns
     img = np.asarray(scan.intensities, dtype=np.float32)
     step = float(np.median(np.abs(wrap_pi(np.diff(scan.bearings)))))
     w = max(1, int(round(math.radians(params.window_deg) / max(step, 1e-9))))
@@ -403,14 +406,26 @@ class FusedParams:
     ``match_rows`` lines and ``match_cols`` columns is one corner; ``prefer`` says whose position
     it takes: ``"echo"`` (default) the one on the brighter 3 x 3 pixels (the dihedral echo sits
     at the true vertex; a line intersection can be off where walls are curved by speckle, the
-    ridge's where the first return is the walls'), ``"walls"`` or ``"ridge"``. The others are
-    kept as each method gives them, except, with ``inside_wall_m`` > 0, a ridge corner that sits
-    inside one straight wall (on exactly one fitted wall's line, within ``line_tol_m +
-    line_tol_per_m r``, with at least two first returns on that line on each side within
-    ``inside_wall_m`` along it): a window recess or a fitting, not a corner. Off by default: on
-    the campaign it raises the precision over all detections (0.6 m: rough 64.5 -> 69.0 %, smooth
-    47.4 -> 55.9 %, mixed 47.5 -> 51.6 %) but drops corners on mixed walls (90.6 -> 87.2 %), where
-    the ghost a smooth wall mirrors continues the rough wall's line past the corner.
+    ridge's where the first return is the walls'), ``"walls"`` or ``"ridge"``. The wall corners
+    are kept as the walls method gives them; a ridge corner that no wall corner confirms must not
+    have its wall go on beyond it (``beyond_ratio`` > 0, default 0.9: :func:`_wall_goes_on`):
+    a concave corner is the far end of its walls, so a farther, confirmed first return on the
+    same fitted wall's line, at least 0.9 as strong as the candidate's echo and more than
+    ``beyond_margin_m`` (0.3 m) farther along the line, makes it a window recess, a fitting or
+    the fading end of a smooth wall's arc -- the "uncertain" detections on the walls. On the
+    campaign (seed 0) it raised the precision over all detections from 65.3 / 47.9 / 51.9 % to
+    72.4 / 69.9 / 64.1 % (rough / smooth / mixed) for 96.1 / 95.6 / 92.8 -> 96.1 / 95.6 / 92.2 %
+    detected; a ratio of 0.8 dropped mixed-wall corners whose mirrored ghost continues their
+    wall's line (90.6 % detected), 1.0 let more windows through (61.5 % on mixed). Chosen on the
+    campaign and variants 1-3 together; 0 turns it off.
+
+    With ``inside_wall_m`` > 0 (off by default, and about 10 ms a scan), a ridge corner that sits
+    inside one straight wall is dropped too (on exactly one fitted wall's line, within
+    ``line_tol_m + line_tol_per_m r``, with at least two first returns on that line on each side
+    within ``inside_wall_m`` along it). Alone on the campaign it raised the precision less (0.6 m:
+    rough 65.3 -> 70.3 %, smooth 47.2 -> 56.8 %, mixed 51.9 -> 58.2 %) and dropped corners on
+    mixed walls (92.8 -> 91.1 %), where the ghost a smooth wall mirrors continues the rough wall's
+    line past the corner on both sides' test.
     """
 
     ridge: RidgeParams = RidgeParams()
@@ -420,6 +435,8 @@ class FusedParams:
     inside_wall_m: float = 0.0
     line_tol_m: float = 0.06
     line_tol_per_m: float = 0.01
+    beyond_ratio: float = 0.9
+    beyond_margin_m: float = 0.3
     msis: Optional[object] = None
 
 
@@ -443,7 +460,8 @@ def fused_detect(scan: PolarImage, params: FusedParams = FusedParams()) -> Clust
     ridge corner (:class:`FusedParams`)."""
     walls: list = []
     wa = doc_a_detect(scan, params.msis, walls=walls)
-    rd = ridge_detect(scan, params.ridge)
+    fr = first_returns(scan, params.ridge.segment, params.ridge.smooth_bins) if scan.n_beams >= 3 else None
+    rd = ridge_detect(scan, params.ridge, returns=fr)
     H = max(scan.n_beams, 1)
     used = np.zeros(len(rd), bool)
     rows, cols, areas = [], [], []
@@ -464,18 +482,37 @@ def fused_detect(scan: PolarImage, params: FusedParams = FusedParams()) -> Clust
         rows.append(wa.row[k])
         cols.append(wa.col[k])
         areas.append(1.0)
-    fr = None
+    pts = None
     for j in np.nonzero(~used)[0]:
-        if params.inside_wall_m > 0 and walls:
+        if (params.inside_wall_m > 0 or params.beyond_ratio > 0) and walls:
             if fr is None:
-                fr = first_returns(scan, params.ridge.segment, params.ridge.smooth_bins)[0]
-            if _inside_a_wall(scan, rd.row[j], rd.col[j], walls, params, fr):
+                fr = first_returns(scan, params.ridge.segment, params.ridge.smooth_bins)
+            if params.inside_wall_m > 0 and _inside_a_wall(scan, rd.row[j], rd.col[j], walls, params, fr[0]):
                 continue
+            if params.beyond_ratio > 0:
+                if pts is None:
+                    pts = _first_return_points(scan, fr)
+                if _wall_goes_on(scan, rd.row[j], rd.col[j], walls, params, fr, pts):
+                    continue
         rows.append(rd.row[j])
         cols.append(rd.col[j])
         areas.append(1.0)
     return Clusters(np.array(areas, float), np.array(rows, float), np.array(cols, float))
 
+
+
+def _lines_through(walls, px: float, py: float, tol: float) -> list[tuple]:
+    """``(x0, y0, ux, uy)`` of each fitted wall whose line passes within ``tol`` of ``(px, py)``."""
+    out = []
+    for w in walls:
+        dx, dy = w.x1 - w.x0, w.y1 - w.y0
+        L = math.hypot(dx, dy)
+        if L <= 0:
+            continue
+        ux, uy = dx / L, dy / L
+        if abs(-(px - w.x0) * uy + (py - w.y0) * ux) <= tol:
+            out.append((w.x0, w.y0, ux, uy))
+    return out
 
 def _inside_a_wall(scan: PolarImage, row: float, col: float, walls: list, params: "FusedParams",
                    first_cols: np.ndarray) -> bool:
@@ -494,15 +531,7 @@ def _inside_a_wall(scan: PolarImage, row: float, col: float, walls: list, params
 
     px, py, r = xy(row, col)
     tol = params.line_tol_m + params.line_tol_per_m * r
-    lines = []
-    for w in walls:
-        dx, dy = w.x1 - w.x0, w.y1 - w.y0
-        L = math.hypot(dx, dy)
-        if L <= 0:
-            continue
-        ux, uy = dx / L, dy / L
-        if abs(-(px - w.x0) * uy + (py - w.y0) * ux) <= tol:
-            lines.append((w.x0, w.y0, ux, uy))
+    lines = _lines_through(walls, px, py, tol)
     if len(lines) != 1:
         return False
     x0, y0, ux, uy = lines[0]
@@ -524,6 +553,76 @@ def _inside_a_wall(scan: PolarImage, row: float, col: float, walls: list, params
             if abs(-(qx - x0) * uy + (qy - y0) * ux) <= tol and t != t0:
                 sides[1 if t > t0 else -1] += 1
     return sides[-1] >= 2 and sides[1] >= 2
+
+
+def _first_return_points(scan: PolarImage, fr: tuple) -> tuple:
+    """Per beam of a scan's first returns (:func:`first_returns`): whether it has one, its point
+    (x, y, sensor frame) and range, and its strength above the noise floor."""
+    from .classify import row_to_bearing
+
+    col, val, _lev, floor = fr
+    r0 = float(scan.ranges[0]) - scan.bin_length / 2
+    rng = r0 + (np.asarray(col, float) + 0.5) * scan.bin_length
+    b = row_to_bearing(np.arange(scan.n_beams, dtype=float), scan.bearings)
+    return col >= 0, rng * np.cos(b), rng * np.sin(b), rng, np.asarray(val, float) - np.asarray(floor, float)
+
+
+def _wall_goes_on(scan: PolarImage, row: float, col: float, walls: list, params: "FusedParams",
+                  fr: tuple, pts: tuple) -> bool:
+    """Whether the wall a ridge corner lies on goes on beyond it (``beyond_ratio`` > 0).
+
+    On the line of any fitted wall through the candidate (within ``line_tol_m + line_tol_per_m
+    r``), with positions along the line measured from the foot of the sensor's perpendicular on
+    it: a first return farther out than the candidate by more than ``beyond_margin_m``, on the
+    line within the same tolerance at its own range, confirmed by a neighbouring beam's first
+    return also there, and at least ``beyond_ratio`` as strong above the noise floor as the
+    candidate's own echo (its strongest first return within a beam and 6 bins).
+
+    Why: seen from inside a tank, a concave corner is the *far end* of both its walls. A window
+    recess, a fitting or the fading end of a smooth wall's echo arc has more of the same wall
+    beyond it (the next window, the tank's corner at its end), and those echoes are as strong
+    (windows are weaker dihedrals than the tank's corners). Beyond a real corner, the only
+    returns on its wall's line are the ghosts a smooth neighbouring wall mirrors (the image of a
+    wall in a perpendicular wall is its own continuation), weaker than the corner's echo. The
+    margin keeps the corner's own echo, smeared along the line by the beam width, from vetoing
+    it."""
+    from .classify import row_to_bearing
+
+    col_fr = fr[0]
+    ok, X, Y, rng, strength = pts
+    H = scan.n_beams
+    full = is_full_turn(scan.bearings)
+    i0 = int(round(row))
+    near = [(i0 + d) % H if full else i0 + d for d in (-1, 0, 1)]
+    near = [i for i in near if 0 <= i < H and ok[i] and abs(col_fr[i] - col) <= 6]
+    own = max((float(strength[i]) for i in near), default=0.0)
+    if own <= 0:
+        return False
+    r = float(scan.ranges[0]) - scan.bin_length / 2 + (col + 0.5) * scan.bin_length
+    b = float(row_to_bearing(row, scan.bearings))
+    px, py = r * math.cos(b), r * math.sin(b)
+    tol = params.line_tol_m + params.line_tol_per_m * r
+    cand = ok & (strength >= params.beyond_ratio * own)
+    if not cand.any():
+        return False
+    tolj = params.line_tol_m + params.line_tol_per_m * rng
+    for x0, y0, ux, uy in _lines_through(walls, px, py, tol):
+        tf = -x0 * ux - y0 * uy                          # the sensor's foot on the line
+        tc = (px - x0) * ux + (py - y0) * uy - tf
+        sgn = 1.0 if tc >= 0 else -1.0
+        t = ((X - x0) * ux + (Y - y0) * uy - tf) * sgn
+        on = ok & (np.abs(-(X - x0) * uy + (Y - y0) * ux) <= tolj) & (t > abs(tc) + params.beyond_margin_m)
+        if not (on & cand).any():
+            continue
+        if full:
+            nb = np.roll(on, 1) | np.roll(on, -1)
+        else:
+            nb = np.zeros(H, bool)
+            nb[1:] |= on[:-1]
+            nb[:-1] |= on[1:]
+        if (on & nb & cand).any():
+            return True
+    return False
 
 
 #: the competitors by name (as ``segment evaluate`` reports them and ``segment run --method`` takes them)
