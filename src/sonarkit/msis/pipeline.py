@@ -20,7 +20,7 @@ from .corners import Corner, CornerParams, detect_corners
 from .motion import beam_poses, compensate, reference_index
 from .scans import ScanParams, assemble_scans
 from .segment import (AverageParams, Returns, SegmentParams, average_image, average_ranges, is_full_scan,
-                      dering, mask_rings, ring_ranges, ring_spared_beams, scan_levels, segment_beams)
+                      dering, mask_rings, noise_levels, ring_ranges, ring_spared_beams, scan_levels, segment_beams)
 from .walls import Wall, WallParams, drop_rings, extract_walls, square_on_walls, wall_corners
 
 METHODS = ("window", "walls")
@@ -78,9 +78,10 @@ def scan_points(scan: PolarImage, params: MsisParams = MsisParams(), track: Opti
         scan = replace(scan, intensities=img)
     if (avg.bins > 1 or avg.beams > 1) and img.size:
         scan = replace(scan, intensities=average_image(scan.intensities, avg))
-    levels = scan_levels(scan, params.segment)
+    noise = noise_levels(scan, params.segment) if params.segment.level == "noise" else None
+    levels = scan_levels(scan, params.segment, noise=noise)
     ringing = float(levels[1])
-    scan, levels = dering(scan, levels, params.segment)
+    scan, levels = dering(scan, levels, params.segment, noise=noise)
     ret = segment_beams(scan, params.segment, levels)
     r_max = float(scan.ranges[-1] + scan.bin_length / 2) if len(scan.ranges) else None
     rings = ring_ranges(ret, scan.bin_length, params.segment, range_max_m=r_max)

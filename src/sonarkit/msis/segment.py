@@ -338,7 +338,7 @@ def ringing_end(scan: PolarImage, params: SegmentParams = SegmentParams(), noise
     return float(min(scan.ranges[j] if j < len(scan.ranges) else cap, cap))
 
 
-def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams()) -> tuple[PolarImage, tuple]:
+def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), noise=None) -> tuple[PolarImage, tuple]:
     """See through the transducer's ringing (beyond the document; ``SegmentParams.dering``).
 
     A wall nearer than the ringing's end (a sonar a metre from a tank wall) echoes only there when
@@ -350,8 +350,9 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams()) ->
     the upper quartile less the median) and ``s`` the scan's noise spread: the ordinary object level (floor
     plus ``noise_k`` spreads) then asks a bin to stand ``noise_k`` of its own range's spreads above
     the ringing, and the rings (the same range in every beam) vanish with it. Returns the scan
-    with those bins replaced (float intensities) and the levels with the blanking moved to
-    ``min_blanking_m``. Scans with fewer than ``dering_min_beams`` beams, fixed levels or no
+    with those bins replaced (rounded and clipped to the stored type's range for integer data)
+    and the levels with the blanking moved to ``min_blanking_m``. ``noise``: the scan's
+    :func:`noise_levels` when already computed. Scans with fewer than ``dering_min_beams`` beams, fixed levels or no
     ringing are returned unchanged.
 
     >>> scan2, levels2 = dering(scan, scan_levels(scan))        # doctest: +SKIP
@@ -364,18 +365,25 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams()) ->
     lo, hi = first_bin(scan.ranges, lo_m), first_bin(scan.ranges, blank)
     if hi - lo < 2:
         return scan, levels
-    floor, thr_n = noise_levels(scan, params)
+    floor, thr_n = noise if noise is not None else noise_levels(scan, params)
     spread = float(np.median(thr_n - floor)) / max(params.noise_k, 1e-9)
     if not spread > 0:
         return scan, levels
-    img = np.array(scan.intensities, dtype=np.float32)
+    img = np.array(scan.intensities, copy=True)
     zone = img[:, lo:hi]
     # the spread across beams from the quartile (x 1.9: the 90th percentile's distance for a
     # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
-    q50, q75 = np.percentile(zone, [50.0, 75.0], axis=0)
-    s_r = np.maximum(1.9 * (q75 - q50), spread).astype(np.float32)
+    n = zone.shape[0]
+    k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
+    part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
+    q50, q75 = part[k50], part[k75]
+    s_r = np.maximum(1.9 * (q75.astype(np.float32) - q50), spread).astype(np.float32)
     gain = (spread / s_r) * (params.noise_k / max(params.dering_k, 1e-9))
-    img[:, lo:hi] = floor[:, None].astype(np.float32) + (zone - q50[None, :].astype(np.float32)) * gain[None, :]
+    new = floor[:, None].astype(np.float32) + (zone.astype(np.float32) - q50[None, :].astype(np.float32)) * gain[None, :]
+    if np.issubdtype(img.dtype, np.integer):      # stored values stay stored values (uint8 stays fast)
+        info = np.iinfo(img.dtype)
+        new = np.clip(np.rint(new), info.min, info.max)
+    img[:, lo:hi] = new
     return replace(scan, intensities=img), (thr, float(lo_m))
 
 
@@ -538,11 +546,12 @@ def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> t
     return floor, (q50 + params.noise_k * spread) / scale + lo_v
 
 
-def scan_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> tuple[np.ndarray, float]:
+def scan_levels(scan: PolarImage, params: SegmentParams = SegmentParams(), noise=None) -> tuple[np.ndarray, float]:
     """The object threshold of every beam (stored units) and the blanking range (metres) in
-    force for a scan, computed once (:func:`object_thresholds`, :func:`scan_blanking`)."""
+    force for a scan, computed once (:func:`object_thresholds`, :func:`scan_blanking`).
+    ``noise``: the scan's :func:`noise_levels` when already computed."""
     if params.level == "noise":
-        noise = noise_levels(scan, params)
+        noise = noise if noise is not None else noise_levels(scan, params)
         thr = noise[1]
     else:
         noise = None
