@@ -667,3 +667,25 @@ def test_square_on_near_wall_gives_its_corners_from_the_bearing():
     assert square_on_walls(x, y, inten, walls + sq, max_range_m=1.2) == []
     short = np.abs(np.rad2deg(ph) - 180.0) <= 5.0
     assert square_on_walls(nx_[short], ny_[short], ni[short], [], max_range_m=1.2) == []
+
+
+def test_echo_off_walls_places_the_corner_by_its_echo_not_a_walls_last_returns():
+    # wall B (towards -y) stops 3 m short of the corner at (6, 2); wall A (towards -x) reaches to
+    # 0.3 m of it with bright last returns; the corner's own echo is a faint arc at the corner
+    x, y = _two_walls(stop_m=3.0, length_m=2.0)
+    n = len(x) // 2
+    ta = np.arange(0.3, 3.0, 0.05)                               # wall A's part near the corner
+    ax, ay = 6.0 - ta, np.full_like(ta, 2.0)
+    ex, ey = _corner_echo()
+    px = np.concatenate([x[:n], ax, x[n:], ex])
+    py = np.concatenate([y[:n], ay, y[n:], ey])
+    inten = np.concatenate([np.full(n, 80.0), np.where(ta < 0.6, 250.0, 80.0), np.full(len(x) - n, 80.0),
+                            np.full(len(ex), 150.0)])
+    walls = extract_walls(px, py)
+    assert len(walls) == 2
+    err = {}
+    for off in (False, True):
+        cs = wall_corners(walls, WallParams(echo_off_walls=off), points=(px, py, inten))
+        assert len(cs) == 1 and cs[0].rule == "extended_echo"
+        err[off] = math.hypot(cs[0].x - 6.0, cs[0].y - 2.0)
+    assert err[True] < 0.08 and err[False] > err[True] + 0.03

@@ -73,7 +73,11 @@ class WallParams:
     fused with that echo's arc (the returns within ``echo_blob_m`` of the brightest one's range,
     ``echo_sigma_m`` floor); or both walls at least ``extend_min_length_m`` long and extended by at
     most ``extend_ratio`` of their length; never more than ``max_extension_m``;
-    ``extension_sigma`` metres of offset error per metre of extension; ``wedge_check`` (the sonar
+    ``echo_off_walls`` places the fused corner by the echo returns that are not the two walls'
+    own (off by default: on development scans, seed 11, it gained 1-3 points in five smooth and
+    mixed cells, where a wall's fading last returns pull the corner along the wall, and lost 2-5
+    in the navigation-noise cells, where those returns are the local evidence the drifted lines
+    lack); ``extension_sigma`` metres of offset error per metre of extension; ``wedge_check`` (the sonar
     must lie inside the corner); ``sight_extend_ratio`` (walls extended by this fraction of their
     length block sight lines, and hide walls behind them: multipath ghosts).
     Rings: a "wall" whose points keep a constant range better than a line fits them
@@ -109,6 +113,7 @@ class WallParams:
     min_range_m: float = 0.0
     sight_extend_ratio: float = 1.0
     echo_sigma_m: float = 0.15
+    echo_off_walls: bool = False
     echo_radius_per_ext: float = 0.04
     echo_blob_m: float = 0.1
     ring_ratio: float = 1.5
@@ -652,6 +657,12 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
                 # the arc of the brightest point near the meeting point (its centroid is on the
                 # corner's bearing), not the brightest point itself (speckle moves it along the arc)
                 idx = np.nonzero(near)[0]
+                if params.echo_off_walls:
+                    # placed by the returns that are not the two walls' own (a wall's last returns
+                    # near the meeting point would pull it along that wall)
+                    off = idx[~(on[a, idx] | on[b, idx])]
+                    idx = off if len(off) >= 2 else idx[:0]
+            if rule == "extended_echo" and len(idx):
                 top = idx[np.argmax(pis[idx])]
                 blob = idx[np.abs(prs[idx] - prs[top]) <= params.echo_blob_m]
                 qx, qy = pxs[blob], pys[blob]
