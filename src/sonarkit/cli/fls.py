@@ -153,7 +153,7 @@ def _score_boxes(frame, result, boxes: list) -> dict:
 
 
 def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = None, boxes: Optional[Path] = None,
-                 images: bool = True, say=echo, obstacles: str = "old") -> dict:
+                 images: bool = True, say=echo, obstacles: str = "evidence") -> dict:
     """Classify every frame of ``inputs``; ``out/frames.json`` and a label PNG per frame.
     ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence)."""
     import dataclasses
@@ -278,8 +278,9 @@ def fls_classify(
     boxes: Optional[Path] = typer.Option(None, "--boxes", help="annotated boxes JSON ({\"frames\": {NAME: [{x,y,w,h}]}}): "
                                                                 "which boxes our obstacles hit"),
     images: bool = typer.Option(True, "--images/--no-images", help="write a label PNG per frame"),
-    obstacles: str = typer.Option("old", "--obstacles", help="obstacle detector: old (default) | evidence "
-                                                             "(clusters by peak or shadow: fewer false obstacles, ~2 ms slower)"),
+    obstacles: str = typer.Option("evidence", "--obstacles", help="obstacle detector: evidence (default: "
+                                                                  "clusters by peak or shadow, fewer false obstacles) | "
+                                                                  "old (cells over a local level, ~2 ms faster)"),
 ):
     """Per frame: background, modem, pulse, ground and obstacles; frames.json and a label PNG (document E's Fig. 31 colours)."""
     run_classify(inputs, out, model_path=model, boxes=boxes, images=images, obstacles=obstacles)

@@ -434,12 +434,18 @@ def ground_seeds(unexplained_mask_cart: np.ndarray, min_pixels: int = 300, link_
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * link_px + 1, 2 * link_px + 1))
         lab_src = cv2.dilate(m, k)
     if link_px <= 0:
-        n, _, stats, cent = cv2.connectedComponentsWithStats(m, connectivity=8)
-        cnt = stats[:, cv2.CC_STAT_AREA].astype(float)
+        # the labels alone (the same labelling as connectedComponentsWithStats), the areas and the
+        # centroids (OpenCV's: integer coordinate sums over the area, in double) in one compiled
+        # pass: most of connectedComponentsWithStats' time is its per-pixel statistics
+        n, labels = cv2.connectedComponents(m, connectivity=8)
+        cnt_i, sx, sy = _label_sums_nb(labels, int(n))
+        cnt = cnt_i.astype(float)
         keep = np.flatnonzero(cnt > min_pixels)
         keep = keep[keep > 0]
         keep = keep[np.argsort(-cnt[keep], kind="stable")]
-        return np.ascontiguousarray(cent[keep], dtype=float) if len(keep) else np.zeros((0, 2))
+        if not len(keep):
+            return np.zeros((0, 2))
+        return np.column_stack([sx[keep] / cnt[keep], sy[keep] / cnt[keep]])
     n, labels = cv2.connectedComponents(lab_src, connectivity=8)
     lab = labels[m.astype(bool)]
     rr, cc = np.nonzero(m)
@@ -1037,7 +1043,7 @@ def _display_is_log(raw, s, step: int = 4, split: float = 0.4) -> bool:
             return False
         d = (r - ss)[ok]
         v = ss[ok]
-    q = np.percentile(v, [10, 40, 75, 97])
+    q = _percentiles_1d(v, (10, 40, 75, 97))                # np.percentile(v, [10, 40, 75, 97])
     a = (v > q[0]) & (v < q[1])
     b = (v > q[2]) & (v < q[3])
     if a.sum() < 50 or b.sum() < 50:
@@ -1049,6 +1055,93 @@ def _display_is_log(raw, s, step: int = 4, split: float = 0.4) -> bool:
     if s1 <= 0 or s2 <= 0:
         return False
     return math.log(s2 / s1) / math.log(m2 / m1) < split
+
+
+def _percentiles_1d(v: np.ndarray, qs) -> np.ndarray:
+    """``np.percentile(v, list(qs))`` (method "linear") of a 1-D float32 array without NaN, with
+    NumPy's own index, weight and interpolation arithmetic; the order statistics from a compiled
+    selection (a histogram of the values, then only the bins holding a wanted rank sorted)
+    instead of NumPy's partition around every index."""
+    v = np.ascontiguousarray(v)
+    n = v.size
+    if v.ndim != 1 or v.dtype != np.float32 or n < 2 or not np.isfinite(v).all():
+        return np.percentile(v, list(qs))
+    quant = np.true_divide(np.asarray(list(qs)), 100)
+    virt = (n - 1) * quant                                   # NumPy's virtual index ("linear")
+    prev = np.floor(virt)
+    nxt = prev + 1
+    above = virt >= n - 1
+    prev[above] = -1
+    nxt[above] = -1
+    below = virt < 0
+    prev[below] = 0
+    nxt[below] = 0
+    prev = prev.astype(np.intp)
+    nxt = nxt.astype(np.intp)
+    gamma = np.asanyarray(virt - prev, dtype=virt.dtype)
+    ranks = np.concatenate([np.where(prev < 0, n + prev, prev), np.where(nxt < 0, n + nxt, nxt)]).astype(np.int64)
+    vals = _order_stats_nb(v, ranks)
+    a = vals[:len(quant)]
+    b = vals[len(quant):]
+    # NumPy's _lerp on the float32 neighbours and the float64 weights
+    diff_b_a = b - a
+    out = np.add(a, diff_b_a * gamma)
+    np.subtract(b, diff_b_a * (1 - gamma), out=out, where=gamma >= 0.5, casting="unsafe", dtype=type(out.dtype))
+    return out
+
+
+@njit(cache=True)
+def _order_stats_nb(v, ranks):
+    """The ``ranks``-th smallest values of ``v`` (finite float32): a 4096-bin histogram over the
+    values' span (the bin a monotone function of the value), then only the bins holding a wanted
+    rank gathered and sorted."""
+    n = len(v)
+    lo = v[0]
+    hi = v[0]
+    for i in range(n):
+        x = v[i]
+        if x < lo:
+            lo = x
+        if x > hi:
+            hi = x
+    nr = len(ranks)
+    out = np.empty(nr, np.float32)
+    if hi == lo:
+        out[:] = lo
+        return out
+    nbin = 4096
+    lo64 = np.float64(lo)
+    scale = (nbin - 1) / (np.float64(hi) - lo64)
+    h = np.zeros(nbin + 1, np.int64)
+    for i in range(n):
+        h[int((np.float64(v[i]) - lo64) * scale) + 1] += 1
+    for k in range(nbin):                       # h[k]: the count of values in the bins before k
+        h[k + 1] += h[k]
+    slot = np.full(nbin, -1, np.int64)          # the wanted bins, each one buffer segment
+    rb = np.empty(nr, np.int64)
+    start = np.zeros(nr + 1, np.int64)
+    ns = 0
+    for r in range(nr):
+        b = np.searchsorted(h, ranks[r], side="right") - 1     # h[b] <= rank < h[b + 1]
+        rb[r] = b
+        if slot[b] < 0:
+            slot[b] = ns
+            start[ns + 1] = start[ns] + h[b + 1] - h[b]
+            ns += 1
+    buf = np.empty(start[ns], np.float32)
+    fill = start[:ns].copy()
+    for i in range(n):
+        x = v[i]
+        q = slot[int((np.float64(x) - lo64) * scale)]
+        if q >= 0:
+            buf[fill[q]] = x
+            fill[q] += 1
+    for q in range(ns):
+        buf[start[q]:start[q + 1]].sort()
+    for r in range(nr):
+        b = rb[r]
+        out[r] = buf[start[slot[b]] + ranks[r] - h[b]]
+    return out
 
 
 def _local_sd(raw, s, mu_loc, step: int = 8, subsampled: bool = False) -> float:
@@ -1139,7 +1232,8 @@ def _rings(opened, dr, p: EdgeParams):
     range, the surface's in shallow water): runs of range bins where at least ``ring_share`` of
     the bearings are above the level, shorter than ``ring_max_m``, before the first longer run.
     Returns a list of (bin0, bin1)."""
-    frac = opened.mean(axis=0)
+    # opened.mean(axis=0): the column counts (exact integers) over the rows, as NumPy's mean
+    frac = _col_count_nb(np.ascontiguousarray(opened, dtype=bool)).astype(np.float64) / opened.shape[0]
     on = frac >= p.ring_share
     out = []
     nr = len(frac)
@@ -1342,6 +1436,23 @@ def _pixel_ground(fit, frame, s, raw, valid, mu, sg, p: EdgeParams):
 
 # --------------------------------------------------------------------------- compiled kernels
 @njit(cache=True)
+def _label_sums_nb(labels, n):
+    """Per label of ``labels`` (0 .. n - 1): its pixel count and the sums of its pixels' column and
+    row indices (as integers: ``connectedComponentsWithStats``' area and centroid sums)."""
+    h, w = labels.shape
+    cnt = np.zeros(n, np.int64)
+    sx = np.zeros(n, np.int64)
+    sy = np.zeros(n, np.int64)
+    for i in range(h):
+        for j in range(w):
+            k = labels[i, j]
+            cnt[k] += 1
+            sx[k] += j
+            sy[k] += i
+    return cnt, sx.astype(np.float64), sy.astype(np.float64)
+
+
+@njit(cache=True)
 def _ratio_t_nb(s, mu, valid, step):
     """``(s[::step] / mu[::step, None])`` where ``valid[::step]``, inf elsewhere, transposed (range
     bins as rows, contiguous), float32 as numpy's."""
@@ -1448,6 +1559,16 @@ def _col_counts_nb(a, v):
             na[j] += a[i, j]
             nv[j] += v[i, j]
     return na, nv
+
+
+@njit(cache=True)
+def _col_count_nb(a):
+    nb, nr = a.shape
+    na = np.zeros(nr, np.int64)
+    for i in range(nb):
+        for j in range(nr):
+            na[j] += a[i, j]
+    return na
 
 
 @njit(cache=True)

@@ -861,6 +861,68 @@ def _band_contrast(image: np.ndarray, params: "PulseParams", block: int = 16):
     return Z, W, blk
 
 
+def _col_percentiles(Z: np.ndarray, ks, quantile: float) -> np.ndarray:
+    """Row ``i``: ``np.percentile(Z[:ks[i]], quantile, axis=0)`` (method "linear", a scalar
+    ``quantile``, float64 ``Z`` without NaN, ``ks`` ascending) with NumPy's own index, weight and
+    interpolation arithmetic, the order statistics of each column from one compiled insertion
+    sort of its first ``max(ks)`` values (the columns are short: NumPy's partition per column and
+    per ``k`` is slow)."""
+    Z = np.asarray(Z, dtype=np.float64)
+    ks = [int(k) for k in ks]
+    if (Z.ndim != 2 or not ks or min(ks) < 1 or max(ks) > Z.shape[0] or ks != sorted(ks)
+            or np.isnan(Z[:max(ks)]).any()):
+        return np.stack([np.percentile(Z[:k], quantile, axis=0) for k in ks])
+    q = float(np.true_divide(quantile, 100))
+    prev, nxt, gam = [], [], []
+    for n in ks:
+        virt = (n - 1) * q                                   # NumPy's virtual index ("linear")
+        if virt >= n - 1:                                    # NumPy: both the last (the maximum)
+            p = x = n - 1
+            g = virt - (-1)
+        elif virt < 0:
+            p = x = 0
+            g = virt
+        else:
+            p = int(math.floor(virt))
+            x = p + 1
+            g = virt - p
+        prev.append(p)
+        nxt.append(x)
+        gam.append(float(g))
+    return _col_percentiles_nb(Z, np.array(ks, np.int64), np.array(prev, np.int64), np.array(nxt, np.int64),
+                               np.array(gam, np.float64))
+
+
+@njit(cache=True)
+def _col_percentiles_nb(Z, ks, prev, nxt, ts):
+    """Per ``q`` and column of ``Z[:ks[q]]``: its ``prev[q]``-th and ``nxt[q]``-th smallest values
+    ``a``, ``b`` and NumPy's ``_lerp``: ``a + (b - a) t``, or ``b - (b - a)(1 - t)`` for ``t >= 0.5``."""
+    nr = Z.shape[1]
+    nq = len(ks)
+    out = np.empty((nq, nr), np.float64)
+    buf = np.empty(ks[nq - 1], np.float64)
+    for j in range(nr):
+        i = 0
+        for q in range(nq):
+            while i < ks[q]:                     # insert row i into the sorted prefix
+                v = Z[i, j]
+                p = i
+                while p > 0 and buf[p - 1] > v:
+                    buf[p] = buf[p - 1]
+                    p -= 1
+                buf[p] = v
+                i += 1
+            a = buf[prev[q]]
+            b = buf[nxt[q]]
+            d = b - a
+            t = ts[q]
+            if t >= 0.5:
+                out[q, j] = b - d * (1 - t)
+            else:
+                out[q, j] = a + d * t
+    return out
+
+
 def pulse_band_scores(image, params: "PulseParams" = None, quantile: float = 25.0) -> dict:
     """Ours: the pulse as what defines it, a band of range bins elevated over its neighbours on
     the bearings at the top (bottom) edge of the frame and not in the middle ones, at the same
@@ -881,8 +943,9 @@ def pulse_band_scores(image, params: "PulseParams" = None, quantile: float = 25.
     out = {}
     for part, Zp in (("top", Z), ("bottom", Z[::-1])):
         best, where, rows = -math.inf, 0, blk
-        for k in sorted({max(1, k3 // 3), max(1, 2 * k3 // 3), k3}):
-            q = np.percentile(Zp[:k], quantile, axis=0)
+        ks = sorted({max(1, k3 // 3), max(1, 2 * k3 // 3), k3})
+        qs = _col_percentiles(Zp, ks, quantile)          # per k: np.percentile(Zp[:k], quantile, axis=0)
+        for k, q in zip(ks, qs):
             j = int(np.argmax(q))
             if q[j] > best:
                 best, where, rows = float(q[j]), j, k * blk

@@ -58,8 +58,8 @@ class ObstacleParams:
         Off by default: at ``rescue_k`` 2 it raised the recall of obstacles >= 1 m on the simulated
         seeds 2/3/4 from 36.0/41.6/66.4 % to 39.4/42.9/67.4 % at an equal or better precision, but
         costs ~4 ms a frame, over the 25 ms budget (issue 9).
-    detector: ``"old"`` (default): cells ``LocalParams.k_sigma`` local sigmas over their
-        surroundings, opened, clustered, at least ``min_pixels`` cells. ``"evidence"`` (an option,
+    detector: ``"old"``: cells ``LocalParams.k_sigma`` local sigmas over their
+        surroundings, opened, clustered, at least ``min_pixels`` cells. ``"evidence"`` (the default,
         :func:`significant_clusters`): candidates at ``k_low`` sigmas with no opening (thin walls
         survive), and a cluster of at least ``min_cells`` is an obstacle when its peak reaches
         ``k_peak`` sigmas, or ``k_peak_shadow`` with a shadow behind it (of the cells from
@@ -67,7 +67,8 @@ class ObstacleParams:
         ground, at least ``shadow_share`` darker than the level less ``shadow_dark_k`` sigmas, and
         at least ``shadow_min_probe`` such cells). On the simulated seeds it doubles the precision
         and cuts the ARIS frames' obstacles outside the boxes from 6.0 to 2.0 a frame, at about the
-        same recall, but costs about 2 ms a frame, over the 25 ms budget; so it is not the default.
+        same recall, at about 2 ms a frame more than ``"old"``; the default since the chain was
+        made faster (issue 9: the same results, within the 25 ms budget with it).
     """
 
     link_px: int = 3
@@ -83,7 +84,7 @@ class ObstacleParams:
     rescue_min_pixels: int = 10
     probe_bins: int = 10
     probe_quantile: float = 0.1
-    detector: str = "old"
+    detector: str = "evidence"
     min_cells: int = 15
     k_low: float = 2.5
     k_peak: float = 6.0
@@ -144,8 +145,14 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     n1, n2 = d.shape
     flat = d.ravel()
     n = flat.size
-    part = np.partition(flat, [int(0.005 * (n - 1)), int(0.995 * (n - 1))])
-    lo, hi = float(part[int(0.005 * (n - 1))]), float(part[int(0.995 * (n - 1))])
+    ks = [int(0.005 * (n - 1)), int(0.995 * (n - 1))]
+    if n >= 2 and np.isfinite(flat).all():
+        # the two order statistics from one histogram pass (the same values as np.partition's)
+        from .ground import _order_stats_nb
+        lo, hi = (float(x) for x in _order_stats_nb(flat, np.array(ks, np.int64)))
+    else:
+        part = np.partition(flat, ks)
+        lo, hi = float(part[ks[0]]), float(part[ks[1]])
     hi = max(hi, lo + 1e-6)
     scale = 255.0 / (hi - float(lo))
     q = np.clip((d - np.float32(lo)) * np.float32(scale) + 0.5, 0, 255).astype(np.uint8)
@@ -643,7 +650,7 @@ def altitude_from_onset(onset_range_m: float, params: ObstacleParams = ObstacleP
 def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray] = None,
                    ground_mask: Optional[np.ndarray] = None, ground_onset_m: float = math.nan,
                    params: ObstacleParams = ObstacleParams(), ground_level: Optional[np.ndarray] = None,
-                   background=None, level=None, components=None):
+                   background=None, level=None, components=None, _sums=None):
     """Cluster the ``unexplained`` polar mask (n_beams, n_bins) of ``frame`` into obstacles.
 
     ``smoothed`` (the smoothed polar frame) and ``ground_mask`` (the fitted ground, polar) let the
@@ -691,9 +698,13 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     mu = np.asarray(background.mu, dtype=np.float64) if mode == 2 else _EMPTY1
     sg = np.asarray(background.sigma, dtype=np.float64) if mode == 2 else _EMPTY1
     sm = np.ascontiguousarray(smoothed, dtype=np.float32) if mode else _EMPTY2
-    count, area, zsum = _component_sums(m, lab, n, np.ascontiguousarray(cell_area, dtype=np.float64), mode, sm,
-                                        np.ascontiguousarray(lv_a, dtype=np.float32),
-                                        np.ascontiguousarray(sv_a, dtype=np.float32), bbi, bri, mu, sg)
+    if _sums is not None and mode == 1:
+        # (internal: the evidence detector's sums over the same cells, in the same order)
+        count, area, zsum = _sums
+    else:
+        count, area, zsum = _component_sums(m, lab, n, np.ascontiguousarray(cell_area, dtype=np.float64), mode, sm,
+                                            np.ascontiguousarray(lv_a, dtype=np.float32),
+                                            np.ascontiguousarray(sv_a, dtype=np.float32), bbi, bri, mu, sg)
     keep = (count >= params.min_pixels) & ((area >= params.min_area_m2) if frame.units == "m" else True)
     keep[0] = False
     contrast = np.full(n, math.nan)
@@ -803,17 +814,21 @@ def _shadow_height(frame, smoothed, ground_mask, rr, cc, altitude, params, groun
 
 
 @njit(cache=True)
-def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dark_k):
+def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dark_k, cell_area):
     """Per label ``1..n`` of ``lab`` (on the cells where ``m``): its cell count, its peak contrast ``max (s - L) / S``
     against the local level ``lv`` and spread ``sv`` (grid decimated by ``bb`` x ``br``), and its
     shadow support: the share of the probe cells behind it (on each of its bearings, the
     ``probe[j]`` range bins from ``gap`` bins past its far edge ``j`` there, inside the fitted ground
     ``gmask``) darker than ``L - dark_k S``, and the number of such probe cells. ``prof`` (per
-    range bin, empty: none) floors ``L`` (:class:`LocalParams` ``range_profile``)."""
+    range bin, empty: none) floors ``L`` (:class:`LocalParams` ``range_profile``). Also, as
+    :func:`_component_sums` (mode 1) sums them over the same cells in the same order, the summed
+    ``cell_area`` of the cells' columns and their summed contrast against ``lv`` alone."""
     nb, nr = lab.shape
     has_p = len(prof) == nr
     li, lj = lv.shape
     count = np.zeros(n + 1, np.int64)
+    area = np.zeros(n + 1, np.float64)
+    zsum = np.zeros(n + 1, np.float64)
     zmax = np.full(n + 1, -np.inf)
     dark = np.zeros(n + 1, np.int64)
     tot = np.zeros(n + 1, np.int64)
@@ -832,6 +847,8 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
                     base = prof[j]
                 z = (s[i, j] - base) / sv[ii, jj]
                 count[k] += 1
+                area[k] += cell_area[j]
+                zsum[k] += (s[i, j] - lv[ii, jj]) / sv[ii, jj]
                 if z > zmax[k]:
                     zmax[k] = z
                 if stamp[k] != i:
@@ -851,7 +868,50 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
                 tot[k] += 1
                 if s[i, c] < lv[ii, jj] - dark_k * sv[ii, jj]:
                     dark[k] += 1
-    return count, zmax, dark, tot
+    return count, zmax, dark, tot, area, zsum
+
+
+def _cell_area(frame, nr: int) -> np.ndarray:
+    """Each range bin's cell area (``r * d_bearing * d_range``; ones in pixel units), float64."""
+    if frame.units != "m":
+        return np.ones(nr)
+    nb = len(frame.bearings)
+    db = float(np.median(np.diff(frame.bearings))) if nb > 1 else 1.0
+    return np.ascontiguousarray(np.abs(frame.ranges) * db * frame.bin_length, dtype=np.float64)
+
+
+def _evidence(candidates, frame, smoothed, level, ground_mask, params):
+    """:func:`significant_clusters`' clusters and their evidence: ``None`` (no cluster) or ``(m,
+    n, lab, good, count, zmax, share, area, zsum)`` (``m`` the candidates as uint8, ``n`` and
+    ``lab`` the linked components, per label whether it is an obstacle, its cell count, peak, shadow
+    share, summed cell area and contrast; label 0 the rest)."""
+    import cv2
+
+    m = np.ascontiguousarray(candidates, dtype=np.uint8)
+    nb, nr = m.shape
+    h = params.link_px // 2
+    linked = cv2.dilate(m, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else m
+    n, lab = cv2.connectedComponents(linked, connectivity=8)
+    if n <= 1:
+        return None
+    # the shadow probe: a share of the range (a shadow's length grows with the range, L = H r / (h - H)),
+    # in bins, at least 3
+    rng = np.abs(np.asarray(frame.ranges, dtype=float)) if frame.units == "m" else np.arange(nr, dtype=float)
+    step = frame.bin_length if frame.units == "m" else 1.0
+    probe = np.clip(np.rint(params.shadow_probe * rng / max(step, 1e-9)), 3, params.max_shadow_bins).astype(np.int64)
+    gm = np.zeros((1, 1), np.bool_) if ground_mask is None else np.ascontiguousarray(ground_mask, dtype=np.bool_)
+    if gm.shape != (nb, nr):
+        gm = np.zeros((nb, nr), np.bool_)
+    count, zmax, dark, tot, area, zsum = _cluster_evidence(
+        np.ascontiguousarray(smoothed, dtype=np.float32), m, lab, n - 1,
+        np.ascontiguousarray(level.level, dtype=np.float32), np.ascontiguousarray(level.spread, dtype=np.float32),
+        level._prof(), int(level.bb), int(level.br), gm, probe, int(params.shadow_gap), float(params.shadow_dark_k),
+        _cell_area(frame, nr))
+    share = dark / np.maximum(tot, 1)
+    shadow = (tot >= params.shadow_min_probe) & (share >= params.shadow_share)
+    good = (count >= params.min_cells) & ((zmax >= params.k_peak) | (shadow & (zmax >= params.k_peak_shadow)))
+    good[0] = False
+    return m, n, lab, good, count, zmax, share, area, zsum
 
 
 def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, level: "LocalLevel",
@@ -862,34 +922,12 @@ def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, le
     and a peak ``k_peak`` sigmas above the surroundings, or ``k_peak_shadow`` with a shadow behind it
     on the fitted ground. Returns ``(mask uint8, info)``, ``info`` per kept cluster its peak and
     shadow share (for tests and diagnostics)."""
-    import cv2
-
     params = params or ObstacleParams()
-    m = np.ascontiguousarray(candidates, dtype=np.uint8)
-    nb, nr = m.shape
-    h = params.link_px // 2
-    linked = cv2.dilate(m, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else m
-    n, lab = cv2.connectedComponents(linked, connectivity=8)
-    if n <= 1:
-        return np.zeros((nb, nr), np.uint8), {"peak": np.zeros(0), "shadow": np.zeros(0), "count": np.zeros(0, np.int64),
-                                              "components": None}
-    # the shadow probe: a share of the range (a shadow's length grows with the range, L = H r / (h - H)),
-    # in bins, at least 3
-    rng = np.abs(np.asarray(frame.ranges, dtype=float)) if frame.units == "m" else np.arange(nr, dtype=float)
-    step = frame.bin_length if frame.units == "m" else 1.0
-    probe = np.clip(np.rint(params.shadow_probe * rng / max(step, 1e-9)), 3, params.max_shadow_bins).astype(np.int64)
-    gm = np.zeros((1, 1), np.bool_) if ground_mask is None else np.ascontiguousarray(ground_mask, dtype=np.bool_)
-    if gm.shape != (nb, nr):
-        gm = np.zeros((nb, nr), np.bool_)
-    count, zmax, dark, tot = _cluster_evidence(np.ascontiguousarray(smoothed, dtype=np.float32), m, lab, n - 1,
-                                               np.ascontiguousarray(level.level, dtype=np.float32),
-                                               np.ascontiguousarray(level.spread, dtype=np.float32),
-                                               level._prof(), int(level.bb), int(level.br), gm, probe, int(params.shadow_gap),
-                                               float(params.shadow_dark_k))
-    share = dark / np.maximum(tot, 1)
-    shadow = (tot >= params.shadow_min_probe) & (share >= params.shadow_share)
-    good = (count >= params.min_cells) & ((zmax >= params.k_peak) | (shadow & (zmax >= params.k_peak_shadow)))
-    good[0] = False
+    ev = _evidence(candidates, frame, smoothed, level, ground_mask, params)
+    if ev is None:
+        return np.zeros(np.shape(candidates), np.uint8), {"peak": np.zeros(0), "shadow": np.zeros(0),
+                                                          "count": np.zeros(0, np.int64), "components": None}
+    m, n, lab, good, count, zmax, share, _, _ = ev
     keep = _select(lab, m, good)
     return keep, {"peak": zmax[good], "shadow": share[good], "count": count[good], "components": (n, lab)}
 
@@ -905,10 +943,17 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         if gmask.any() else math.nan
     if params.detector == "evidence":
         cand = level.exceeds(s, params.k_low, observed)
-        keep, info = significant_clusters(cand, frame, s, level, gmask, params)
+        ev = _evidence(cand, frame, s, level, gmask, params)
+        if ev is None:
+            return [], np.zeros(s.shape, np.int32), cand
+        # find_obstacles on significant_clusters' mask: the candidate cells of the good clusters,
+        # whose count, area and contrast sums the evidence pass has already made (the other
+        # clusters' zeroed: find_obstacles' own sums over that mask would be zero there)
+        m, n, lab, good, count, _, _, area, zsum = ev
         p2 = dataclasses.replace(params, open_px=0, min_pixels=1)
-        obstacles, olab = find_obstacles(keep, frame, s, gmask, onset, p2, g_level, bg, level=level,
-                                         components=info["components"])
+        sums = (np.where(good, count, 0), np.where(good, area, 0.0), np.where(good, zsum, 0.0))
+        obstacles, olab = find_obstacles(m, frame, s, gmask, onset, p2, g_level, bg, level=level,
+                                         components=(n, lab), _sums=sums)
         return obstacles, olab, cand
     bright = level.exceeds(s, local.k_sigma, observed)
     obstacles, olab = find_obstacles(bright, frame, s, gmask, onset, params, g_level, bg, level=level)
