@@ -689,3 +689,15 @@ def test_echo_off_walls_places_the_corner_by_its_echo_not_a_walls_last_returns()
         assert len(cs) == 1 and cs[0].rule == "extended_echo"
         err[off] = math.hypot(cs[0].x - 6.0, cs[0].y - 2.0)
     assert err[True] < 0.08 and err[False] > err[True] + 0.03
+
+
+def test_dering_order_statistics_by_counting_are_numpys():
+    from sonarkit.msis.segment import _col_order_stats_u8
+
+    rng = np.random.default_rng(11)
+    for shape, k1, k2 in (((401, 77), 200, 300), ((32, 5), 15, 23), ((7, 3), 0, 6)):
+        z = rng.integers(0, 256, shape, dtype=np.uint8)
+        z[:, 0] = 9                                                     # a constant column
+        a, b = _col_order_stats_u8(z, k1, k2)
+        part = np.partition(z, (k1, k2), axis=0)
+        assert np.array_equal(a, part[k1]) and np.array_equal(b, part[k2])

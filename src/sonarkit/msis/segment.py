@@ -338,6 +338,31 @@ def ringing_end(scan: PolarImage, params: SegmentParams = SegmentParams(), noise
     return float(min(scan.ranges[j] if j < len(scan.ranges) else cap, cap))
 
 
+@njit(cache=True)
+def _col_order_stats_u8(z, k1, k2):
+    """The ``k1``-th and ``k2``-th smallest values (0-based) of each column of a uint8 matrix, by
+    counting (exactly ``np.partition``'s order statistics)."""
+    n, m = z.shape
+    a = np.empty(m, np.float32)
+    b = np.empty(m, np.float32)
+    hist = np.zeros(256, np.int64)
+    for j in range(m):
+        hist[:] = 0
+        for i in range(n):
+            hist[z[i, j]] += 1
+        c = 0
+        got1 = False
+        for v in range(256):
+            c += hist[v]
+            if not got1 and c > k1:
+                a[j] = v
+                got1 = True
+            if c > k2:
+                b[j] = v
+                break
+    return a, b
+
+
 def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), noise=None) -> tuple[PolarImage, tuple]:
     """See through the transducer's ringing (beyond the document; ``SegmentParams.dering``).
 
@@ -375,8 +400,11 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
     # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
     n = zone.shape[0]
     k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
-    part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
-    q50, q75 = part[k50], part[k75]
+    if img.dtype == np.uint8:
+        q50, q75 = _col_order_stats_u8(np.ascontiguousarray(zone), k50, k75)   # by counting
+    else:
+        part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
+        q50, q75 = part[k50], part[k75]
     s_r = np.maximum(1.9 * (q75.astype(np.float32) - q50), spread).astype(np.float32)
     gain = (spread / s_r) * (params.noise_k / max(params.dering_k, 1e-9))
     new = floor[:, None].astype(np.float32) + (zone.astype(np.float32) - q50[None, :].astype(np.float32)) * gain[None, :]
