@@ -691,13 +691,18 @@ def test_echo_off_walls_places_the_corner_by_its_echo_not_a_walls_last_returns()
     assert err[True] < 0.08 and err[False] > err[True] + 0.03
 
 
-def test_dering_order_statistics_by_counting_are_numpys():
-    from sonarkit.msis.segment import _col_order_stats_u8
+def test_dering_compiled_uint8_pass_is_the_general_one():
+    from sonarkit.msis.segment import dering, scan_levels
 
-    rng = np.random.default_rng(11)
-    for shape, k1, k2 in (((401, 77), 200, 300), ((32, 5), 15, 23), ((7, 3), 0, 6)):
-        z = rng.integers(0, 256, shape, dtype=np.uint8)
-        z[:, 0] = 9                                                     # a constant column
-        a, b = _col_order_stats_u8(z, k1, k2)
-        part = np.partition(z, (k1, k2), axis=0)
-        assert np.array_equal(a, part[k1]) and np.array_equal(b, part[k2])
+    p = SegmentParams()
+    scan = _ringing_scan(seed=9, wall_bins=(slice(40, 70), 30), wall_excess=70.0)
+    lv = scan_levels(scan, p)
+    fast, lv_fast = dering(scan, lv, p)                                # uint8: the compiled pass
+    wide = PolarImage(scan.intensities.astype(np.int16), scan.bearings, scan.ranges, scan.times,
+                      settings=scan.settings)
+    slow, lv_slow = dering(wide, scan_levels(wide, p), p)               # int16: numpy's partition
+    assert lv_fast[1] == lv_slow[1] and fast.intensities.dtype == np.uint8
+    d = np.abs(fast.intensities.astype(int) - np.clip(slow.intensities.astype(int), 0, 255))   # uint8 clips
+    # one count at most: float32 rounding of values that fall on a half (the gain is 4/3 of a ratio)
+    assert d.max() <= 1 and np.count_nonzero(d) <= 0.02 * d.size
+    assert not np.array_equal(fast.intensities, scan.intensities)      # it did change the zone

@@ -339,28 +339,34 @@ def ringing_end(scan: PolarImage, params: SegmentParams = SegmentParams(), noise
 
 
 @njit(cache=True)
-def _col_order_stats_u8(z, k1, k2):
-    """The ``k1``-th and ``k2``-th smallest values (0-based) of each column of a uint8 matrix, by
-    counting (exactly ``np.partition``'s order statistics)."""
-    n, m = z.shape
-    a = np.empty(m, np.float32)
-    b = np.empty(m, np.float32)
+def _dering_u8(img, lo, hi, floor, k1, k2, spread, kfac):
+    """:func:`dering` on uint8 data in place: per column of ``img[:, lo:hi]`` its ``k1``-th and
+    ``k2``-th smallest values (median, upper quartile) by counting, then every bin re-expressed as
+    the beam's floor plus its excess over the median in the column's spread (rounded, clipped)."""
+    n = img.shape[0]
     hist = np.zeros(256, np.int64)
-    for j in range(m):
+    for j in range(lo, hi):
         hist[:] = 0
         for i in range(n):
-            hist[z[i, j]] += 1
+            hist[img[i, j]] += 1
         c = 0
+        a = 0.0
+        b = 0.0
         got1 = False
         for v in range(256):
             c += hist[v]
             if not got1 and c > k1:
-                a[j] = v
+                a = float(v)
                 got1 = True
             if c > k2:
-                b[j] = v
+                b = float(v)
                 break
-    return a, b
+        s_r = max(1.9 * (b - a), spread)
+        g = (spread / s_r) * kfac
+        for i in range(n):
+            val = np.float32(floor[i]) + (np.float32(img[i, j]) - np.float32(a)) * np.float32(g)
+            r = np.rint(val)
+            img[i, j] = 0 if r < 0 else (255 if r > 255 else np.uint8(r))
 
 
 def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), noise=None) -> tuple[PolarImage, tuple]:
@@ -400,11 +406,12 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
     # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
     n = zone.shape[0]
     k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
-    if img.dtype == np.uint8:
-        q50, q75 = _col_order_stats_u8(np.ascontiguousarray(zone), k50, k75)   # by counting
-    else:
-        part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
-        q50, q75 = part[k50], part[k75]
+    if img.dtype == np.uint8:                      # by counting, in one compiled pass
+        _dering_u8(img, lo, hi, np.ascontiguousarray(floor, dtype=np.float32), k50, k75, float(spread),
+                   float(params.noise_k / max(params.dering_k, 1e-9)))
+        return replace(scan, intensities=img), (thr, float(lo_m))
+    part = np.partition(zone, (k50, k75), axis=0)       # one partial sort for both order statistics
+    q50, q75 = part[k50], part[k75]
     s_r = np.maximum(1.9 * (q75.astype(np.float32) - q50), spread).astype(np.float32)
     gain = (spread / s_r) * (params.noise_k / max(params.dering_k, 1e-9))
     new = floor[:, None].astype(np.float32) + (zone.astype(np.float32) - q50[None, :].astype(np.float32)) * gain[None, :]
