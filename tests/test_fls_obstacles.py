@@ -7,7 +7,7 @@ import numpy as np
 
 from sonarkit.core.fls import FLSFrame
 from sonarkit.fls.background import BackgroundModel, smooth
-from sonarkit.fls.obstacles import LocalParams, ObstacleParams, local_level, obstacle_stage, significant_clusters
+from sonarkit.fls.obstacles import ObstacleParams, local_level, obstacle_stage, significant_clusters
 
 NB, NR = 256, 300
 

@@ -98,7 +98,7 @@ def test_a_weaker_ghost_on_the_walls_line_beyond_the_corner_does_not_veto_it():
 
 def test_a_lone_beyond_return_needs_a_neighbouring_beam_to_confirm_it():
     scan, fr, walls = _scene()
-    col, val = fr[0], fr[1]
+    col = fr[0]
     # keep only one beam of A beyond the window (the corner's own beam): one speckle spike
     wb, cb = math.atan2(0.5, 2.0), math.atan2(1.5, 2.0)
     for i, b in enumerate(BEAR):

@@ -160,11 +160,10 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
 
     from ..fls.model import default_model, load_model
     from ..fls.obstacles import ObstacleParams
-    from ..fls.pipeline import ClassifyParams
+    from ..fls.pipeline import ClassifyParams, classify_frame, frame_background
 
     check_choice("--obstacles", obstacles, ["old", "evidence"])
     cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles))
-    from ..fls.pipeline import classify_frame, frame_background
 
     if not inputs:
         raise InputError("give at least one recording, image or folder")

@@ -363,3 +363,57 @@ def compare_histogram_fits(frames_smoothed, masks=None, every: int = 16, hist_bi
     out["peak"] = float(np.mean(peaks)) if peaks else float("nan")
     out["n_histograms"] = len(peaks)
     return out
+
+
+@njit(cache=True)
+def order_stats(v, ranks):
+    """The ``ranks``-th smallest values of ``v`` (finite float32): a 4096-bin histogram over the
+    values' span (the bin a monotone function of the value), then only the bins holding a wanted
+    rank gathered and sorted."""
+    n = len(v)
+    lo = v[0]
+    hi = v[0]
+    for i in range(n):
+        x = v[i]
+        if x < lo:
+            lo = x
+        if x > hi:
+            hi = x
+    nr = len(ranks)
+    out = np.empty(nr, np.float32)
+    if hi == lo:
+        out[:] = lo
+        return out
+    nbin = 4096
+    lo64 = np.float64(lo)
+    scale = (nbin - 1) / (np.float64(hi) - lo64)
+    h = np.zeros(nbin + 1, np.int64)
+    for i in range(n):
+        h[int((np.float64(v[i]) - lo64) * scale) + 1] += 1
+    for k in range(nbin):                       # h[k]: the count of values in the bins before k
+        h[k + 1] += h[k]
+    slot = np.full(nbin, -1, np.int64)          # the wanted bins, each one buffer segment
+    rb = np.empty(nr, np.int64)
+    start = np.zeros(nr + 1, np.int64)
+    ns = 0
+    for r in range(nr):
+        b = np.searchsorted(h, ranks[r], side="right") - 1     # h[b] <= rank < h[b + 1]
+        rb[r] = b
+        if slot[b] < 0:
+            slot[b] = ns
+            start[ns + 1] = start[ns] + h[b + 1] - h[b]
+            ns += 1
+    buf = np.empty(start[ns], np.float32)
+    fill = start[:ns].copy()
+    for i in range(n):
+        x = v[i]
+        q = slot[int((np.float64(x) - lo64) * scale)]
+        if q >= 0:
+            buf[fill[q]] = x
+            fill[q] += 1
+    for q in range(ns):
+        buf[start[q]:start[q + 1]].sort()
+    for r in range(nr):
+        b = rb[r]
+        out[r] = buf[start[slot[b]] + ranks[r] - h[b]]
+    return out

@@ -60,7 +60,7 @@ import numpy as np
 
 from ..core.jit import njit
 from ..core.model import CartesianImage
-from .background import smooth
+from .background import order_stats, smooth
 
 __all__ = ["GroundParams", "GroundTemplate", "GroundFit", "learn_ground_template", "ground_seeds",
            "fit_ground", "ground_mask_polar", "ground_top_edge", "ground_fit_terms", "ground_fit_score",
@@ -178,8 +178,6 @@ def _prepare(a: np.ndarray, valid: Optional[np.ndarray], smoothed: bool, f: int 
     """The image the fit and the learning see: smoothed with the 5 x 5 Gaussian as a normalised
     convolution over the fan (``valid``; the zeros outside it do not darken its border), block-
     averaged by ``f`` and filled outside the fan (:func:`_fill_outside`). Returns (image, valid)."""
-    import cv2
-
     a = np.ascontiguousarray(a, dtype=np.float32)
     v = (a != 0) if valid is None else np.asarray(valid, bool)
     vf = v.astype(np.float32)
@@ -1080,67 +1078,13 @@ def _percentiles_1d(v: np.ndarray, qs) -> np.ndarray:
     nxt = nxt.astype(np.intp)
     gamma = np.asanyarray(virt - prev, dtype=virt.dtype)
     ranks = np.concatenate([np.where(prev < 0, n + prev, prev), np.where(nxt < 0, n + nxt, nxt)]).astype(np.int64)
-    vals = _order_stats_nb(v, ranks)
+    vals = order_stats(v, ranks)
     a = vals[:len(quant)]
     b = vals[len(quant):]
     # NumPy's _lerp on the float32 neighbours and the float64 weights
     diff_b_a = b - a
     out = np.add(a, diff_b_a * gamma)
     np.subtract(b, diff_b_a * (1 - gamma), out=out, where=gamma >= 0.5, casting="unsafe", dtype=type(out.dtype))
-    return out
-
-
-@njit(cache=True)
-def _order_stats_nb(v, ranks):
-    """The ``ranks``-th smallest values of ``v`` (finite float32): a 4096-bin histogram over the
-    values' span (the bin a monotone function of the value), then only the bins holding a wanted
-    rank gathered and sorted."""
-    n = len(v)
-    lo = v[0]
-    hi = v[0]
-    for i in range(n):
-        x = v[i]
-        if x < lo:
-            lo = x
-        if x > hi:
-            hi = x
-    nr = len(ranks)
-    out = np.empty(nr, np.float32)
-    if hi == lo:
-        out[:] = lo
-        return out
-    nbin = 4096
-    lo64 = np.float64(lo)
-    scale = (nbin - 1) / (np.float64(hi) - lo64)
-    h = np.zeros(nbin + 1, np.int64)
-    for i in range(n):
-        h[int((np.float64(v[i]) - lo64) * scale) + 1] += 1
-    for k in range(nbin):                       # h[k]: the count of values in the bins before k
-        h[k + 1] += h[k]
-    slot = np.full(nbin, -1, np.int64)          # the wanted bins, each one buffer segment
-    rb = np.empty(nr, np.int64)
-    start = np.zeros(nr + 1, np.int64)
-    ns = 0
-    for r in range(nr):
-        b = np.searchsorted(h, ranks[r], side="right") - 1     # h[b] <= rank < h[b + 1]
-        rb[r] = b
-        if slot[b] < 0:
-            slot[b] = ns
-            start[ns + 1] = start[ns] + h[b + 1] - h[b]
-            ns += 1
-    buf = np.empty(start[ns], np.float32)
-    fill = start[:ns].copy()
-    for i in range(n):
-        x = v[i]
-        q = slot[int((np.float64(x) - lo64) * scale)]
-        if q >= 0:
-            buf[fill[q]] = x
-            fill[q] += 1
-    for q in range(ns):
-        buf[start[q]:start[q + 1]].sort()
-    for r in range(nr):
-        b = rb[r]
-        out[r] = buf[start[slot[b]] + ranks[r] - h[b]]
     return out
 
 
@@ -1467,28 +1411,6 @@ def _ratio_t_nb(s, mu, valid, step):
             buf[j, q] = s[i, j] / m if valid[i, j] else inf
         q += 1
     return buf
-    lo, hi = 0, m - 1
-    while lo < hi:
-        piv = a[(lo + hi) // 2]
-        i, j = lo, hi
-        while i <= j:
-            while a[i] < piv:
-                i += 1
-            while a[j] > piv:
-                j -= 1
-            if i <= j:
-                v = a[i]
-                a[i] = a[j]
-                a[j] = v
-                i += 1
-                j -= 1
-        if k <= j:
-            hi = j
-        elif k >= i:
-            lo = i
-        else:
-            break
-    return a[k]
 
 
 @njit(cache=True)

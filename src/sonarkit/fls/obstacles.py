@@ -148,8 +148,8 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     ks = [int(0.005 * (n - 1)), int(0.995 * (n - 1))]
     if n >= 2 and np.isfinite(flat).all():
         # the two order statistics from one histogram pass (the same values as np.partition's)
-        from .ground import _order_stats_nb
-        lo, hi = (float(x) for x in _order_stats_nb(flat, np.array(ks, np.int64)))
+        from .background import order_stats
+        lo, hi = (float(x) for x in order_stats(flat, np.array(ks, np.int64)))
     else:
         part = np.partition(flat, ks)
         lo, hi = float(part[ks[0]]), float(part[ks[1]])
@@ -610,12 +610,8 @@ def shadow_rescue(obstacles, olab, faint, frame, smoothed, ground_mask, ground_o
     if not np.isfinite(cut):
         return obstacles, olab
     # the faint cells linked as find_obstacles links them; per cluster its size and behind-ratio
-    import cv2
-
     fm = np.ascontiguousarray(faint, dtype=np.uint8)
-    h = params.link_px // 2
-    linked = cv2.dilate(fm, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else fm
-    n, lab = cv2.connectedComponents(linked, connectivity=8)
+    n, lab = _linked_components(fm, params.link_px)
     if n <= 1:
         return obstacles, olab
     count, touch = _faint_stats(lab, fm, np.ascontiguousarray(olab, dtype=np.int32), n)
@@ -680,12 +676,10 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     dr = frame.bin_length
     db = float(np.median(np.diff(frame.bearings))) if nb > 1 else 1.0
     if components is None:
-        h = params.link_px // 2             # dilating both by half the link joins cells link_px apart
-        linked = cv2.dilate(m, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else m
-        n, lab = cv2.connectedComponents(linked, connectivity=8)
+        n, lab = _linked_components(m, params.link_px)
     if n <= 1:
         return [], np.zeros((nb, nr), np.int32)
-    cell_area = (np.abs(frame.ranges) * db * dr) if frame.units == "m" else np.ones(nr)
+    cell_area = _cell_area(frame, nr)
     # one pass over the cells of m: each component's count, area and contrast sum (the cells in
     # row-major order, as np.nonzero gives them, so the sums are those of np.bincount)
     if level is not None and smoothed is not None:
@@ -812,7 +806,6 @@ def _shadow_height(frame, smoothed, ground_mask, rr, cc, altitude, params, groun
     return float(altitude * L / (r + L)) if L > 0 else 0.0
 
 
-
 @njit(cache=True)
 def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dark_k, cell_area):
     """Per label ``1..n`` of ``lab`` (on the cells where ``m``): its cell count, its peak contrast ``max (s - L) / S``
@@ -871,6 +864,16 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
     return count, zmax, dark, tot, area, zsum
 
 
+def _linked_components(mask: np.ndarray, link_px: int):
+    """``(n, labels)``: 8-connected components of a uint8 mask whose cells within ``link_px`` of
+    each other are joined (both dilated by half the link)."""
+    import cv2
+
+    h = link_px // 2
+    linked = cv2.dilate(mask, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else mask
+    return cv2.connectedComponents(linked, connectivity=8)
+
+
 def _cell_area(frame, nr: int) -> np.ndarray:
     """Each range bin's cell area (``r * d_bearing * d_range``; ones in pixel units), float64."""
     if frame.units != "m":
@@ -885,13 +888,9 @@ def _evidence(candidates, frame, smoothed, level, ground_mask, params):
     n, lab, good, count, zmax, share, area, zsum)`` (``m`` the candidates as uint8, ``n`` and
     ``lab`` the linked components, per label whether it is an obstacle, its cell count, peak, shadow
     share, summed cell area and contrast; label 0 the rest)."""
-    import cv2
-
     m = np.ascontiguousarray(candidates, dtype=np.uint8)
     nb, nr = m.shape
-    h = params.link_px // 2
-    linked = cv2.dilate(m, np.ones((2 * h + 1, 2 * h + 1), np.uint8)) if h else m
-    n, lab = cv2.connectedComponents(linked, connectivity=8)
+    n, lab = _linked_components(m, params.link_px)
     if n <= 1:
         return None
     # the shadow probe: a share of the range (a shadow's length grows with the range, L = H r / (h - H)),

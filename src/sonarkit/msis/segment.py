@@ -83,11 +83,13 @@ class SegmentParams:
     subbin: refine each return's range by a parabola through its bin and the two neighbours
         (beyond the document: the 1.7 cm bins of a 10 m / 600-bin scan otherwise quantise the
         range, which the window test's angles feel at the innermost pairs).
-    dering, dering_min_beams: (beyond the document, the default with ``level="noise"`` and
-        ``auto_blanking``) look inside the ringing as well (:func:`dering`): the ringing is the
+    dering, dering_k, dering_min_beams: (beyond the document, the default with ``level="noise"``
+        and ``auto_blanking``) look inside the ringing as well (:func:`dering`): the ringing is the
         same in every beam at a range, a wall is not, so inside the blanking each bin is compared
-        with the median over beams of its range, in units of that range's spread across beams;
-        only on scans of at least ``dering_min_beams`` beams (a narrow sector gives no median).
+        with the median over beams of its range, in units of that range's spread across beams,
+        and kept at ``dering_k`` of them (3, chosen with ``sonarkit eval msis`` on seed 11 between
+        2, 2.5, 3 and 3.5); only on scans of at least ``dering_min_beams`` beams (a narrow sector
+        gives no median).
     cfar_train, cfar_guard, cfar_pfa: CA-CFAR training and guard cells (each side) and the false
         alarm probability (exponential power model: alpha = N (Pfa^(-1/N) - 1)). 48 / 12 cells
         (0.8 / 0.2 m at 600 bins over 10 m) were chosen on simulated scans: an oblique wall
@@ -378,13 +380,14 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
     confined to the bearings that face it. So between ``min_blanking_m`` and the ringing's end
     each bin is re-expressed as the beam's noise floor plus ``(v - m) s / max(s_r, s)``, where
     ``m`` is the median over beams of that range, ``s_r`` its spread across beams (1.9 times
-    the upper quartile less the median) and ``s`` the scan's noise spread: the ordinary object level (floor
-    plus ``noise_k`` spreads) then asks a bin to stand ``noise_k`` of its own range's spreads above
-    the ringing, and the rings (the same range in every beam) vanish with it. Returns the scan
+    the upper quartile less the median) and ``s`` the scan's noise spread, scaled by ``noise_k /
+    dering_k``: the ordinary object level (floor plus ``noise_k`` spreads) then asks a bin to stand
+    ``dering_k`` of its own range's spreads above the ringing, and the rings (the same range in
+    every beam) vanish with it. Returns the scan
     with those bins replaced (rounded and clipped to the stored type's range for integer data)
     and the levels with the blanking moved to ``min_blanking_m``. ``noise``: the scan's
-    :func:`noise_levels` when already computed. Scans with fewer than ``dering_min_beams`` beams, fixed levels or no
-    ringing are returned unchanged.
+    :func:`noise_levels` when already computed. Scans with fewer than ``dering_min_beams`` beams,
+    fixed levels or no ringing are returned unchanged.
 
     >>> scan2, levels2 = dering(scan, scan_levels(scan))        # doctest: +SKIP
     """
@@ -401,24 +404,24 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
     if not spread > 0:
         return scan, levels
     img = np.array(scan.intensities, copy=True)
-    zone = img[:, lo:hi]
     # the spread across beams from the quartile (x 1.9: the 90th percentile's distance for a
     # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
-    n = zone.shape[0]
+    n = img.shape[0]
     k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
+    kfac = params.noise_k / max(params.dering_k, 1e-9)
     if img.dtype == np.uint8:                      # by counting, in one compiled pass
-        _dering_u8(img, lo, hi, np.ascontiguousarray(floor, dtype=np.float32), k50, k75, float(spread),
-                   float(params.noise_k / max(params.dering_k, 1e-9)))
-        return replace(scan, intensities=img), (thr, float(lo_m))
-    part = np.partition(zone, (k50, k75), axis=0)       # one partial sort for both order statistics
-    q50, q75 = part[k50], part[k75]
-    s_r = np.maximum(1.9 * (q75.astype(np.float32) - q50), spread).astype(np.float32)
-    gain = (spread / s_r) * (params.noise_k / max(params.dering_k, 1e-9))
-    new = floor[:, None].astype(np.float32) + (zone.astype(np.float32) - q50[None, :].astype(np.float32)) * gain[None, :]
-    if np.issubdtype(img.dtype, np.integer):      # stored values stay stored values (uint8 stays fast)
-        info = np.iinfo(img.dtype)
-        new = np.clip(np.rint(new), info.min, info.max)
-    img[:, lo:hi] = new
+        _dering_u8(img, lo, hi, np.ascontiguousarray(floor, dtype=np.float32), k50, k75, float(spread), float(kfac))
+    else:
+        zone = img[:, lo:hi]
+        part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
+        q50, q75 = part[k50], part[k75]
+        s_r = np.maximum(1.9 * (q75.astype(np.float32) - q50), spread).astype(np.float32)
+        gain = (spread / s_r) * kfac
+        new = floor[:, None].astype(np.float32) + (zone.astype(np.float32) - q50[None, :].astype(np.float32)) * gain[None, :]
+        if np.issubdtype(img.dtype, np.integer):  # stored values stay stored values
+            info = np.iinfo(img.dtype)
+            new = np.clip(np.rint(new), info.min, info.max)
+        img[:, lo:hi] = new
     return replace(scan, intensities=img), (thr, float(lo_m))
 
 
@@ -535,14 +538,11 @@ def mask_rings(scan: PolarImage, rings: list[tuple[float, float]], spare: Option
     if not rings:
         return scan
     img = np.array(scan.intensities, copy=True)
-    rows = slice(None) if spare is None or not spare.any() else np.nonzero(~spare)[0]
+    rows = slice(None) if spare is None else np.nonzero(~spare)[0]
     for lo, hi in rings:
         j0 = int(np.searchsorted(scan.ranges, lo, side="left"))
         j1 = int(np.searchsorted(scan.ranges, hi, side="right"))
-        if isinstance(rows, slice):
-            img[:, j0:j1] = 0
-        else:
-            img[rows, j0:j1] = 0
+        img[rows, j0:j1] = 0
     return replace(scan, intensities=img)
 
 

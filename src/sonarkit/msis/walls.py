@@ -623,14 +623,11 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
                         others[q] = False
                 near = ((pxs - px) ** 2 + (pys - py) ** 2 <= rad * rad) & ~on[others].any(axis=0)
                 n_echo = int(np.count_nonzero(near))
-                long_enough = all(frames[q][2] >= params.extend_min_length_m and e <= params.extend_ratio * frames[q][2]
-                                  for q, e in zip((a, b), exts))
-                if not long_enough and (A.square_on or B.square_on):
-                    # a near wall seen square on takes its direction from the bearing: it may be
-                    # extended far, when the other wall is long enough by itself
-                    long_enough = all((frames[q][2] >= params.extend_min_length_m and e <= params.extend_ratio * frames[q][2])
-                                      or (W.square_on and e <= params.square_on_max_ext_m)
-                                      for q, e, W in zip((a, b), exts, (A, B)))
+                # each wall long enough for its extension, or a near wall seen square on (its
+                # direction comes from the bearing, so it may be extended far)
+                long_enough = all((frames[q][2] >= params.extend_min_length_m and e <= params.extend_ratio * frames[q][2])
+                                  or (W.square_on and e <= params.square_on_max_ext_m)
+                                  for q, e, W in zip((a, b), exts, (A, B)))
                 if n_echo >= params.echo_min_points:
                     rule = "extended_echo"
                 elif long_enough:

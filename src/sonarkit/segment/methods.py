@@ -500,7 +500,6 @@ def fused_detect(scan: PolarImage, params: FusedParams = FusedParams()) -> Clust
     return Clusters(np.array(areas, float), np.array(rows, float), np.array(cols, float))
 
 
-
 def _lines_through(walls, px: float, py: float, tol: float) -> list[tuple]:
     """``(x0, y0, ux, uy)`` of each fitted wall whose line passes within ``tol`` of ``(px, py)``."""
     out = []
@@ -514,22 +513,23 @@ def _lines_through(walls, px: float, py: float, tol: float) -> list[tuple]:
             out.append((w.x0, w.y0, ux, uy))
     return out
 
+
+def _line_col_xy(scan: PolarImage, row: float, col: float) -> tuple:
+    """A (fractional) line and column of the polar image as ``(x, y, range)`` in the sensor frame."""
+    from .classify import row_to_bearing
+
+    r = float(scan.ranges[0]) - scan.bin_length / 2 + (col + 0.5) * scan.bin_length
+    b = float(row_to_bearing(row, scan.bearings))
+    return r * math.cos(b), r * math.sin(b), r
+
+
 def _inside_a_wall(scan: PolarImage, row: float, col: float, walls: list, params: "FusedParams",
                    first_cols: np.ndarray) -> bool:
     """Whether a ridge corner sits inside one straight wall: on exactly one fitted wall's line,
     and the first returns of the beams on *both* sides of it (within ``+-inside_wall_m`` along the
     wall, at least two a side) lie on that same line. A corner ends a wall; a window recess or a
     fitting is a bump inside one."""
-    from .classify import row_to_bearing
-
-    r0 = float(scan.ranges[0]) - scan.bin_length / 2
-
-    def xy(rw, cl):
-        r = r0 + (cl + 0.5) * scan.bin_length
-        b = float(row_to_bearing(rw, scan.bearings))
-        return r * math.cos(b), r * math.sin(b), r
-
-    px, py, r = xy(row, col)
+    px, py, r = _line_col_xy(scan, row, col)
     tol = params.line_tol_m + params.line_tol_per_m * r
     lines = _lines_through(walls, px, py, tol)
     if len(lines) != 1:
@@ -546,7 +546,7 @@ def _inside_a_wall(scan: PolarImage, row: float, col: float, walls: list, params
             i = i % H if full else i
             if not 0 <= i < H or first_cols[i] < 0:
                 continue
-            qx, qy, _ = xy(float(i), float(first_cols[i]))
+            qx, qy, _ = _line_col_xy(scan, float(i), float(first_cols[i]))
             t = (qx - x0) * ux + (qy - y0) * uy
             if abs(t - t0) > params.inside_wall_m:
                 continue
@@ -586,8 +586,6 @@ def _wall_goes_on(scan: PolarImage, row: float, col: float, walls: list, params:
     wall in a perpendicular wall is its own continuation), weaker than the corner's echo. The
     margin keeps the corner's own echo, smeared along the line by the beam width, from vetoing
     it."""
-    from .classify import row_to_bearing
-
     col_fr = fr[0]
     ok, X, Y, rng, strength = pts
     H = scan.n_beams
@@ -598,9 +596,7 @@ def _wall_goes_on(scan: PolarImage, row: float, col: float, walls: list, params:
     own = max((float(strength[i]) for i in near), default=0.0)
     if own <= 0:
         return False
-    r = float(scan.ranges[0]) - scan.bin_length / 2 + (col + 0.5) * scan.bin_length
-    b = float(row_to_bearing(row, scan.bearings))
-    px, py = r * math.cos(b), r * math.sin(b)
+    px, py, r = _line_col_xy(scan, row, col)
     tol = params.line_tol_m + params.line_tol_per_m * r
     cand = ok & (strength >= params.beyond_ratio * own)
     if not cand.any():
