@@ -54,7 +54,7 @@ def test_corners_interrupted(sig, code, word, long_recording, tmp_path):
     wait_for(lambda: staging(out), "staging folder", proc)    # the run is under way
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == code
+    assert proc.returncode == code, err[-2000:]                  # (what it printed, if it failed)
     assert err.strip().splitlines() == [f"sonarkit: {word}"]
     if sig == signal.SIGTERM:
         assert not (tmp_path / "new").exists()                # the folders this run made are gone
@@ -82,7 +82,7 @@ def test_live_interrupted(sig, code, word, tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == code
+    assert proc.returncode == code, err.decode()[-2000:]         # (what it printed, if it failed)
     assert err.decode().strip().splitlines() == [f"sonarkit: {word}"]
     lines = jsonl.read_text().splitlines()                    # what was written stays, whole lines
     assert len(lines) >= 1 and all(json.loads(x)["n_beams"] > 300 for x in lines)
