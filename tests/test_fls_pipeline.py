@@ -56,6 +56,20 @@ def test_choose_detector_prefers_the_separating_score():
     assert d["greater"] is False and d["tpr"] >= 0.9
 
 
+def test_choose_detector_ignores_the_frames_left_out():
+    # a top-pulse detector calibrated on the top-pulse frames against the frames with no pulse at
+    # all: bottom-only pulse frames (their band's faint middle reaches the top) are not its false
+    # positives, so they must not lift its threshold
+    rng = np.random.default_rng(3)
+    top = [True] * 20 + [False] * 100 + [False] * 20          # 20 top, 100 clean, 20 bottom-only
+    score = np.r_[rng.uniform(0.5, 1.0, 20), rng.uniform(0.0, 0.3, 100), rng.uniform(0.6, 0.9, 20)]
+    use = [True] * 120 + [False] * 20
+    d_all, _ = choose_detector({"code_top": score}, top, 0.02)
+    d_use, _ = choose_detector({"code_top": score}, top, 0.02, use=use)
+    assert d_use["fpr"] <= 0.02 and d_use["tpr"] == 1.0 and 0.2 <= d_use["threshold"] <= 0.5
+    assert d_all["threshold"] > d_use["threshold"] and d_all["tpr"] < 1.0
+
+
 @pytest.fixture(scope="module")
 def trained():
     frames, truths = simulate_set(16, seed=5, modem_rate=0.5, pulse_rate=0.5, exact_rates=True)

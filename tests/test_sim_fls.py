@@ -121,3 +121,25 @@ def test_unknown_site():
         fls.simulate_set(1, site="atlantis")
     _, t = fls.simulate_set(1, site="LC", sensor=SMALL)
     assert t[0]["site"] == "lovers_cove"
+
+
+def test_sand_ripples_are_straight_crests_not_rings_of_one_range():
+    # crests straight on the bed: in the polar frame a crest's range changes with bearing, so the
+    # ripple pattern of the edge bearings is not the centre bearing's (rings of one range on every
+    # bearing are a pattern no bed makes, and one a range-coherent interference detector fires on)
+    from dataclasses import replace
+
+    from sonarkit.sim.fls_render import _Geom, _bed_textures
+
+    p = draw_params(np.random.default_rng(0), site="silver_strand", vary=False, modem=False, pulse=False)
+    p = replace(p, patchiness=0.0, ripple=0.3, ripple_m=2.0)
+    g = _Geom(p)
+    lags = []
+    for seed in range(6):
+        refl, _ = _bed_textures(np.random.default_rng(seed), p, g, 0)
+        a = refl - refl.mean(axis=1, keepdims=True)
+        assert a.std() > 0.1                                   # the ripples are there
+        # correlation of each bearing's range profile with the centre bearing's
+        c = a @ a[len(a) // 2] / (np.linalg.norm(a, axis=1) * np.linalg.norm(a[len(a) // 2]) + 1e-12)
+        lags.append(min(c[0], c[-1]))
+    assert min(lags) < 0.5                                     # the edge bearings see other crests

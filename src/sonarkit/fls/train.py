@@ -14,7 +14,10 @@
   score, and per artifact the score detecting the most annotated frames within a false-positive
   budget (``max_fpr``: 1 % for the modem, 2 % for the pulse, the issue's targets), its threshold
   halfway between the last admitted score and the next; the top- and bottom-pulse detectors then
-  get half the pulse budget each, since a frame has pulse noise when either fires
+  get half the pulse budget each, since a frame has pulse noise when either fires. Each part's
+  detector is calibrated on the frames with that part's pulse against the frames with no pulse at
+  all: a frame whose pulse is in the other part is neither (its band's faint middle reaches across
+  the frame, and counting it a false positive of this part set the threshold far too high)
   (:func:`joint_thresholds`, the best pair for the frame's budget, fitted the training frames and
   did not carry to held-out ones: it is kept as a function, not used).
 
@@ -68,14 +71,19 @@ def frame_scores(smoothed: np.ndarray, interference) -> dict:
     return out
 
 
-def choose_detector(scores: dict, truth: Sequence[bool], max_fpr: float, names: Optional[Sequence[str]] = None):
+def choose_detector(scores: dict, truth: Sequence[bool], max_fpr: float, names: Optional[Sequence[str]] = None,
+                    use: Optional[Sequence[bool]] = None):
     """Of the named score columns (``scores[name]``: one value per frame), the one detecting the
     most ``truth`` frames at a false-positive rate within ``max_fpr`` (ties: the lower false-positive
-    rate, then the first). Returns ``({"score", "threshold", "greater", "tpr", "fpr"}, per-score
-    table)``, or ``(None, table)`` when no frame is positive."""
+    rate, then the first). ``use``: only these frames count (neither positive nor negative
+    otherwise; e.g. a bottom-only pulse frame when the top-pulse detector is calibrated). Returns
+    ``({"score", "threshold", "greater", "tpr", "fpr"}, per-score table)``, or ``(None, table)``
+    when no frame is positive."""
     from .interference import score_info, threshold_at_fpr
 
     t = np.asarray(truth, bool)
+    keep = np.ones(t.shape, bool) if use is None else np.asarray(use, bool)
+    t = t[keep]
     table = {}
     if not t.any():
         return None, table
@@ -84,7 +92,7 @@ def choose_detector(scores: dict, truth: Sequence[bool], max_fpr: float, names: 
         method, g = score_info(name)
         if method is None:
             continue
-        s = np.asarray(scores[name], dtype=float)
+        s = np.asarray(scores[name], dtype=float)[keep]
         if not np.isfinite(s).any():
             continue
         thr, tpr, fpr = threshold_at_fpr(s, t, max_fpr, greater=g)
@@ -216,10 +224,16 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
         d, tables["modem"] = choose_detector(cols["modem"], has_modem, params.max_fpr_modem)
         if d:
             detectors["modem"] = d
+    # a part's detector is calibrated on the frames with that part's pulse against the frames with
+    # no pulse at all: a pulse in the other part (its band's middle reaches across the frame) is no
+    # false positive of the frame, whose decision is "either part fires"
+    any_pulse = np.array([a or b for a, b in zip(has_top, has_bot)], bool)
+    part_use = {"top": np.asarray(has_top, bool) | ~any_pulse, "bottom": np.asarray(has_bot, bool) | ~any_pulse}
     for part, truth in (("top", has_top), ("bottom", has_bot)):
         names = [k for k in cols["pulse"] if part in k.split("_")]
         if names:
-            d, tables["pulse_" + part] = choose_detector(cols["pulse"], truth, params.max_fpr_pulse, names)
+            d, tables["pulse_" + part] = choose_detector(cols["pulse"], truth, params.max_fpr_pulse, names,
+                                                         use=part_use[part])
             if d:
                 detectors["pulse_" + part] = d
     if "pulse_top" in detectors and "pulse_bottom" in detectors:
@@ -228,7 +242,7 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
         # fitted the training frames and did not carry to held-out ones)
         for part, truth in (("top", has_top), ("bottom", has_bot)):
             name = detectors["pulse_" + part]["score"]
-            d, _ = choose_detector(cols["pulse"], truth, params.max_fpr_pulse / 2, [name])
+            d, _ = choose_detector(cols["pulse"], truth, params.max_fpr_pulse / 2, [name], use=part_use[part])
             if d:
                 detectors["pulse_" + part] = d
         pulse_truth = np.array([a or b for a, b in zip(has_top, has_bot)])

@@ -196,8 +196,13 @@ def _bed_textures(rng, p: FLSSimParams, g, j0):
     refl -= p.patchiness ** 2 / 2
     np.exp(refl, out=refl)
     if p.ripple > 0:
-        rr = g.ranges[j0:]
-        refl *= (1 + p.ripple * np.sin(2 * math.pi * rr / p.ripple_m + rng.uniform(0, 6.3))).astype(np.float32)[None, :]
+        # sand ripples: straight, parallel crests on the bed (any heading), so in the polar frame a
+        # crest's range changes with bearing (r = d / cos(b - heading)); rings of one range on every
+        # bearing would be a pattern no bed makes
+        rr = g.ranges[j0:].astype(np.float64)
+        head = rng.uniform(0.0, math.pi)
+        proj = np.cos(np.asarray(g.bearings, np.float64) - head)[:, None] * rr[None, :]
+        refl *= (1 + p.ripple * np.sin(2 * math.pi * proj / p.ripple_m + rng.uniform(0, 6.3))).astype(np.float32)
     relief = None
     if p.relief_m >= 0.08:
         relief = _smooth_noise(rng, shape, rng.uniform(15, 50))
