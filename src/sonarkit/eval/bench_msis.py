@@ -19,6 +19,7 @@ stay in the output, marked ``skipped`` with the folder that was tried.
 from __future__ import annotations
 
 import math
+import time
 import tempfile
 import tracemalloc
 from dataclasses import dataclass
@@ -87,12 +88,31 @@ def bench_scan(repeats: int, method: str = "walls") -> BenchResult:
     env, params, start = sim.random_scenario(3, drift=False, n_bins=600, step_deg=0.9, drop_prob=0.0)
     rec = sim.simulate_scans(env, params, 1, np.random.default_rng(3), start_pose=start)
     scan = PolarImage.from_beams(rec.beams[:400])          # one turn at 0.9 degrees: 400 beams
+    import cv2
+
     p = MsisParams(method=method)
-    ms = median_ms(lambda: process_scan(scan, p), repeats=repeats * 4)
+    img = np.ascontiguousarray(scan.intensities, dtype=np.float32)
+    process_scan(scan, p)
+    cv2.GaussianBlur(img, (5, 5), 0)
+    # interleaved with a reference (one 5 x 5 Gaussian smoothing of the scan as float32), so that
+    # the ratio holds on a shared, noisy machine where the milliseconds do not
+    ms_runs, ref_runs = [], []
+    for _ in range(max(1, repeats * 4)):
+        t0 = time.perf_counter()
+        process_scan(scan, p)
+        t1 = time.perf_counter()
+        cv2.GaussianBlur(img, (5, 5), 0)
+        t2 = time.perf_counter()
+        ms_runs.append((t1 - t0) * 1e3)
+        ref_runs.append((t2 - t1) * 1e3)
+    ms = float(np.median(ms_runs))
+    ref = float(np.median(ref_runs))
     f = process_scan(scan, p)
     return BenchResult(f"msis_segment_and_corners_400x600_{method}", median_ms=ms, target_ms=2.0,
                        info={"shape": f"{scan.n_beams}x{scan.n_bins}", "returns": len(f.returns),
-                             "corners": len(f.corners)}).judge()
+                             "corners": len(f.corners), "p90_ms": round(float(np.percentile(ms_runs, 90)), 3),
+                             "ref_gauss5x5_ms": round(ref, 4),
+                             "x_ref": round(ms / ref, 1) if ref > 0 else None}).judge()
 
 
 def bench_window(repeats: int, n_points: int = 2000) -> BenchResult:

@@ -191,13 +191,25 @@ class Corner:
 
 def _fit_line(px, py):
     """Total least squares line through points: (centre, unit direction, residual variance,
-    variance of the points' positions along the line)."""
-    cx, cy = px.mean(), py.mean()
-    A = np.stack([px - cx, py - cy])
-    w, v = np.linalg.eigh(A @ A.T)
-    d = v[:, 1]
-    resid = w[0] / max(len(px) - 2, 1)
-    return np.array([cx, cy]), d, float(resid), float(w[1] / max(len(px), 1))
+    variance of the points' positions along the line). The 2 x 2 scatter matrix's eigen-pairs in
+    closed form (numpy's ``eigh`` costs ~30 us on so small a matrix)."""
+    cx, cy, (dx, dy), resid, t_var = _tls(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+    return np.array([cx, cy]), np.array([dx, dy]), resid, t_var
+
+
+def _tls(px, py):
+    """:func:`_fit_line` as floats: ``(cx, cy, (dx, dy), resid, t_var)``."""
+    n = len(px)
+    cx, cy = float(px.mean()), float(py.mean())
+    ux, uy = px - cx, py - cy
+    a, b, c = float(ux @ ux), float(ux @ uy), float(uy @ uy)
+    half = 0.5 * (a - c)
+    root = math.hypot(half, b)
+    w1 = 0.5 * (a + c) + root                      # the larger eigenvalue
+    w0 = (a * c - b * b) / w1 if w1 > 0 else 0.0   # the smaller, without the cancellation
+    w0 = max(w0, 0.0)
+    th = 0.5 * math.atan2(2.0 * b, a - c)          # the larger one's eigenvector
+    return cx, cy, (math.cos(th), math.sin(th)), w0 / max(n - 2, 1), w1 / max(n, 1)
 
 
 def line_offset_var(resid_var: float, n: int, t_var: float, t_at: float) -> float:
@@ -212,9 +224,18 @@ def line_offset_var(resid_var: float, n: int, t_var: float, t_at: float) -> floa
 def intersection_cov(normals, offset_vars, sigma_floor: float = 0.02) -> np.ndarray:
     """Covariance of the intersection of two lines ``n_i . p = c_i`` whose offsets have the given
     variances (``N^-1 diag(v) N^-T``), with an isotropic floor of ``sigma_floor`` metres."""
-    N = np.asarray(normals, dtype=float)
-    Ni = np.linalg.inv(N)
-    return Ni @ np.diag(np.asarray(offset_vars, dtype=float)) @ Ni.T + np.eye(2) * sigma_floor ** 2
+    (a, b), (c, d) = (tuple(map(float, row)) for row in normals)
+    det = a * d - b * c
+    if det == 0.0 or not math.isfinite(det):
+        raise np.linalg.LinAlgError("intersection_cov: parallel lines")
+    # the 2 x 2 inverse by hand (numpy's inv costs ~15 us on so small a matrix)
+    i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
+    v0, v1 = (float(v) for v in offset_vars)
+    f = sigma_floor ** 2
+    c00 = i00 * i00 * v0 + i01 * i01 * v1 + f
+    c01 = i00 * i10 * v0 + i01 * i11 * v1
+    c11 = i10 * i10 * v0 + i11 * i11 * v1 + f
+    return np.array([[c00, c01], [c01, c11]])
 
 
 def _idx(k, m, n, closed):
@@ -253,30 +274,31 @@ def describe_corner(x, y, k, h, closed=False, method="window", sigma_floor=0.02,
                 best, apex = d, q
     side_a = [q for q in (_idx(apex, -m, n, closed) for m in range(h, 0, -1)) if q >= 0]
     side_b = [q for q in (_idx(apex, m, n, closed) for m in range(1, h + 1)) if q >= 0]
-    pk = np.array([x[apex], y[apex]])
+    kx, ky = float(x[apex]), float(y[apex])
     fits = []
-    for idx, far in ((np.array(side_a), side_a[0]), (np.array(side_b), side_b[-1])):
-        c, d, var, t_var = _fit_line(x[idx], y[idx])
-        if np.dot(np.array([x[far], y[far]]) - pk, d) < 0:
-            d = -d
-        fits.append((c, d, np.array([-d[1], d[0]]), var, t_var, len(idx)))
-    dirs = [f[1] for f in fits]
-    normals = [f[2] for f in fits]
-    ang = math.acos(max(-1.0, min(1.0, float(np.dot(dirs[0], dirs[1])))))
-    pos = pk
-    try:
-        Ni = np.linalg.inv(np.stack(normals))
-        p_int = Ni @ np.array([normals[0] @ fits[0][0], normals[1] @ fits[1][0]])
+    for idx, far in ((side_a, side_a[0]), (side_b, side_b[-1])):
+        cx, cy, (dx, dy), var, t_var = _tls(x[idx], y[idx])
+        if (x[far] - kx) * dx + (y[far] - ky) * dy < 0:
+            dx, dy = -dx, -dy
+        fits.append((cx, cy, dx, dy, var, t_var, len(idx)))
+    (c1x, c1y, d1x, d1y, *_), (c2x, c2y, d2x, d2y, *_) = fits
+    n1x, n1y, n2x, n2y = -d1y, d1x, -d2y, d2x          # the normals
+    ang = math.acos(max(-1.0, min(1.0, d1x * d2x + d1y * d2y)))
+    px, py = kx, ky
+    det = n1x * n2y - n1y * n2x
+    if det != 0.0 and math.isfinite(det):
+        o1, o2 = n1x * c1x + n1y * c1y, n2x * c2x + n2y * c2y
+        ix, iy = (n2y * o1 - n1y * o2) / det, (n1x * o2 - n2x * o1) / det
         if refine:
             span = math.hypot(x[side_a[0]] - x[side_b[-1]], y[side_a[0]] - y[side_b[-1]])
-            if math.hypot(*(p_int - pk)) <= 0.5 * span:
-                pos = p_int
-        offs = [line_offset_var(v, n_, tv, float((pos - c) @ d)) for c, d, _, v, tv, n_ in fits]
-        cov = intersection_cov(normals, offs, sigma_floor)
-    except np.linalg.LinAlgError:
+            if math.hypot(ix - kx, iy - ky) <= 0.5 * span:
+                px, py = ix, iy
+        offs = [line_offset_var(v, n_, tv, (px - cx) * dx + (py - cy) * dy) for cx, cy, dx, dy, v, tv, n_ in fits]
+        cov = intersection_cov(((n1x, n1y), (n2x, n2y)), offs, sigma_floor)
+    else:
         cov = np.eye(2) * 1e3
-    return Corner(index=int(apex), x=float(pos[0]), y=float(pos[1]), angle=ang,
-                  wall_dirs=(tuple(dirs[0]), tuple(dirs[1])), cov=cov, method=method)
+    return Corner(index=int(apex), x=float(px), y=float(py), angle=ang,
+                  wall_dirs=((d1x, d1y), (d2x, d2y)), cov=cov, method=method)
 
 
 def suppress_duplicates(x, y, ks, h, merge_m=0.5, closed=False) -> list[int]:

@@ -19,7 +19,7 @@ from ..core.pose import PoseTrack
 from .corners import Corner, CornerParams, detect_corners
 from .motion import beam_poses, compensate, reference_index
 from .scans import ScanParams, assemble_scans
-from .segment import (AverageParams, Returns, SegmentParams, average_image, average_ranges, is_full_scan,
+from .segment import (AverageParams, Returns, SegmentParams, _step_stats, average_image, average_ranges, is_full_scan,
                       dering, mask_rings, noise_levels, ring_ranges, ring_spared_beams, scan_levels, segment_beams)
 from .walls import Wall, WallParams, drop_rings, extract_walls, square_on_walls, wall_corners
 
@@ -127,27 +127,32 @@ def adapt_walls(wp: WallParams, ranges: np.ndarray, bearings: np.ndarray,
     """
     if not wp.adaptive or len(ranges) < 2 or len(bearings) < 2:
         return wp
+    ch: dict = {}                     # the changes, applied in one replace (it costs ~40 us a call)
+
+    def get(name):
+        return ch.get(name, getattr(wp, name))
     if range_max_m is not None and range_max_m > WALL_REFERENCE_RANGE_M:
         # long ranges: speckle and multipath lay more short spurious "walls"; ask a little more
-        wp = replace(wp, min_length_m=wp.min_length_m * math.sqrt(range_max_m / WALL_REFERENCE_RANGE_M))
+        ch["min_length_m"] = wp.min_length_m * math.sqrt(range_max_m / WALL_REFERENCE_RANGE_M)
     if range_max_m is not None and 0 < range_max_m < WALL_REFERENCE_RANGE_M:
         k = range_max_m / WALL_REFERENCE_RANGE_M
         floor = 2.0 * (bin_m or 0.0)
-        wp = replace(wp, inlier_m=max(wp.inlier_m * k, floor), gap_m=wp.gap_m * k,
-                     min_length_m=max(wp.min_length_m * k, floor), join_m=wp.join_m * k,
-                     echo_radius_m=wp.echo_radius_m * k, extend_min_length_m=wp.extend_min_length_m * k,
-                     echo_blob_m=max(wp.echo_blob_m * k, floor), echo_sigma_m=wp.echo_sigma_m * k,
-                     ring_min_rms_m=wp.ring_min_rms_m * k, merge_m=wp.merge_m * k,
-                     sigma_floor_m=wp.sigma_floor_m * k)
-    step = float(np.median(np.abs(wrap_pi(np.diff(bearings)))))
+        ch.update(inlier_m=max(wp.inlier_m * k, floor), gap_m=wp.gap_m * k,
+                  min_length_m=max(wp.min_length_m * k, floor), join_m=wp.join_m * k,
+                  echo_radius_m=wp.echo_radius_m * k, extend_min_length_m=wp.extend_min_length_m * k,
+                  echo_blob_m=max(wp.echo_blob_m * k, floor), echo_sigma_m=wp.echo_sigma_m * k,
+                  ring_min_rms_m=wp.ring_min_rms_m * k, merge_m=wp.merge_m * k,
+                  sigma_floor_m=wp.sigma_floor_m * k)
+    step = _step_stats(np.ascontiguousarray(bearings, dtype=np.float64))[1]
     if step > WALL_REFERENCE_STEP_RAD:
         # a corner's echo spans the beam width: fewer beams see it at coarser steps
-        wp = replace(wp, echo_min_points=max(2, int(round(wp.echo_min_points * WALL_REFERENCE_STEP_RAD / step))))
+        ch["echo_min_points"] = max(2, int(round(wp.echo_min_points * WALL_REFERENCE_STEP_RAD / step)))
     spacing = float(np.median(ranges)) * step
     if not spacing > 0:
-        return wp
-    n_min = int(np.clip(round(wp.min_length_m / spacing), 5, wp.min_points))
-    return replace(wp, min_points=n_min, gap_m=max(wp.gap_m, 3.0 * spacing))
+        return replace(wp, **ch) if ch else wp
+    n_min = int(np.clip(round(get("min_length_m") / spacing), 5, wp.min_points))
+    ch.update(min_points=n_min, gap_m=max(get("gap_m"), 3.0 * spacing))
+    return replace(wp, **ch)
 
 
 def process_scan(scan: PolarImage, params: MsisParams = MsisParams(), track: Optional[PoseTrack] = None,
@@ -179,10 +184,13 @@ def process_scan(scan: PolarImage, params: MsisParams = MsisParams(), track: Opt
         walls = drop_rings(extract_walls(x, y, wp), x, y, wp) if len(x) >= wp.min_points else []
         if wp.square_on and ret.ringing_m > 0:
             walls = walls + square_on_walls(x, y, ret.intensity, walls, ret.ringing_m + wp.square_on_margin_m, wp)
+        ch = {}
         if not math.isfinite(wp.max_range_m):
-            wp = replace(wp, max_range_m=float(scan.ranges[-1] + scan.bin_length / 2))
+            ch["max_range_m"] = float(scan.ranges[-1] + scan.bin_length / 2)
         if wp.min_range_m <= 0:
-            wp = replace(wp, min_range_m=ret.blanking_m)
+            ch["min_range_m"] = ret.blanking_m
+        if ch:
+            wp = replace(wp, **ch)
         corners = wall_corners(walls, wp, points=(x, y, ret.intensity, ret.range), stats=stats)
     return ScanFeatures(index=int(scan.metadata.get("index", 0)), t_start=float(scan.times[0]),
                         t_end=float(scan.times[-1]), n_beams=scan.n_beams, returns=ret, x=x, y=y,

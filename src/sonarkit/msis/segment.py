@@ -152,19 +152,25 @@ def counts_threshold(db: float, db_per_count: float, db_offset: float = 0.0) -> 
 
 @njit(cache=True)
 def _max_per_beam(img, first_bin, thr_rows):
+    """Per row, the first bin of its maximum from ``first_bin`` on, or -1 when that maximum is
+    under the row's threshold (two passes: the maximum, which vectorises, then its first bin)."""
     n, m = img.shape
     out = np.full(n, -1, np.int64)
+    if first_bin >= m:
+        return out
     for i in range(n):
-        thr = thr_rows[i]
-        row = img[i]
-        arg = first_bin
-        best = row[first_bin] if first_bin < m else row[0]
-        for j in range(first_bin + 1, m):
-            if row[j] > best:
-                best = row[j]
-                arg = j
-        if first_bin < m and best >= thr:
-            out[i] = arg
+        row = img[i, first_bin:]
+        best = row.max()
+        if best != best:              # NaN in the row: the largest of the others, as a scan
+            best = row[0]
+            for j in range(1, len(row)):
+                if row[j] > best:
+                    best = row[j]
+        if best >= thr_rows[i]:
+            for j in range(len(row)):
+                if row[j] == best:
+                    out[i] = first_bin + j
+                    break
     return out
 
 
@@ -435,34 +441,84 @@ def _ring_like_groups(beam: np.ndarray, r: np.ndarray, bear: np.ndarray, gap: in
     """Which returns of a candidate ring band belong to runs of consecutive beams whose ranges do
     NOT follow a wall's "smile" (a wall seen near normal incidence: range ``d / cos(phi)``, a
     parabola in bearing about its foot; a ring: one range with speckle around it)."""
+    beam = np.asarray(beam, dtype=np.int64)
     order = np.argsort(beam, kind="stable")
-    keep = np.zeros(len(beam), bool)
+    return _ring_like_runs(beam, np.asarray(r, dtype=np.float64), np.asarray(bear, dtype=np.float64), order,
+                           int(gap), float(min_r2))
+
+
+@njit(cache=True)
+def _ring_like_runs(beam, r, bear, order, gap, min_r2):
+    """:func:`_ring_like_groups` on the returns in beam ``order``: per run of beams at most ``gap``
+    apart (runs under 8 returns are ring-like), the least-squares parabola ``r = c0 + c1 ph + c2
+    ph^2`` in the unwrapped, centred bearing ``ph`` (its 3 x 3 normal equations); a run whose fit
+    explains at least ``min_r2`` of the ranges' variance with a minimum (``c2 > 0``) is a wall."""
+    n = len(order)
+    keep = np.zeros(n, np.bool_)
+    ph = np.empty(n)
     start = 0
-    for q in range(1, len(order) + 1):
-        if q < len(order) and beam[order[q]] - beam[order[q - 1]] <= gap:
+    for q in range(1, n + 1):
+        if q < n and beam[order[q]] - beam[order[q - 1]] <= gap:
             continue
-        run = order[start:q]
+        m = q - start
+        if m < 8:
+            for t in range(start, q):
+                keep[order[t]] = True
+            start = q
+            continue
+        # unwrap the bearings of the run (as numpy's unwrap: steps beyond pi lose whole turns)
+        ph[0] = bear[order[start]]
+        corr = 0.0
+        for t in range(1, m):
+            d = bear[order[start + t]] - bear[order[start + t - 1]]
+            dd = (d + math.pi) % (2 * math.pi) - math.pi
+            if dd == -math.pi and d > 0:
+                dd = math.pi
+            if abs(d) >= math.pi:
+                corr += dd - d
+            ph[t] = bear[order[start + t]] + corr
+        mean = 0.0
+        for t in range(m):
+            mean += ph[t]
+        mean /= m
+        s0 = float(m)
+        s2 = s3 = s4 = 0.0
+        r0 = r1 = r2s = 0.0
+        rm = 0.0
+        for t in range(m):
+            x = ph[t] - mean
+            ph[t] = x
+            x2 = x * x
+            s2 += x2
+            s3 += x2 * x
+            s4 += x2 * x2
+            rr = r[order[start + t]]
+            r0 += rr
+            r1 += rr * x
+            r2s += rr * x2
+            rm += rr
+        rm /= m
+        # the 3 x 3 system [[s0, 0, s2], [0, s2, s3], [s2, s3, s4]] c = [r0, r1, r2s] by Cramer's rule
+        det = s0 * (s2 * s4 - s3 * s3) - s2 * (s2 * s2)
+        wall = False
+        if det != 0.0 and math.isfinite(det):
+            c0 = (r0 * (s2 * s4 - s3 * s3) + s2 * (r1 * s3 - s2 * r2s)) / det
+            c1 = (s0 * (r1 * s4 - s3 * r2s) + s2 * (r0 * s3 - s2 * r1)) / det
+            c2 = (s0 * (s2 * r2s - s3 * r1) - r0 * s2 * s2) / det
+            ss = 0.0
+            var = 0.0
+            for t in range(m):
+                x = ph[t]
+                rr = r[order[start + t]]
+                e = rr - (c0 + c1 * x + c2 * x * x)
+                ss += e * e
+                var += (rr - rm) * (rr - rm)
+            var /= m
+            r2 = 1.0 - (ss / m) / var if var > 0 else 0.0
+            wall = r2 >= min_r2 and c2 > 0
+        for t in range(start, q):
+            keep[order[t]] = not wall
         start = q
-        if len(run) < 8:
-            keep[run] = True
-            continue
-        ph = np.unwrap(bear[run])
-        ph = ph - ph.mean()
-        rr = r[run]
-        # least-squares parabola r = c0 + c1 ph + c2 ph^2 by its 3x3 normal equations
-        p2 = ph * ph
-        m = np.array([[len(ph), 0.0, p2.sum()], [0.0, p2.sum(), (p2 * ph).sum()],
-                      [p2.sum(), (p2 * ph).sum(), (p2 * p2).sum()]])
-        rhs = np.array([rr.sum(), (rr * ph).sum(), (rr * p2).sum()])
-        try:
-            coef = np.linalg.solve(m, rhs)
-        except np.linalg.LinAlgError:
-            keep[run] = True
-            continue
-        res = rr - (coef[0] + coef[1] * ph + coef[2] * p2)
-        var = float(np.var(rr))
-        r2 = 1.0 - float(np.mean(res * res)) / var if var > 0 else 0.0
-        keep[run] = not (r2 >= min_r2 and coef[2] > 0)          # a smile (minimum at the foot): a wall
     return keep
 
 
@@ -755,5 +811,18 @@ def is_full_scan(bearings: np.ndarray) -> bool:
     """Does a scan cover the whole circle (so its point sequence is closed)?"""
     if len(bearings) < 3:
         return False
-    steps = np.abs(wrap_pi(np.diff(bearings)))
-    return float(steps.sum() + np.median(steps)) >= 2 * math.pi - 1e-6
+    total, median = _step_stats(np.ascontiguousarray(bearings, dtype=np.float64))
+    return total + median >= 2 * math.pi - 1e-6
+
+
+@njit(cache=True)
+def _step_stats(bearings):
+    """The sum and the median of the absolute wrapped steps between consecutive bearings."""
+    n = len(bearings) - 1
+    steps = np.empty(n)
+    total = 0.0
+    for i in range(n):
+        d = (bearings[i + 1] - bearings[i] + math.pi) % (2 * math.pi) - math.pi
+        steps[i] = abs(d)
+        total += steps[i]
+    return total, float(np.median(steps))

@@ -418,20 +418,48 @@ def ring_like(W: Wall, px: np.ndarray, py: np.ndarray, params: WallParams = Wall
 
 def drop_rings(walls: list[Wall], x, y, params: WallParams = WallParams()) -> list[Wall]:
     """The walls that are not :func:`ring_like` (each judged on the points within ``inlier_m``
-    of its segment)."""
+    of its segment; the same test as :func:`ring_like`, in one pass over the points a wall)."""
     if params.ring_ratio <= 0 or not walls:
         return walls
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    y = np.ascontiguousarray(y, dtype=np.float64)
     keep = []
     for W in walls:
         ux, uy, L = _wall_frame(W)
-        t = (x - W.x0) * ux + (y - W.y0) * uy
-        dn = np.abs((x - W.x0) * -uy + (y - W.y0) * ux)
-        sel = (dn <= params.inlier_m) & (t >= 0) & (t <= L)
-        if not ring_like(W, x[sel], y[sel], params):
+        n, line_rms, arc_rms = _segment_rms(x, y, W.x0, W.y0, ux, uy, L, float(params.inlier_m))
+        ring = n >= 3 and line_rms > params.ring_min_rms_m and arc_rms < params.ring_ratio * line_rms
+        if not ring:
             keep.append(W)
     return keep
+
+
+@njit(cache=True)
+def _segment_rms(x, y, x0, y0, ux, uy, L, inlier):
+    """Of the points within ``inlier`` of the segment from ``(x0, y0)`` along ``(ux, uy)`` for
+    ``L``: their count, the RMS of their offsets from the line about its mean, and the standard
+    deviation of their ranges (:func:`ring_like`'s two spreads; two-pass means)."""
+    off = np.empty(len(x))
+    rng = np.empty(len(x))
+    n = 0
+    for i in range(len(x)):
+        dx = x[i] - x0
+        dy = y[i] - y0
+        t = dx * ux + dy * uy
+        d = dx * -uy + dy * ux
+        if abs(d) <= inlier and t >= 0 and t <= L:
+            off[n] = d
+            rng[n] = math.hypot(x[i], y[i])
+            n += 1
+    if n == 0:
+        return 0, 0.0, 0.0
+    m_off = off[:n].mean()
+    m_r = rng[:n].mean()
+    v_off = 0.0
+    v_r = 0.0
+    for k in range(n):
+        v_off += (off[k] - m_off) ** 2
+        v_r += (rng[k] - m_r) ** 2
+    return n, math.sqrt(v_off / n), math.sqrt(v_r / n)
 
 
 def _bearing_span(W: Wall) -> tuple[float, float]:
