@@ -373,6 +373,19 @@ def test_edge_mode_starts_the_ground_at_the_nadir_ring():
     assert np.nanmedian(off.edge_m) > 15.0                  # without the rule: the main-beam onset
 
 
+def test_the_nadir_ring_is_found_behind_the_transducers_ring_down():
+    # a ring-down in the first bins on a third of the bearings is not the bed; the nadir ring is
+    # the next band (before, the search stopped at the ring-down and the onset fell back to the
+    # main beam's, 10-20 m farther)
+    fr, r_on, _ = _ring_frame()
+    rr = fr.ranges[None, :] * np.ones((fr.n_beams, 1))
+    some = ((np.arange(fr.n_beams) // 20) % 3 == 0)[:, None]
+    down = (rr <= fr.ranges[2] + 1e-9) & some
+    fr = fr.with_polar(np.where(down, 250.0, fr.polar).astype(np.float32))
+    rf = _refine(fr)
+    assert rf.accepted and np.nanmedian(rf.edge_m) == pytest.approx(8.0, abs=0.5)
+
+
 def test_a_ring_on_some_bearings_moves_only_those():
     fr, r_on, on = _ring_frame(bearing_share=0.2)
     rf = _refine(fr)

@@ -1212,8 +1212,16 @@ def _nadir_ring(above, valid, dr, p: EdgeParams):
     if len(on) == 0:
         return None
     j0 = int(on[0])
-    if j0 < max(2, int(round(p.ring_gap_m / dr))):        # the first bins: the transducer's ring-down
-        return None
+    if j0 < max(2, int(round(p.ring_gap_m / dr))):
+        # a band from the first bins: the transducer's ring-down, not the bed; the nadir echo is
+        # the next band (before, the search stopped here and the nadir ring was never adopted)
+        k = j0
+        while k < len(share) and share[k] >= p.nadir_share:
+            k += 1
+        on = on[on >= k]
+        if len(on) == 0:
+            return None
+        j0 = int(on[0])
     j1 = j0
     nr = len(share)
     peak = 0.0
