@@ -479,3 +479,34 @@ def test_fit_terms_and_seeds_match_their_definitions():
     keep = [i for i in np.argsort(-cnt, kind="stable") if i > 0 and cnt[i] > 30]
     ref = np.array([[np.nonzero(lab == i)[1].mean(), np.nonzero(lab == i)[0].mean()] for i in keep])
     np.testing.assert_allclose(s0, ref.reshape(-1, 2), atol=1e-9)
+
+
+def _share_image(shares, nb=200, seed=0):
+    """A boolean (bearings x bins) image whose column b has ``shares[b]`` of its rows set."""
+    rng = np.random.default_rng(seed)
+    out = np.zeros((nb, len(shares)), bool)
+    for j, sh in enumerate(shares):
+        out[rng.choice(nb, int(round(sh * nb)), replace=False), j] = True
+    return out
+
+
+def test_rings_are_thin_bands_with_dark_water_after_them_not_a_patchy_bed():
+    from sonarkit.fls.ground import _rings
+
+    p = EdgeParams()
+    dr = 0.2
+    # the nadir ring (bins 20-24), dark water, the surface's ring (40-43), dark water, the bed from 80
+    sh = np.full(200, 0.05)
+    sh[20:25] = 0.9
+    sh[40:44] = 0.6
+    sh[80:] = 0.7
+    assert _rings(_share_image(sh), dr, p) == [(20, 25), (40, 44)]
+    # a patchy bed lit from the first bins: the share swings between 0.45 and 0.25 with no dark
+    # water between; each swing above 0.35 is short, but together they are the bed, not rings
+    sh = np.full(200, 0.05)
+    sh[5:120] = np.where((np.arange(5, 120) // 4) % 2 == 0, 0.45, 0.25)
+    assert _rings(_share_image(sh), dr, p) == []
+    # without the dark-water rule (ring_merge 1: any bin under ring_share separates) the swings
+    # were taken for a train of rings
+    from dataclasses import replace as _rep
+    assert len(_rings(_share_image(sh), dr, _rep(p, ring_merge=1.0))) > 5

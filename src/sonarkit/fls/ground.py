@@ -851,6 +851,10 @@ class EdgeParams:
     min_share: fewer bearings than this share with an onset: the frame holds no ground (empty mask).
     max_rel_resid: the flat bed is rejected (no ground) when the robust spread of the onsets around
         it exceeds this share of the median onset and "median" model is not used either.
+    ring_share, ring_max_m, ring_merge: a ring (:func:`_rings`) is a run of range bins where at least
+        ``ring_share`` of the bearings are above the level, shorter than ``ring_max_m``, with dark
+        water after it: two runs are one band unless the share falls below ``ring_merge`` x
+        ``ring_share`` between them (a patchy bed lit from the first bins is not a train of rings).
     """
 
     k_sigma: float = 3.0
@@ -871,6 +875,7 @@ class EdgeParams:
     open_main: bool = False
     ring_share: float = 0.35
     ring_max_m: float = 3.0
+    ring_merge: float = 0.5
     ring_gap_m: float = 0.5
     silhouette: bool = True
     mask: str = "edge"
@@ -1174,11 +1179,13 @@ def _first_run(above, dr, p: EdgeParams, lo_bin=None, hi_bin=None, start_bin=Non
 def _rings(opened, dr, p: EdgeParams):
     """Thin arcs across most bearings before the bed proper (the nadir return at the altitude's
     range, the surface's in shallow water): runs of range bins where at least ``ring_share`` of
-    the bearings are above the level, shorter than ``ring_max_m``, before the first longer run.
+    the bearings are above the level, shorter than ``ring_max_m``, before the first longer run;
+    runs not separated by dark water (a share under ``ring_merge`` x ``ring_share``) are one run.
     Returns a list of (bin0, bin1)."""
     # opened.mean(axis=0): the column counts (exact integers) over the rows, as NumPy's mean
     frac = _col_count_nb(np.ascontiguousarray(opened, dtype=bool)).astype(np.float64) / opened.shape[0]
     on = frac >= p.ring_share
+    dark = frac < p.ring_merge * p.ring_share
     out = []
     nr = len(frac)
     j = 0
@@ -1187,8 +1194,17 @@ def _rings(opened, dr, p: EdgeParams):
             j += 1
             continue
         k = j
-        while k < nr and on[k]:
-            k += 1
+        while True:
+            while k < nr and on[k]:
+                k += 1
+            # the next run is the same band unless dark water separates them
+            q = k
+            while q < nr and not on[q] and not dark[q]:
+                q += 1
+            if q < nr and on[q]:
+                k = q
+                continue
+            break
         if (k - j) * dr > p.ring_max_m or k >= nr:
             break
         out.append((j, k))
