@@ -227,3 +227,43 @@ def test_shadow_rescue_keeps_a_faint_echo_with_a_shadow_and_not_one_without():
     obs0, lab0 = shadow_rescue([], np.zeros((nb, nr), np.int32), faint, f, s, np.zeros((nb, nr), bool), 10.0, p,
                                g_level, None, lv)
     assert obs0 == [] and not lab0.any()
+
+
+def test_robust_rows_match_numpys_clipped_nanmedian_and_mad():
+    """The compiled robust estimate is numpy's iterated nanmedian / MAD with 3-sigma clipping (the
+    code it replaced), ties, empty rows, zeros (outside the fan) and bright objects included."""
+    import warnings
+
+    from sonarkit.fls.background import _robust_rows
+
+    def oracle(per, n_iter, k, min_sigma):
+        data = np.where(per > 0, per, np.nan)
+        lo = np.full(per.shape[0], -np.inf)
+        hi = np.full(per.shape[0], np.inf)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            for _ in range(n_iter):
+                d = np.where((data >= lo[:, None]) & (data <= hi[:, None]), data, np.nan)
+                mu = np.nanmedian(d, axis=1)
+                sigma = np.maximum(1.4826 * np.nanmedian(np.abs(d - mu[:, None]), axis=1), min_sigma)
+                lo, hi = mu - k * sigma, mu + k * sigma
+        return mu, sigma
+
+    rng = np.random.default_rng(0)
+    empty = 0
+    for _ in range(200):
+        nb, n = int(rng.integers(1, 40)), int(rng.integers(1, 200))
+        per = rng.normal(50, rng.uniform(0.1, 20), (nb, n))
+        if rng.random() < 0.5:
+            per = np.round(per)
+        per[rng.random((nb, n)) < rng.uniform(0, 0.6)] = 0
+        per[rng.random((nb, n)) < 0.05] = 200
+        if rng.random() < 0.2:
+            per[0] = 0
+            empty += 1
+        it = int(rng.integers(1, 6))
+        m0, s0 = oracle(per, it, 3.0, 0.5)
+        m1, s1 = _robust_rows(np.ascontiguousarray(per), it, 3.0, 0.5)
+        np.testing.assert_allclose(m1, m0, rtol=0, atol=1e-12, equal_nan=True)
+        np.testing.assert_allclose(s1, s0, rtol=0, atol=1e-12, equal_nan=True)
+    assert empty > 10

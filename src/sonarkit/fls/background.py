@@ -214,27 +214,73 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
         bearings = np.linspace(-0.5, 0.5, nb)
     if not smoothed:
         stack = np.stack([smooth(s) for s in stack])
-    per = stack.transpose(1, 0, 2).reshape(nb, -1).astype(np.float64)
-    data = np.where(per > 0, per, np.nan)
-    lo = np.full(nb, -np.inf)
-    hi = np.full(nb, np.inf)
-    mu = sigma = None
-    import warnings
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        for _ in range(max(1, params.robust_iter)):
-            d = np.where((data >= lo[:, None]) & (data <= hi[:, None]), data, np.nan)
-            mu = np.nanmedian(d, axis=1)
-            sigma = 1.4826 * np.nanmedian(np.abs(d - mu[:, None]), axis=1)
-            # the MAD of a 3-sigma-clipped Gaussian underestimates sigma by about 1.3 %: negligible
-            sigma = np.maximum(sigma, params.min_sigma)
-            lo = mu - params.n_sigma * sigma
-            hi = mu + params.n_sigma * sigma
+    per = np.ascontiguousarray(stack.transpose(1, 0, 2).reshape(nb, -1), dtype=np.float64)
+    mu, sigma = _robust_rows(per, max(1, int(params.robust_iter)), float(params.n_sigma), float(params.min_sigma))
     mu, sigma = _fill(mu, sigma, params)
     if params.bearing_window > 1 and nb >= params.bearing_window:
         mu = median_filter(mu, size=params.bearing_window, mode="nearest")
         sigma = median_filter(sigma, size=params.bearing_window, mode="nearest")
     return BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "robust")
+
+
+@njit(cache=True)
+def _robust_rows(per, n_iter, n_sigma, min_sigma):
+    """:func:`fit_background_robust`'s estimate per row of ``per`` (its positive values; zeros and
+    NaN are outside the fan): ``n_iter`` times the median and 1.4826 x the MAD of the values within
+    ``n_sigma`` sigmas of the last estimate (all of them at first), sigma floored at ``min_sigma``;
+    NaN for a row without values. As numpy's ``nanmedian`` (even counts: the mean of the two
+    middle values), on one sorted copy of the row: the clipped values are a contiguous run of it,
+    and the absolute deviations from the median are merged from its two sides in order."""
+    nb, n = per.shape
+    mu = np.full(nb, np.nan)
+    sigma = np.full(nb, np.nan)
+    v = np.empty(n)
+    for i in range(nb):
+        m = 0
+        for j in range(n):
+            x = per[i, j]
+            if x > 0:
+                v[m] = x
+                m += 1
+        if m == 0:
+            continue
+        w = np.sort(v[:m])
+        lo = -np.inf
+        hi = np.inf
+        mu_i = np.nan
+        sg_i = np.nan
+        for _ in range(n_iter):
+            a = np.searchsorted(w, lo, side="left")
+            b = np.searchsorted(w, hi, side="right")
+            c = b - a
+            if c <= 0 or not (lo == lo and hi == hi):
+                mu_i = np.nan
+                sg_i = np.nan
+                break
+            h = c // 2
+            mu_i = w[a + h] if c % 2 == 1 else (w[a + h - 1] + w[a + h]) / 2
+            # the k-th smallest |w - mu| over w[a:b]: merge the two sides outwards from the median
+            p = np.searchsorted(w[a:b], mu_i, side="left") + a - 1     # last below mu
+            q = p + 1                                                  # first at or above mu
+            k_hi = c // 2
+            prev = 0.0
+            cur = 0.0
+            for t in range(k_hi + 1):
+                if q < b and (p < a or w[q] - mu_i <= mu_i - w[p]):
+                    cur = w[q] - mu_i
+                    q += 1
+                else:
+                    cur = mu_i - w[p]
+                    p -= 1
+                if t == k_hi - 1:
+                    prev = cur
+            mad = cur if c % 2 == 1 else (prev + cur) / 2
+            sg_i = max(1.4826 * mad, min_sigma)
+            lo = mu_i - n_sigma * sg_i
+            hi = mu_i + n_sigma * sg_i
+        mu[i] = mu_i
+        sigma[i] = sg_i
+    return mu, sigma
 
 
 def background_score(polar_smoothed: np.ndarray, model: BackgroundModel,
