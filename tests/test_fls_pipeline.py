@@ -101,8 +101,9 @@ def test_classify_frame_on_simulated_frames(trained):
         assert (r.labels[bg] == LABELS["background"]).mean() > 0.8
         assert set(np.unique(r.labels)) <= set(LABELS.values())
         assert set(r.timings) == {"smooth", "background", "interference", "ground", "obstacles"}
-        for o in r.obstacles:
-            assert o["n_pixels"] >= 30 and o["px"]["w"] >= 1
+        from sonarkit.fls.obstacles import ObstacleParams
+        for o in r.obstacles:       # the default (evidence) detector keeps clusters of min_cells or more
+            assert o["n_pixels"] >= ObstacleParams().min_cells and o["px"]["w"] >= 1
 
 
 def test_model_file_errors(tmp_path):

@@ -143,3 +143,24 @@ def test_sand_ripples_are_straight_crests_not_rings_of_one_range():
         c = a @ a[len(a) // 2] / (np.linalg.norm(a, axis=1) * np.linalg.norm(a[len(a) // 2]) + 1e-12)
         lags.append(min(c[0], c[-1]))
     assert min(lags) < 0.5                                     # the edge bearings see other crests
+
+
+def test_obstacle_roughness_is_random_not_a_checkerboard():
+    # a product of sines drew a periodic checkerboard on every rock and wall face (a spatial
+    # frequency the modem detector saw); the lattice noise decorrelates within two lattice cells
+    from sonarkit.sim.fls_params import Obstacle
+    from sonarkit.sim.fls_render import _lattice, _roughness
+
+    rng = np.random.default_rng(4)
+    worst = 0.0
+    for _ in range(20):
+        o = Obstacle("wall", 0.0, 0.0, size_m=30.0, width_m=30.0, height_m=2.0)
+        lat, cell = _roughness(rng, o)
+        u = np.arange(-12.0, 12.0, 0.05)
+        row = _lattice(lat, cell, u, np.full_like(u, 0.3))
+        row = row - row.mean()
+        for lag_m in (2.5, 3.5, 5.0):
+            k = int(round(lag_m / 0.05))
+            c = float(np.corrcoef(row[:-k], row[k:])[0, 1])
+            worst = max(worst, abs(c))
+    assert worst < 0.5

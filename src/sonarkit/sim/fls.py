@@ -102,7 +102,8 @@ def simulate_frame(rng: np.random.Generator, params: Optional[FLSSimParams] = No
     Returns ``(frame, truth)``: ``frame`` an :class:`FLSFrame` (polar counts 0..255 as float32);
     ``truth`` a dict with ``labels`` (n_beams, n_bins) uint8 (:data:`LABELS` codes),
     ``obstacle_ids`` (same shape, uint16: 1 + the obstacle's index on its labelled pixels, or
-    None), the frame flags ``modem`` / ``pulse``, ``site``, ``kind``, the geometry
+    None), the frame flags ``modem`` / ``pulse`` (the interference shows: at least one pixel is
+    labelled with it) and ``modem_injected`` / ``pulse_injected`` (it was added), ``site``, ``kind``, the geometry
     (``altitude_m``, ``tilt_deg`` = sonar tilt + pitch, ``sonar_tilt_deg``, ``pitch_deg``,
     ``roll_deg``, ``vbeam_deg``, ``water_depth_m``, ``ground_onset_m`` per bearing: the flat bed's
     first ensonified range, inf where never), ``surface`` (the water surface is in frame),
@@ -113,13 +114,17 @@ def simulate_frame(rng: np.random.Generator, params: Optional[FLSSimParams] = No
     polar, labels, ids, info = render(rng, p)
     g = info["geom"]
     s = p.sensor
+    # the frame flags say what shows: an interference whose every pixel is outshone (a pulse band
+    # under a bright bed) raises no labelled pixel and no detector can see it
+    modem = p.modem is not None and bool((labels == LABELS["modem"]).any())
+    pulse = p.pulse is not None and bool((labels == LABELS["pulse"]).any())
     frame = FLSFrame(polar=polar, bearings=g.bearings, ranges=g.ranges, time_s=index * FRAME_PERIOD_S,
                      index=index, source="sonarkit.sim.fls",
-                     extra={"site": p.site, "kind": p.kind, "modem": p.modem is not None,
-                            "pulse": p.pulse is not None})
+                     extra={"site": p.site, "kind": p.kind, "modem": modem, "pulse": pulse})
     truth = {
         "index": index, "kind": p.kind, "site": p.site, "site_code": SITES[p.site].code,
-        "modem": p.modem is not None, "pulse": p.pulse is not None,
+        "modem": modem, "pulse": pulse,
+        "modem_injected": p.modem is not None, "pulse_injected": p.pulse is not None,
         "altitude_m": float(p.altitude_m), "tilt_deg": float(s.depression_deg), "sonar_tilt_deg": float(s.tilt_deg),
         "pitch_deg": float(s.pitch_deg), "roll_deg": float(s.roll_deg), "vbeam_deg": float(s.vbeam_deg),
         "water_depth_m": float(p.water_depth_m), "ground_onset_m": info["onset_m"] if p.kind == "scene" else None,
@@ -190,8 +195,9 @@ def _r(x, nd=3):
 def truth_to_json(t: dict) -> dict:
     """The JSON-able part of a frame's truth (no arrays but the per-bearing onset)."""
     on = t.get("ground_onset_m")
-    out = {k: t[k] for k in ("index", "kind", "site", "site_code", "modem", "pulse", "altitude_m", "tilt_deg",
-                             "sonar_tilt_deg", "pitch_deg", "roll_deg", "vbeam_deg", "water_depth_m", "surface",
+    out = {k: t[k] for k in ("index", "kind", "site", "site_code", "modem", "pulse", "modem_injected",
+                             "pulse_injected", "altitude_m", "tilt_deg", "sonar_tilt_deg", "pitch_deg", "roll_deg",
+                             "vbeam_deg", "water_depth_m", "surface",
                              "noise", "display", "label_sigma", "noise_cv", "obstacles", "modem_region",
                              "pulse_band")}
     for k in ("altitude_m", "tilt_deg", "sonar_tilt_deg", "pitch_deg", "roll_deg", "vbeam_deg", "water_depth_m",

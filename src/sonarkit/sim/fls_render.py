@@ -167,14 +167,38 @@ def noise_field(rng, shape, ss):
 
 
 # --------------------------------------------------------------------------- the bed
+def _roughness(rng, o):
+    """An obstacle's surface roughness: a lattice of Gaussian values, 0.4-1.2 m apart, over its
+    footprint (sampled bilinearly by :func:`_shape_height`). Random, not periodic: a product of
+    sines here drew a checkerboard on every rock and wall face, a spatial frequency no rock has,
+    which the modem's periodicity detector then saw."""
+    cell = float(rng.uniform(0.4, 1.2))
+    n = int(math.ceil(2 * max(o.size_m, o.width_m) / cell)) + 4
+    return rng.standard_normal((n, n)).astype(np.float32), cell
+
+
+def _lattice(lat, cell, uu, vv):
+    """Bilinear samples of the lattice ``lat`` (spacing ``cell``, centred on the origin) at ``uu, vv``."""
+    n = lat.shape[0]
+    gu = np.clip(uu / cell + (n - 1) / 2, 0, n - 1.001)
+    gv = np.clip(vv / cell + (n - 1) / 2, 0, n - 1.001)
+    i = gu.astype(np.int64)
+    j = gv.astype(np.int64)
+    fu = gu - i
+    fv = gv - j
+    return ((lat[i, j] * (1 - fu) + lat[i + 1, j] * fu) * (1 - fv)
+            + (lat[i, j + 1] * (1 - fu) + lat[i + 1, j + 1] * fu) * fv)
+
+
 def _shape_height(o, xs, ys, ph):
-    """Height above the bed of an obstacle on the bed at horizontal points ``xs, ys``."""
+    """Height above the bed of an obstacle on the bed at horizontal points ``xs, ys``; ``ph`` its
+    :func:`_roughness`."""
     cy, sy = math.cos(math.radians(o.yaw_deg)), math.sin(math.radians(o.yaw_deg))
     dx, dy = xs - o.x_m, ys - o.y_m
     uu = dx * cy + dy * sy
     vv = -dx * sy + dy * cy
     a, b = o.size_m / 2, max(o.width_m / 2, 0.1)
-    rough = 1 + 0.12 * np.sin(uu * ph[0] + ph[1]) * np.sin(vv * ph[2] + ph[3])
+    rough = 1 + 0.12 * np.clip(_lattice(ph[0], ph[1], uu, vv), -2.5, 2.5)
     if o.kind == "rock":
         q = 1 - (uu / a) ** 2 - (vv / b) ** 2
         hz = o.height_m * np.sqrt(np.clip(q, 0, None)) * rough
@@ -240,7 +264,7 @@ def ground_layer(rng, p: FLSSimParams, g: _Geom):
             c0 = max(0, int((rlo - r[0]) / g.dr) - 1 - j0); c1 = min(rw.shape[1], int((rhi - r[0]) / g.dr) + 2 - j0)
             if i1 <= i0 or c1 <= c0:
                 continue
-            ph = (rng.uniform(2, 6), rng.uniform(0, 6.3), rng.uniform(2, 6), rng.uniform(0, 6.3))
+            ph = _roughness(rng, o)
             rr = rw[:, c0:c1]
             base = heff[i0:i1, c0:c1].copy()
             cb = np.cos(g.bearings[i0:i1]).astype(np.float32)[:, None]
