@@ -153,6 +153,18 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     assert 0.9 < s["background_explained"] <= 1.0     # object-free frames within 3 sigma
     assert (tmp_path / "ev" / "summary.md").read_text().count("|") > 20
     assert (tmp_path / "ev" / "roc_modem.png").stat().st_size > 1000
+    # the obstacles standing out from their surroundings, and per kind: the same obstacles split
+    o = s["details"]["obstacles"]
+    dt, kinds = o["detectable"], o["by_kind"]
+    assert dt["n"] + dt["removed_faint"] == o["true_1m_labelled"] and dt["found"] <= min(dt["n"], o["found"])
+    assert sum(v["n"] for v in kinds.values()) == o["true_1m_labelled"]
+    assert sum(v["found"] for v in kinds.values()) == o["found"]
+    assert sum(v["found_detectable"] for v in kinds.values()) == dt["found"]
+    truth = json.loads((simdir / "test" / "truth.json").read_text())["frames"]
+    n_std = sum(1 for t in truth for ob in t["obstacles"] if ob["size_m"] >= 1 and ob["n_px"] > 0
+                and (ob["contrast_sigma"] or 0) >= dt["min_contrast_sigma"])
+    assert dt["n"] == n_std
+    assert "standing out" in (tmp_path / "ev" / "summary.md").read_text()
 
 
 def test_cli_classify_npz_and_errors(simdir, tmp_path, capsys):

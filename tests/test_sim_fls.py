@@ -164,3 +164,43 @@ def test_obstacle_roughness_is_random_not_a_checkerboard():
             c = float(np.corrcoef(row[:-k], row[k:])[0, 1])
             worst = max(worst, abs(c))
     assert worst < 0.5
+
+
+def test_obstacle_contrast_hand_computed():
+    """The truth's contrast: (90th percentile of the object's noise-free amplitude - the surroundings'
+    median) / sqrt((median cv)^2 + (1.4826 MAD)^2), over the cells within the margin of its box."""
+    from sonarkit.sim.fls_render import obstacle_contrast
+
+    A0 = np.full((20, 40), 10.0, np.float32)
+    labels = np.ones(A0.shape, np.uint8)
+    ids = np.zeros(A0.shape, np.uint16)
+    A0[8:12, 18:22] = 16.0                      # object 1: 6 over a flat 10, speckle cv 0.2 -> 3 sigma
+    ids[8:12, 18:22] = 1
+    labels[8:12, 18:22] = LABELS["obstacle"]
+    c = obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3))
+    assert math.isclose(c[1], 6.0 / 2.0, rel_tol=1e-6)
+    # a textured surround (half 8, half 12: median 10 or 12 by count, MAD 2) lowers it
+    A0[5:15, 15:25][::2] = 8.0
+    A0[5:15, 15:25][1::2] = 12.0
+    A0[8:12, 18:22] = 16.0
+    sur = A0[5:15, 15:25][ids[5:15, 15:25] == 0]
+    L = float(np.median(sur))
+    T = 1.4826 * float(np.median(np.abs(sur - L)))
+    c2 = obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3))
+    assert math.isclose(c2[1], (16.0 - L) / math.sqrt((0.2 * L) ** 2 + T ** 2), rel_tol=1e-5) and c2[1] < c[1]
+    # interference cells are not surroundings; nothing left: no contrast
+    labels[:] = LABELS["modem"]
+    labels[ids == 1] = LABELS["obstacle"]
+    assert obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3)) == {}
+
+
+def test_obstacle_truth_carries_contrast():
+    p = _wall_frame()
+    f, t = fls.simulate_frame(np.random.default_rng(1), p)
+    (o,) = t["obstacles"]
+    assert o["contrast_sigma"] is not None and o["contrast_sigma"] > 3      # a strong rock on a smooth bed
+    from dataclasses import replace
+    faint = replace(p, obstacles=(replace(p.obstacles[0], strength=0.05),))
+    _, t2 = fls.simulate_frame(np.random.default_rng(1), faint)
+    (o2,) = t2["obstacles"]
+    assert o2["contrast_sigma"] is None or o2["contrast_sigma"] < o["contrast_sigma"]

@@ -161,7 +161,7 @@ def _site_backgrounds(bs: "SimSet", k: int = 8) -> dict:
 
 
 def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[int, int], None]] = None,
-                 min_obstacle_m: float = 1.0) -> dict:
+                 min_obstacle_m: float = 1.0, min_contrast_sigma: float = 3.0) -> dict:
     """Classify every frame of ``ss`` with ``model`` and score it (see the module docstring).
     Returns the summary dict (the issue's ``summary.json`` keys, shares 0 to 1, plus details) and
     the per-frame rows under ``"rows"``, ROC inputs under ``"roc"``."""
@@ -179,6 +179,9 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     obs_all = obs_kept = 0
     found_all = found_kept = 0
     removed = {"small": 0, "unlabelled": 0}
+    n_det = found_det = 0                 # kept and standing out from their surroundings
+    faint = 0                             # kept, but under min_contrast_sigma (or unmeasured)
+    by_kind = {}
     n_pred = n_pred_ok = 0
     times = []
     by_site = {}
@@ -228,7 +231,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
                 strict_cls = fit_class(e_strict)
         # obstacles
         ids = ss.ids[i] if ss.ids is not None else None
-        masks_all, masks_kept = [], []
+        masks_all, masks_kept, det_flags, kinds = [], [], [], []
         for k, o in enumerate(t.get("obstacles") or []):
             m = (ids == int(o.get("id", k + 1))) if ids is not None else np.zeros(lab.shape, bool)
             obs_all += 1
@@ -240,8 +243,21 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
                 removed["unlabelled"] += 1
             else:
                 masks_kept.append(m)
+                c = o.get("contrast_sigma")
+                det_flags.append(c is not None and float(c) >= min_contrast_sigma)
+                kinds.append(str(o.get("kind", "?")))
         fa, correct = match_obstacles(res.obstacle_labels, masks_all)
         fk, _ = match_obstacles(res.obstacle_labels, masks_kept)
+        df = np.asarray(det_flags, bool)
+        n_det += int(df.sum())
+        found_det += int((fk & df).sum()) if len(df) else 0
+        faint += int((~df).sum())
+        for kd, hit, dd in zip(kinds, fk, df):
+            e_ = by_kind.setdefault(kd, {"n": 0, "found": 0, "n_detectable": 0, "found_detectable": 0})
+            e_["n"] += 1
+            e_["found"] += int(hit)
+            e_["n_detectable"] += int(dd)
+            e_["found_detectable"] += int(hit and dd)
         found_all += int(fa.sum())
         found_kept += int(fk.sum())
         obs_kept += len(masks_kept)
@@ -306,7 +322,13 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             "obstacles": {"true_1m_labelled": obs_kept, "found": found_kept, "true_all": obs_all,
                           "found_all": found_all, "recall_all": _rate(found_all, obs_all),
                           "removed_by_filter": removed, "detected": n_pred, "detected_correct": n_pred_ok,
-                          "min_size_m": min_obstacle_m},
+                          "min_size_m": min_obstacle_m,
+                          "detectable": {"min_contrast_sigma": min_contrast_sigma, "n": n_det,
+                                         "found": found_det, "recall": _rate(found_det, n_det),
+                                         "removed_faint": faint},
+                          "by_kind": {k: dict(v, recall=_rate(v["found"], v["n"]),
+                                              recall_detectable=_rate(v["found_detectable"], v["n_detectable"]))
+                                      for k, v in sorted(by_kind.items())}},
             "background_pixels": tot_n,
             "background_in_scenes": _rate(fit_n, tot_n),
             "background_experiment": bexp,
@@ -413,6 +435,9 @@ def write_outputs(result: dict, out: Path) -> None:
         f"{_pct(d['ground_good_or_excellent_strict'])} of {d['ground_frames']} frames | - | - |",
         f"| obstacles >= {o['min_size_m']:g} m found | {_pct(s['obstacle_recall'])} of {o['true_1m_labelled']} "
         f"(all obstacles: {_pct(o['recall_all'])} of {o['true_all']}) | >= 95 % | {DOCUMENT['obstacle_recall']} |",
+        *([f"| obstacles >= {o['min_size_m']:g} m standing out (>= {o['detectable']['min_contrast_sigma']:g} sigma "
+           f"over their surroundings) found | {_pct(o['detectable']['recall'])} of {o['detectable']['n']} | - | - |"]
+          if o.get("detectable") else []),
         f"| obstacle precision | {_pct(s['obstacle_precision'])} of {o['detected']} detected | - | - |",
         f"| time a frame (median, this run) | {d['ms_per_frame_median']:.1f} ms | <= 25 ms (bench fls) | "
         f"{DOCUMENT['speed']} |",
@@ -420,6 +445,24 @@ def write_outputs(result: dict, out: Path) -> None:
         f"The obstacle filter removed {o['removed_by_filter']['small']} obstacles under {o['min_size_m']:g} m and "
         f"{o['removed_by_filter']['unlabelled']} of 1 m or more with no pixel above the noise.",
         "",
+    ]
+    dt = o.get("detectable")
+    if dt:
+        lines += [
+            f"Of the {o['true_1m_labelled']} obstacles of 1 m or more, {dt['n']} stand out from their surroundings by "
+            f"at least {dt['min_contrast_sigma']:g} sigmas of their surroundings' speckle and texture in the "
+            f"noise-free echo (the truth's `contrast_sigma`; the other {dt['removed_faint']} are hidden in the bed or "
+            f"background around them): {_pct(dt['recall'])} of those found, beside {_pct(s['obstacle_recall'])} of all "
+            f"{o['true_1m_labelled']}.",
+            "",
+            "| obstacle kind (>= 1 m) | found | found, standing out |",
+            "|---|---|---|",
+        ]
+        for kd, v in (o.get("by_kind") or {}).items():
+            lines.append(f"| {kd} | {v['found']} / {v['n']} ({_pct(v['recall'])}) | "
+                         f"{v['found_detectable']} / {v['n_detectable']} ({_pct(v['recall_detectable'])}) |")
+        lines.append("")
+    lines += [
         "| site | frames with ground | excellent | good | poor | unacceptable | good or excellent | strict |",
         "|---|---|---|---|---|---|---|---|",
     ]

@@ -61,8 +61,12 @@ def _footprint(o: Obstacle) -> float:
     return float(math.pi * o.size_m * o.width_m / 4)
 
 
-def _obstacle_truth(p: FLSSimParams, ids, ranges, dphi, dr) -> list:
+def _obstacle_truth(p: FLSSimParams, ids, ranges, dphi, dr, contrast=None) -> list:
+    """Per obstacle: its geometry, labelled cells (``n_px``, ``area_m2``, ``bbox``, ``bbox_px``) and
+    ``contrast_sigma``, how far its echo stands out from its surroundings (see
+    :func:`~sonarkit.sim.fls_render.obstacle_contrast`; None without labelled cells)."""
     out = []
+    contrast = contrast or {}
     if not p.obstacles:
         return out
     n = len(p.obstacles)
@@ -84,7 +88,8 @@ def _obstacle_truth(p: FLSSimParams, ids, ranges, dphi, dr) -> list:
              "footprint_m2": round(_footprint(o), 3), "midwater": not o.on_bed,
              "height_m": round(o.height_m if o.on_bed else o.z_m + o.height_m / 2, 3),
              "bottom_m": round(0.0 if o.on_bed else max(0.0, o.z_m - o.height_m / 2), 3),
-             "n_px": 0, "area_m2": 0.0, "visible": False, "bbox": None, "bbox_px": None}
+             "n_px": 0, "area_m2": 0.0, "visible": False, "bbox": None, "bbox_px": None,
+             "contrast_sigma": None}
         if ids is not None and cnt[i] > 0:
             a, b = starts[i], starts[i + 1]
             r_, c_ = rs[a:b], cs[a:b]
@@ -92,6 +97,8 @@ def _obstacle_truth(p: FLSSimParams, ids, ranges, dphi, dr) -> list:
             d.update(n_px=int(cnt[i]), area_m2=round(float(area[i]), 3), visible=True,
                      bbox={"beam0": b0, "beam1": b1, "bin0": c0, "bin1": c1},
                      bbox_px={"col": c0, "row": b0, "w": c1 - c0, "h": b1 - b0})
+            if i in contrast and math.isfinite(contrast[i]):
+                d["contrast_sigma"] = round(float(contrast[i]), 2)
         out.append(d)
     return out
 
@@ -130,7 +137,7 @@ def simulate_frame(rng: np.random.Generator, params: Optional[FLSSimParams] = No
         "water_depth_m": float(p.water_depth_m), "ground_onset_m": info["onset_m"] if p.kind == "scene" else None,
         "surface": bool(info["surface"]), "noise": p.session.noise, "display": p.session.display,
         "label_sigma": p.label_sigma, "noise_cv": float(info["cv"]),
-        "obstacles": _obstacle_truth(p, ids, g.ranges, g.dphi, g.dr) if p.kind == "scene" else [],
+        "obstacles": _obstacle_truth(p, ids, g.ranges, g.dphi, g.dr, info.get("contrast")) if p.kind == "scene" else [],
         "labels": labels, "obstacle_ids": ids, "params": p,
         "modem_region": None, "pulse_band": None,
     }

@@ -426,6 +426,51 @@ def pulse_layer(rng, pp: PulseParams, nb, nr):
     return A, (c0, c1)
 
 
+# --------------------------------------------------------------------------- truth
+def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: float,
+                      margin: tuple = (6, 12), peak_q: float = 90.0) -> dict:
+    """Per obstacle id on ``ids``, how far its echo stands out from its surroundings, in the
+    surroundings' own standard deviations: ``(a - L) / sqrt((L cv)^2 + T^2)``, ``a`` the ``peak_q``
+    percentile of the noise-free amplitude ``A0`` over the obstacle's labelled cells, ``L`` the
+    median of ``A0`` over the cells within ``margin`` (beams, bins) of its bounding box that belong
+    to no obstacle and are not interference (the ground, background or surface it is seen
+    against), ``L cv`` the rendered speckle's sigma there and ``T`` the surroundings' texture (the
+    robust sigma, 1.4826 MAD, of ``A0`` over the same cells: a patchy bed hides what a smooth one
+    shows).
+
+    This is the truth's detectability (the labels only ask that an obstacle's cells rise above the
+    *background*, so an echo no brighter than the bed it lies on is labelled): an evaluation can
+    filter on it, and report the unfiltered figure beside it."""
+    out = {}
+    if ids is None or not ids.any() or cv <= 0:
+        return out
+    nb, nr = ids.shape
+    rows, cols = np.nonzero(ids)
+    k = ids[rows, cols].astype(np.int64)
+    order = np.argsort(k, kind="stable")
+    ks, rs, cs = k[order], rows[order], cols[order]
+    uniq, starts = np.unique(ks, return_index=True)
+    ends = np.append(starts[1:], len(ks))
+    mb, mr = int(margin[0]), int(margin[1])
+    for kk, a, b in zip(uniq, starts, ends):
+        r_, c_ = rs[a:b], cs[a:b]
+        i0, i1 = max(0, int(r_.min()) - mb), min(nb, int(r_.max()) + 1 + mb)
+        j0, j1 = max(0, int(c_.min()) - mr), min(nr, int(c_.max()) + 1 + mr)
+        win = A0[i0:i1, j0:j1]
+        lab = labels[i0:i1, j0:j1]
+        sur = (ids[i0:i1, j0:j1] == 0) & ((lab == 1) | (lab == 4))
+        if not sur.any():
+            continue
+        v = win[sur]
+        L = float(np.median(v))
+        if L <= 0:
+            continue
+        T = 1.4826 * float(np.median(np.abs(v - L)))
+        pk = float(np.percentile(A0[r_, c_], peak_q))
+        out[int(kk)] = (pk - L) / math.sqrt((L * cv) ** 2 + T ** 2)
+    return out
+
+
 # --------------------------------------------------------------------------- the frame
 def render(rng: np.random.Generator, p: FLSSimParams):
     """``(polar counts float32, labels uint8, obstacle ids uint16, info dict)``."""
@@ -459,6 +504,7 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         if bed_wins or mw:
             ids = np.zeros((nb, nr), np.uint16)
     np.sqrt(P, out=P)                               # noise-free amplitude
+    A0 = P.copy() if ids is not None else None      # kept for the obstacles' contrast (truth)
     u, cv = noise_field(rng, (nb, nr), ss)
     A = P
     A *= u
@@ -505,6 +551,7 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         np.copyto(bsub, rr, where=w)
         if ids is not None:
             np.copyto(ids[sl], np.uint16(0), where=w)
+    info["contrast"] = obstacle_contrast(A0, labels, ids, cv_eff) if ids is not None else {}
     if ss.psf_sigma > 0:
         A = cv2.GaussianBlur(A, (5, 5), ss.psf_sigma)
     gain = p.gain
