@@ -110,13 +110,32 @@ def test_no_shadow_support_without_a_fitted_ground():
     assert not keep[122:128, 146:152].any()
 
 
+def _straight_wall(img, rows, d_m, bins=2, gain=4.0):
+    """A straight wall (in the plane) square-on to the beam axis at ``d_m``, over ``rows``: its
+    range ``d / cos(bearing)`` on each bearing, ``bins`` deep."""
+    b = np.deg2rad(np.linspace(-45, 45, NB))
+    for i in range(*rows):
+        j = int(round((d_m / math.cos(b[i]) - 2.0) / 0.1 - 0.5))
+        if 0 <= j < NR:
+            img[i, j:j + bins] *= gain
+    return img
+
+
 def test_a_wall_two_bins_thick_survives_without_the_opening():
-    img = _ground(5)
-    img[60:200, 200:202] *= 4.0                       # a thin wall across 140 beams, 2 bins deep
+    img = _straight_wall(_ground(5), (60, 200), 22.05)   # a thin wall across 140 beams, 2 bins deep
     obs, olab, _ = _run(img)
-    assert _hits(olab, slice(60, 200), slice(199, 204))
+    assert _hits(olab, slice(60, 200), slice(199, 230))
     o = [o for o in obs if o["box"][0] <= 130 <= o["box"][1]]
     assert o and o[0]["box"][1] - o[0]["box"][0] >= 60   # one long obstacle, not specks
+
+
+def test_a_near_wall_square_on_is_not_taken_for_a_ring():
+    """The ring rule (a run of range bins lit on a share of the bearings) must not take a straight
+    wall for a ring: even 6 m away square-on, its range changes across the swath."""
+    img = _straight_wall(_ground(6), (60, 200), 6.0)
+    obs, olab, _ = _run(img)
+    lit = np.unique(np.nonzero(olab[60:200, 35:70])[0])
+    assert len(lit) > 0.8 * 140
 
 
 def test_min_cells_and_peak_rules_are_honoured():
@@ -126,3 +145,49 @@ def test_min_cells_and_peak_rules_are_honoured():
     assert not (olab > 0).any()
     _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", min_cells=10_000))
     assert not (olab > 0).any()
+
+
+def _ring_scene(seed=0):
+    img = _ground(seed)
+    img[:, 80:84] *= 3.0                              # a ring: one range (10-10.4 m), every bearing
+    img[40:52, 200:210] *= 3.0                        # a compact echo beyond it
+    img[150:162, 80:92] *= 3.0                        # a compact echo on the ring, longer than it
+    return img
+
+
+def test_a_ring_across_the_swath_is_no_obstacle_but_objects_beside_it_are():
+    from sonarkit.fls.obstacles import ring_columns
+
+    img = _ring_scene()
+    f = _frame(img)
+    s = smooth(f.polar)
+    lv = local_level(s, _bg())
+    cand = lv.exceeds(s, ObstacleParams().k_low, np.ones(s.shape, bool))
+    cols = ring_columns(cand, f)
+    assert cols[80:84].all() and not cols[:70].any() and not cols[100:].any()
+    obs, olab, _ = _run(img)
+    rows_with = np.unique(np.nonzero(olab[:, 78:86])[0])
+    assert len(rows_with) < 0.2 * NB                  # the ring is not one (before: every bearing)
+    assert _hits(olab, slice(40, 52), slice(200, 210))
+    assert _hits(olab, slice(150, 162), slice(84, 92))
+    # without the rule the ring is an obstacle on nearly every bearing
+    _, olab0, _ = _run(img, params=ObstacleParams(detector="evidence", ring_share=0))
+    assert len(np.unique(np.nonzero(olab0[:, 78:86])[0])) > 0.8 * NB
+
+
+def test_the_ring_rule_needs_a_wide_swath_and_a_fitted_ground():
+    img = _ring_scene(1)
+    # no fitted ground: a circular tank's wall round the sonar is a ring too, and is kept
+    f = _frame(img)
+    s = smooth(f.polar)
+    _, olab, _ = obstacle_stage(f, s, _bg(), np.ones(s.shape, bool), np.zeros(s.shape, bool), None,
+                                ObstacleParams(detector="evidence"))
+    assert len(np.unique(np.nonzero(olab[:, 78:86])[0])) > 0.8 * NB
+    # a narrow sonar (30 degrees) cannot tell a ring from a wall square-on: kept
+    b = np.deg2rad(np.linspace(-15, 15, NB))
+    fn = FLSFrame(np.asarray(img, np.float32), b, 2.0 + (np.arange(NR) + 0.5) * 0.1)
+    sn = smooth(fn.polar)
+    bg = BackgroundModel(np.full(NB, 5.0), np.full(NB, 1.0), b)
+    _, olab, _ = obstacle_stage(fn, sn, bg, np.ones(sn.shape, bool), np.ones(sn.shape, bool), None,
+                                ObstacleParams(detector="evidence"))
+    assert len(np.unique(np.nonzero(olab[:, 78:86])[0])) > 0.8 * NB

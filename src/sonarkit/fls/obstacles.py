@@ -94,6 +94,9 @@ class ObstacleParams:
     shadow_dark_k: float = 1.5
     shadow_share: float = 0.1
     shadow_min_probe: int = 6
+    ring_share: float = 0.3
+    ring_max_m: float = 3.0
+    ring_min_fov_deg: float = 60.0
 
     def __post_init__(self):
         if self.link_px < 0 or self.min_area_m2 < 0 or self.min_pixels < 1 or self.open_px < 0:
@@ -931,6 +934,76 @@ def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, le
     return keep, {"peak": zmax[good], "shadow": share[good], "count": count[good], "components": (n, lab)}
 
 
+def ring_columns(cand: np.ndarray, frame, params: "ObstacleParams" = None) -> np.ndarray:
+    """The range bins of a *ring* among the candidate cells (ours, issue 9): a run of bins, thinner
+    than ``ring_max_m``, where at least ``ring_share`` of the fan's bearings stand out at the same
+    range. A wide sonar tilted at the bed sees the seabed's nadir echo through its side lobes at the
+    range of its altitude on every bearing (and the surface's in shallow water): an arc at one range
+    across the swath, brighter than its surroundings, which is the bed's geometry and no obstacle (on
+    the simulated sets it was kept as an "obstacle" in most frames). A straight wall is an arc of one
+    range only over the bearings near its normal, which a wide swath's share does not reach; a
+    narrow sonar (field of view under ``ring_min_fov_deg``) cannot tell the two apart, and keeps
+    both. Returns a boolean per range bin (all False: no ring, or the rule does not apply)."""
+    params = params or ObstacleParams()
+    c = np.asarray(cand, bool)
+    nb, nr = c.shape
+    out = np.zeros(nr, bool)
+    if params.ring_share <= 0 or frame.units != "m" or math.degrees(frame.fov) < params.ring_min_fov_deg:
+        return out
+    valid = np.asarray(frame.polar) > 0
+    nv = valid.sum(axis=0)
+    frac = np.where(nv > 0, c.sum(axis=0) / np.maximum(nv, 1), 0.0)
+    on = frac >= params.ring_share
+    dr = abs(float(frame.bin_length)) if frame.bin_length else 1.0
+    max_bins = max(1, int(round(params.ring_max_m / max(dr, 1e-9))))
+    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))     # run starts, ends
+    for j, k in zip(edges[::2], edges[1::2]):
+        if k - j <= max_bins:
+            # the ring's flanks too: the bins on either side where the share is still half of it
+            a, b = j, k
+            while a > 0 and frac[a - 1] >= 0.5 * params.ring_share and (b - a) < 2 * max_bins:
+                a -= 1
+            while b < nr and frac[b] >= 0.5 * params.ring_share and (b - a) < 2 * max_bins:
+                b += 1
+            if _one_range(c, frame, a, b, dr):
+                out[a:b] = True
+    return out
+
+
+def _one_range(c: np.ndarray, frame, a: int, b: int, dr: float) -> bool:
+    """Whether the candidate cells in range bins ``a:b`` lie at one range across their bearings (a
+    ring) rather than on a straight line in the plane (a wall square-on, whose range is
+    ``p / cos(bearing - b0)``): per bearing their mean range, fitted by a constant and by the line
+    ``1 / r = A cos b + B sin b`` (least squares, once refitted without the points over 2.5 robust
+    sigmas); a ring when the constant's median absolute residual is at least half a bin under the
+    line's."""
+    sub = c[:, a:b]
+    n = sub.sum(axis=1)
+    rows = np.flatnonzero(n > 0)
+    if len(rows) < 8:
+        return False
+    rg = np.asarray(frame.ranges, dtype=float)[a:b]
+    r = (sub[rows] * rg[None, :]).sum(axis=1) / n[rows]
+    br = np.asarray(frame.bearings, dtype=float)[rows]
+    res_c = float(np.median(np.abs(r - np.median(r))))
+    X = np.column_stack([np.cos(br), np.sin(br)])
+    y = 1.0 / np.maximum(r, 1e-6)
+    keep = np.ones(len(r), bool)
+    res_l = np.inf
+    for _ in range(2):
+        coef, *_ = np.linalg.lstsq(X[keep], y[keep], rcond=None)
+        den = X @ coef
+        if not np.all(den > 0):
+            return True                                  # no line in front of the sonar fits
+        e = np.abs(r - 1.0 / den)
+        res_l = float(np.median(e[keep]))
+        mad = 1.4826 * np.median(e) + 1e-9
+        keep = e <= 2.5 * mad
+        if keep.sum() < 8:
+            break
+    return res_c + 0.5 * dr <= res_l
+
+
 def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParams = ObstacleParams(),
                    local: LocalParams = LocalParams()):
     """The chain's obstacle stage (:func:`~sonarkit.fls.pipeline.classify_frame`): ``(obstacles,
@@ -942,6 +1015,10 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         if gmask.any() else math.nan
     if params.detector == "evidence":
         cand = level.exceeds(s, params.k_low, observed)
+        if params.ring_share > 0 and gmask.any():
+            cols = ring_columns(cand, frame, params)
+            if cols.any():
+                cand[:, cols] = False
         ev = _evidence(cand, frame, s, level, gmask, params)
         if ev is None:
             return [], np.zeros(s.shape, np.int32), cand
