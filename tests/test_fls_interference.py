@@ -204,6 +204,21 @@ def test_roc_and_threshold_at_fpr():
     assert not I.decide(None, 0.0) and not I.decide(float("nan"), 0.0)
 
 
+def test_threshold_at_fpr_does_not_spend_the_budget_on_negatives_alone():
+    """Apart classes: every positive over 0.6, negatives up to 0.3 (and one at 0.5). With a budget
+    of a third, admitting the negatives 0.5 and 0.3 detects nothing more: the threshold sits in the
+    gap between the lowest positive and the next score (0.55), where it detects all at fpr 0."""
+    scores = np.array([0.9, 0.8, 0.6, 0.5, 0.3, 0.2, 0.1, 0.05, 0.01])
+    truth = np.array([1, 1, 1, 0, 0, 0, 0, 0, 0], bool)
+    th, t, f = I.threshold_at_fpr(scores, truth, 1 / 3)
+    assert (t, f) == (1.0, 0.0) and th == pytest.approx(0.55)
+    # overlapping classes: the budget is spent where it buys positives
+    scores = np.array([0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3])
+    truth = np.array([1, 0, 1, 0, 1, 0, 0], bool)
+    th, t, f = I.threshold_at_fpr(scores, truth, 0.5)
+    assert (t, f) == (1.0, 0.5) and th == pytest.approx(0.45)
+
+
 def test_learned_model_json_round_trip():
     rng = np.random.default_rng(7)
     frames, labels = zip(*[_pulse_frame(rng, col) for col in (40, 200)])

@@ -1528,12 +1528,15 @@ def roc(scores, truth, greater: bool = True):
 
 def threshold_at_fpr(scores, truth, max_fpr: float, greater: bool = True):
     """The threshold detecting the most positives with a false-positive rate at most ``max_fpr``
-    on these frames: ``(threshold, tpr, fpr)``. The threshold lies halfway between the last score
-    admitted and the next one (a margin on both sides); with none admissible, just beyond the
-    highest score."""
+    on these frames: ``(threshold, tpr, fpr)``. Of the thresholds that detect that many, the
+    highest (the budget is not spent on negatives that detect nothing more: when the classes are
+    apart, the threshold sits in the gap between the lowest positive needed and the next score
+    below it, not at the negatives' edge), halfway between the last score admitted and the next
+    one (a margin on both sides); with none admissible, just beyond the highest score."""
     fpr, tpr, thr = roc(scores, truth, greater)
     ok = np.nonzero(fpr <= max_fpr + 1e-12)[0]
     k = int(ok[-1])
+    k = int(ok[np.argmax(tpr[ok] >= tpr[k])])                      # the first reaching that rate
     o = thr if greater else -thr                                   # oriented: higher fires
     if k == 0:
         top = o[1] if len(o) > 1 else 0.0
