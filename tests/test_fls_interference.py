@@ -432,3 +432,25 @@ def test_the_modem_tile_detector_wants_the_periodic_peak_over_most_of_the_frame(
     assert I.modem_peak_score(part[0]) > 0.5 * I.modem_peak_score(full[0])
     assert I.score_info("tile") == ("tile", True)
     assert "tile" in I.interference_scores(full[0], I.InterferenceModel())["modem"]
+
+
+def test_tile_score_holds_on_a_sonar_with_few_beams():
+    """A 256-beam, 60 degree sonar: the tiles shrink with the frame (8 tiles across 256 beams could
+    hold no cycle of the pattern), so modem frames score high and clean frames low."""
+    from sonarkit.fls.background import smooth
+    from sonarkit.sim import fls as simfls
+    from sonarkit.sim.fls_params import SensorParams
+
+    sensor = SensorParams(n_beams=256, n_bins=600, fov_deg=60.0, range_max_m=30.0, tilt_deg=10.0)
+    with_m, without, fixed = [], [], []
+    for seed in range(6):
+        frames, truths = simfls.simulate_set(2, seed=seed, modem_rate=0.5, pulse_rate=0.0, exact_rates=True,
+                                             sensor=sensor)
+        for f, t in zip(frames, truths):
+            s = smooth(f.polar)
+            (with_m if t["modem"] else without).append(I.modem_tile_score(s))
+            if t["modem"]:
+                fixed.append(I.modem_tile_score(s, tiles=(8, 4)))
+    assert with_m and without
+    assert min(with_m) > max(without) and min(with_m) >= 0.3
+    assert np.median(fixed) < np.median(with_m)          # the document-size tiles see less of it

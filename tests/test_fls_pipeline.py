@@ -2,6 +2,7 @@
 whole-frame classification on a small seeded simulated set, and the command line."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -286,3 +287,20 @@ def test_joint_thresholds_keep_the_frame_budget():
     # each part alone at 2 % could reach up to 4 % on the frame
     ta2, tb2, _, _ = joint_thresholds(-top, -bottom, False, False, truth, 0.02)
     assert abs(ta2 + ta) < 1e-9 and abs(tb2 + tb) < 1e-9
+
+
+def test_cli_sim_fls_other_sonar(tmp_path, capsys):
+    out = tmp_path / "s"
+    code, _, err = run(["sim", "fls", "--out", str(out), "--frames", "3", "--beams", "128", "--bins", "150",
+                        "--fov", "60", "--range", "30", "--tilt", "10", "--background-frames", "1"], capsys)
+    assert code == 0, err
+    from sonarkit.io.fls_npz import read_fls_npz
+    frames = list(read_fls_npz(out / "frames.npz"))
+    assert frames[0].polar.shape == (128, 150)
+    assert math.isclose(math.degrees(frames[0].fov), 60.0, rel_tol=1e-6) and abs(frames[0].range_max - 30.0) < 1e-6
+    bg = list(read_fls_npz(out / "background" / "frames.npz"))
+    assert bg[0].polar.shape == (128, 150)
+    for bad in (["--beams", "4"], ["--fov", "200"], ["--range", "nan"]):
+        code, _, err = run(["sim", "fls", "--out", str(tmp_path / "x"), "--frames", "2", *bad], capsys)
+        assert one_line_error(code, err), bad
+    assert not (tmp_path / "x").exists()

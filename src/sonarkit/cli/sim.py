@@ -259,13 +259,25 @@ def sim_echo(
 
 def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str] = None, vary: bool = True,
                 modem_rate: float = 0.07, pulse_rate: float = 0.01, exact: bool = False, kind: str = "scene",
-                background_frames: int = 12, say=echo) -> Path:
+                background_frames: int = 12, beams: int = 1024, bins: int = 461, fov: float = 95.0,
+                range_max: float = 90.0, vbeam: float = 15.0, tilt: float = 5.0, say=echo) -> Path:
     """Write ``out/frames.npz`` (frames, labels, obstacle ids) and ``out/truth.json``, and
     ``background_frames`` object-free frames per site of the same sessions in ``out/background/``
-    (staged)."""
+    (staged). ``beams`` ... ``tilt``: the sonar (default the BlueView-like one of document E)."""
     from ..sim.fls import write_sim_fls
-    from ..sim.fls_params import SITE_NAMES, site_key
+    from ..sim.fls_params import SITE_NAMES, SensorParams, site_key
     from .common import progress_bar
+
+    for name, v, lo, hi in (("--beams", beams, 16, 4096), ("--bins", bins, 32, 4096)):
+        if not lo <= v <= hi:
+            raise InputError(f"{name} must be within {lo}..{hi}, not {v}")
+    for name, v, lo, hi in (("--fov", fov, 10.0, 170.0), ("--range", range_max, 2.0, 500.0),
+                            ("--vbeam", vbeam, 2.0, 60.0), ("--tilt", tilt, -10.0, 60.0)):
+        check_finite(name, v)
+        if not lo <= v <= hi:
+            raise InputError(f"{name} must be within {lo:g}..{hi:g}, not {v:g}")
+    sensor = SensorParams(n_beams=int(beams), n_bins=int(bins), fov_deg=float(fov), range_max_m=float(range_max),
+                          range_min_m=min(1.0, 0.05 * float(range_max)), vbeam_deg=float(vbeam), tilt_deg=float(tilt))
 
     if frames < 1:
         raise InputError("--frames must be at least 1")
@@ -286,7 +298,7 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
     with Staged(out, replace=()) as stage, progress_bar() as bar:
         task = bar.add_task("simulating", total=frames)
         info = write_sim_fls(stage, n_frames=frames, seed=seed, site=site, vary=vary, modem_rate=modem_rate,
-                             pulse_rate=pulse_rate, kind=kind, exact_rates=exact, write_ids=True,
+                             pulse_rate=pulse_rate, kind=kind, exact_rates=exact, write_ids=True, sensor=sensor,
                              progress=lambda i, n: bar.update(task, completed=i))
         if background_frames and kind == "scene":
             # object-free frames of the same sessions (document E, Sec. III.A tests the background
@@ -296,7 +308,7 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
             n_sites = 1 if site is not None else len(SITE_NAMES)
             (stage / "background").mkdir()
             _w(stage / "background", n_frames=background_frames * n_sites, seed=seed, site=site, vary=vary,
-               kind="background")
+               kind="background", sensor=sensor)
     say(f"{info['n_frames']} frames ({info['n_modem']} modem, {info['n_pulse']} pulse) -> {Path(out)}/frames.npz + truth.json")
     return Path(out) / "frames.npz"
 
@@ -315,7 +327,15 @@ def sim_fls(
     kind: str = typer.Option("scene", "--kind", help="scene | background (object-free training frames)"),
     background_frames: int = typer.Option(12, "--background-frames", help="object-free frames per site of the same "
                                                                         "sessions, in DIR/background/ (0: none)"),
+    beams: int = typer.Option(1024, "--beams", help="beams (polar rows)"),
+    bins: int = typer.Option(461, "--bins", help="range bins (polar columns)"),
+    fov: float = typer.Option(95.0, "--fov", help="horizontal field of view, degrees"),
+    range_max: float = typer.Option(90.0, "--range", help="maximum range, metres"),
+    vbeam: float = typer.Option(15.0, "--vbeam", help="vertical beam width, degrees"),
+    tilt: float = typer.Option(5.0, "--tilt", help="down tilt of the sonar, degrees (plus 1 degree pitch)"),
 ):
-    """BlueView-like FLS frames (document E's four sites, ground, obstacles, modem / pulse interference) with per-pixel truth."""
+    """FLS frames (document E's four sites, ground, obstacles, modem / pulse interference) with per-pixel truth;
+    a BlueView-like sonar (95 degrees, 90 m, 1024 x 461) unless told otherwise."""
     run_sim_fls(out, frames=frames, seed=seed, site=site, vary=vary, modem_rate=modem_rate, pulse_rate=pulse_rate,
-                exact=exact, kind=kind, background_frames=background_frames)
+                exact=exact, kind=kind, background_frames=background_frames, beams=beams, bins=bins, fov=fov,
+                range_max=range_max, vbeam=vbeam, tilt=tilt)

@@ -695,7 +695,7 @@ def modem_peak_score(image, params: "ModemParams" = None, top: int = 16, axis_bi
 
 
 
-def modem_tile_score(image, params: "ModemParams" = None, tiles: tuple = (8, 4), min_cycles: float = 1.0,
+def modem_tile_score(image, params: "ModemParams" = None, tiles: Optional[tuple] = None, min_cycles: float = 1.0,
                      level_db: float = 10.0, n_ref: int = 16) -> float:
     """Ours: the *share of the frame* carrying its periodic peak, the water column included (a
     modem pattern covers 60-95 % of the frame; a periodic ground texture, or a frame's large-scale
@@ -708,15 +708,20 @@ def modem_tile_score(image, params: "ModemParams" = None, tiles: tuple = (8, 4),
     carries the peak when its power there is ``level_db`` above the median of those. The score is
     the fraction of tiles that do: a count, so thresholds fall between its levels. A ratio of
     powers: gain, an affine display and the noise level do not matter. Higher = more modem-like,
-    in [0, 1]."""
+    in [0, 1]. ``tiles`` None: (8, 4) on a frame of the document's size, fewer on a smaller one,
+    so that a tile keeps at least 64 x 56 pixels of the reduced frame (a tile must hold a cycle of
+    the pattern: 8 tiles across 256 beams could not, and the score missed most modem frames of
+    such a sonar)."""
     params = params or ModemParams()
     pyr = image if isinstance(image, Pyramid) else Pyramid(image)
-    ty, tx = (int(t) for t in tiles)
+    ty, tx = (int(t) for t in tiles) if tiles is not None else (8, 4)
     spec = _oriented_spectrum(pyr, params.downsample)
     if spec is None:
         return float("nan")
     a, _, inner = spec
     h, w = a.shape
+    if tiles is None:
+        ty, tx = max(2, min(8, h // 64)), max(2, min(4, w // 56))
     th, tw = h // ty, w // tx
     if th < 8 or tw < 8:
         return float("nan")

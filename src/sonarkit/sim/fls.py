@@ -225,18 +225,20 @@ def truth_to_json(t: dict) -> dict:
 
 def write_sim_fls(out_dir, n_frames: int = 100, seed: int = 0, site: Optional[str] = None, vary: bool = True,
                   modem_rate: float = 0.07, pulse_rate: float = 0.01, kind: str = "scene",
-                  exact_rates: bool = False, write_ids: bool = False,
+                  exact_rates: bool = False, write_ids: bool = False, sensor: Optional[SensorParams] = None,
                   progress: Optional[Callable[[int, int], None]] = None) -> dict:
     """Simulate a set and write ``out_dir/frames.npz`` (sonarkit-fls, extra ``labels``; and
     ``obstacle_ids`` when ``write_ids``) and ``out_dir/truth.json`` (``{"simulator", "seed",
     "labels", "frames": [per frame truth]}``), each through a temporary file renamed into place.
-    Returns ``{"frames": path, "truth": path, "n_frames", "n_modem", "n_pulse"}``."""
+    ``sensor``: the sonar (:class:`SensorParams`; default the BlueView-like one). Returns
+    ``{"frames": path, "truth": path, "n_frames", "n_modem", "n_pulse"}``."""
     from ..io.base import atomic_write
     from ..io.fls_npz import write_fls_npz
 
     out = Path(out_dir)
     frames, truths = simulate_set(n_frames, seed=seed, site=site, vary=vary, modem_rate=modem_rate,
-                                  pulse_rate=pulse_rate, kind=kind, exact_rates=exact_rates, progress=progress)
+                                  pulse_rate=pulse_rate, kind=kind, exact_rates=exact_rates, sensor=sensor,
+                                  progress=progress)
     extras = {"labels": np.stack([t["labels"] for t in truths]).astype(np.uint8)}
     if write_ids:
         extras["obstacle_ids"] = np.stack([t["obstacle_ids"] if t["obstacle_ids"] is not None else
