@@ -176,6 +176,7 @@ def test_cli_classify_npz_and_errors(simdir, tmp_path, capsys):
     assert len(doc["frames"]) == 12 and len(list(out.glob("frame_*.png"))) == 12
     f0 = doc["frames"][0]
     assert {"index", "source", "modem", "pulse", "ground_fit_score", "obstacles", "obstacles_px"} <= set(f0)
+    assert all(r["model_applies"] for r in doc["frames"]) and "outside the model's sonar" not in err
     assert f0["source"] == "frames.npz"
     code, _, err = run(["fls", "classify", str(tmp_path / "none.png"), "--out", str(out)], capsys)
     assert one_line_error(code, err)
@@ -300,6 +301,14 @@ def test_cli_sim_fls_other_sonar(tmp_path, capsys):
     assert math.isclose(math.degrees(frames[0].fov), 60.0, rel_tol=1e-6) and abs(frames[0].range_max - 30.0) < 1e-6
     bg = list(read_fls_npz(out / "background" / "frames.npz"))
     assert bg[0].polar.shape == (128, 150)
+    # classified with the shipped (BlueView-like) model: said once, and marked per frame
+    code, _, err = run(["fls", "classify", str(out / "frames.npz"), "--out", str(tmp_path / "c"), "--no-images"],
+                       capsys)
+    assert code == 0, err
+    assert err.count("outside the model's sonar") == 1 and "frames.npz" in err
+    doc = json.loads((tmp_path / "c" / "frames.json").read_text())
+    assert [r["model_applies"] for r in doc["frames"]] == [False] * 3
+    assert not list((tmp_path / "c").glob("*.png"))
     for bad in (["--beams", "4"], ["--fov", "200"], ["--range", "nan"]):
         code, _, err = run(["sim", "fls", "--out", str(tmp_path / "x"), "--frames", "2", *bad], capsys)
         assert one_line_error(code, err), bad

@@ -160,7 +160,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
 
     from ..fls.model import default_model, load_model
     from ..fls.obstacles import ObstacleParams
-    from ..fls.pipeline import ClassifyParams, classify_frame, frame_background
+    from ..fls.pipeline import ClassifyParams, classify_frame, frame_background, model_applies
 
     check_choice("--obstacles", obstacles, ["old", "evidence"])
     cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles))
@@ -190,6 +190,21 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
         for key, fs in groups.items():
             step = max(1, len(fs) // 20)
             bgs[key] = frame_background(fs[::step])
+    # the learned templates and detectors belong to the sonar they were learned on: say so, once a
+    # recording and geometry, when a frame is outside it (only the background and obstacles run)
+    outside = {}
+    trained = model.trained_on or {}
+    for f in frames:
+        if not model_applies(model, f, cparams):
+            g = outside.setdefault((round(math.degrees(f.fov)), round(f.range_max, 2), f.units), [])
+            if f.source not in g:
+                g.append(f.source)
+    for (fov, rmax, units), sources in outside.items():
+        more = f" and {len(sources) - 1} other input(s)" if len(sources) > 1 else ""
+        warnings.warn(f"{sources[0]}{more}: frames of {fov} degrees to {rmax:g} {units} are outside the model's sonar "
+                      f"({trained.get('fov_deg', float('nan')):.0f} degrees to {trained.get('range_max_m', float('nan')):g} "
+                      f"m): interference and ground are not modelled, only the background and obstacles; train a model "
+                      f"on frames of this sonar (sonarkit fls train)")
     rows = []
     t_all = []
     box_rows = []
@@ -207,6 +222,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
                                   "height_m": None if math.isnan(o["height_m"]) else round(o["height_m"], 3)}
                                  for o in res.obstacles],
                    "obstacles_px": [o["px"] for o in res.obstacles], "units": f.units,
+                   "model_applies": bool(model_applies(model, f, cparams)),
                    "ms": round(1000 * t_all[-1], 2)}
             if boxes_doc is not None:
                 bx = _boxes_for(boxes_doc, f.source)
@@ -232,7 +248,8 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     if box_rows:
         s = doc["boxes_summary"]
         extra = f"; boxes found {s['found']}/{s['boxes']}, {s['obstacles_outside_per_frame']:.2f} obstacles outside a box a frame"
-    say(f"{len(rows)} frames -> {Path(out)}/frames.json (+ label PNGs): {sum(r['modem'] for r in rows)} modem, "
+    say(f"{len(rows)} frames -> {Path(out)}/frames.json{' (+ label PNGs)' if images else ''}: "
+        f"{sum(r['modem'] for r in rows)} modem, "
         f"{sum(r['pulse'] for r in rows)} pulse, {n_obs} obstacles; median {1000 * float(np.median(t_all)):.1f} ms a frame"
         + extra)
     return doc
