@@ -1,5 +1,6 @@
 """The FLS data model and document E's background model, on synthetic frames with known answers."""
 
+import json
 import math
 
 import numpy as np
@@ -267,3 +268,57 @@ def test_robust_rows_match_numpys_clipped_nanmedian_and_mad():
         np.testing.assert_allclose(m1, m0, rtol=0, atol=1e-12, equal_nan=True)
         np.testing.assert_allclose(s1, s0, rtol=0, atol=1e-12, equal_nan=True)
     assert empty > 10
+
+
+def _ringdown_frames(n=6, nb=64, nr=200, seed=0):
+    """Speckled background frames whose level falls along the range: a ring-down five times the
+    level in the first bins, decaying over 15 bins, and a slight time-varied gain's slope."""
+    rng = np.random.default_rng(seed)
+    r = np.arange(nr)
+    prof = (1 + 4 * np.exp(-r / 5.0)) * (1 + 0.002 * (r - nr / 2))
+    lev = 40 * (1 + 0.2 * np.sin(np.linspace(0, 3, nb)))[:, None] * prof[None, :]
+    return [(lev * np.sqrt(rng.standard_exponential((nb, nr))) / 0.886).astype(np.float32) for _ in range(n)], prof
+
+
+def test_range_profile_explains_a_ring_down_the_per_bearing_model_cannot():
+    from sonarkit.fls.background import BackgroundParams, background_explained, fit_background, smooth
+
+    frames, prof = _ringdown_frames()
+    sm = [smooth(f) for f in frames]
+    ranges = 1.0 + 0.1 * np.arange(sm[0].shape[1])
+    m = fit_background(sm[:4], smoothed=True, ranges=ranges)
+    md = fit_background(sm[:4], smoothed=True, params=BackgroundParams(range_profile=False))
+    assert m.profile is not None and md.profile is None
+    # the fitted profile follows the drawn one (up to its scale)
+    p = m.profile / m.profile[100]
+    q = prof / prof[100]
+    assert np.max(np.abs(p[10:] - q[10:]) / q[10:]) < 0.15 and p[0] > 3
+    truth = [np.ones(x.shape, bool) for x in sm[4:]]
+    ours, doc = background_explained(sm[4:], truth, m), background_explained(sm[4:], truth, md)
+    assert ours > 0.985 and ours > doc + 0.02
+    # the document's mu / sigma are kept as they were (the other models read them)
+    np.testing.assert_allclose(m.mu, md.mu)
+    np.testing.assert_allclose(m.sigma, md.sigma)
+
+
+def test_range_profile_round_trip_and_carried_to_other_ranges():
+    from sonarkit.fls.background import BackgroundModel, fit_background, smooth
+
+    frames, _ = _ringdown_frames(n=3, nb=16, nr=120)
+    ranges = 1.0 + 0.1 * np.arange(120)
+    m = fit_background([smooth(f) for f in frames], smoothed=True, ranges=ranges)
+    m2 = BackgroundModel.from_dict(json.loads(json.dumps(m.to_dict())))
+    np.testing.assert_allclose(m2.profile, m.profile, atol=1e-4)
+    np.testing.assert_allclose(m2.mu_p, m.mu_p, atol=1e-3)
+    # carried to a frame of half the bins over the same span: interpolated at its ranges
+    r2 = ranges[::2] + 0.05
+    m3 = m.for_bearings(m.bearings, r2)
+    assert len(m3.profile) == 60
+    np.testing.assert_allclose(m3.profile, np.interp(r2, ranges, m.profile))
+    # a frame with another bin count and no ranges: the document's test
+    p, mu, sg = m.test_arrays(77)
+    assert p is None and mu is m.mu
+    bad = m.to_dict()
+    del bad["mu_p"]
+    with pytest.raises(ValueError):
+        BackgroundModel.from_dict(bad)

@@ -109,21 +109,26 @@ def background_experiment(bs: "SimSet", ks=(1, 4, 8), n_test: int = 4) -> dict:
     ks = [k for k in ks if k + n_test <= n_site] or [n_site - n_test]
     out = {}
     rms = None
+    from ..fls.background import BackgroundParams
+
+    doc_params = BackgroundParams(range_profile=False)
     for k in ks:
-        fit_n = tot = 0
+        fit_n = fit_d = tot = 0
         for site, fs in by_site.items():
             if len(fs) < k + n_test:
                 continue
             train = [smooth(f.polar) for f in fs[:k]]
             test = [smooth(f.polar) for f in fs[-n_test:]]
-            m = fit_background(train, bearings=fs[0].bearings, smoothed=True)
+            m = fit_background(train, bearings=fs[0].bearings, smoothed=True, ranges=fs[0].ranges)
+            md = fit_background(train, bearings=fs[0].bearings, smoothed=True, params=doc_params)
             truth = [np.ones(x.shape, bool) for x in test]
             n = sum(int((x > 0).sum()) for x in test)
             fit_n += background_explained(test, truth, m) * n
+            fit_d += background_explained(test, truth, md) * n
             tot += n
             if rms is None and k == max(ks):
                 rms = compare_histogram_fits(train, every=32)
-        out[str(k)] = {"explained": _rate(fit_n, tot), "pixels": tot}
+        out[str(k)] = {"explained": _rate(fit_n, tot), "explained_document": _rate(fit_d, tot), "pixels": tot}
     return {"by_training_frames": out, "histogram_fit_rms": rms, "n_test_per_site": n_test,
             "sites": sorted(by_site)}
 
@@ -156,7 +161,8 @@ def _site_backgrounds(bs: "SimSet", k: int = 8) -> dict:
     by_site = {}
     for f, t in zip(bs.frames, bs.truth):
         by_site.setdefault(t.get("site", "?"), []).append(f)
-    return {site: fit_background([smooth(f.polar) for f in fs[:k]], bearings=fs[0].bearings, smoothed=True)
+    return {site: fit_background([smooth(f.polar) for f in fs[:k]], bearings=fs[0].bearings, smoothed=True,
+                                 ranges=fs[0].ranges)
             for site, fs in by_site.items()}
 
 
@@ -194,9 +200,9 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     for i, (f, lab, t) in enumerate(zip(ss.frames, ss.labels, ss.truth)):
         s = smooth(f.polar)
         if t.get("site") in site_bg:
-            bgm = site_bg[t["site"]].for_bearings(f.bearings)
+            bgm = site_bg[t["site"]].for_bearings(f.bearings, f.ranges)
         elif model.background is not None:
-            bgm = model.background.for_bearings(f.bearings)
+            bgm = model.background.for_bearings(f.bearings, f.ranges)
         else:
             bgm = fit_background_robust([s], bearings=f.bearings, smoothed=True)
         import time as _t
@@ -383,6 +389,16 @@ def _pct(v):
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.1f} %"
 
 
+def _doc_bg(details: dict):
+    """The object-free frames' share within 3 sigma of the document's per-bearing model (the
+    background experiment's largest training set), or None."""
+    be = details.get("background_experiment") or {}
+    by = be.get("by_training_frames") or {}
+    if not by:
+        return None
+    return by[max(by, key=int)].get("explained_document")
+
+
 def write_outputs(result: dict, out: Path) -> None:
     """``summary.json``, ``frames.csv``, ``summary.md`` (ours beside the document's figures) and the
     ROC plots (``roc_modem.png``, ``roc_pulse_top.png``, ``roc_pulse_bottom.png``,
@@ -425,8 +441,9 @@ def write_outputs(result: dict, out: Path) -> None:
         f"{_pct(s['modem']['false_positive'])} of {s['modem']['n_without']} | >= 99 % / <= 1 % | {DOCUMENT['modem']} |",
         f"| pulse detected / false positives | {_pct(s['pulse']['detection'])} of {s['pulse']['n_with']} / "
         f"{_pct(s['pulse']['false_positive'])} of {s['pulse']['n_without']} | >= 95 % / <= 2 % | {DOCUMENT['pulse']} |",
-        f"| background pixels explained (object-free test frames) | {_pct(s['background_explained'])} | >= 97 % | "
-        f"{DOCUMENT['background_explained']} |",
+        f"| background pixels explained (object-free test frames; range-profiled model) | "
+        f"{_pct(s['background_explained'])} | >= 97 % | {DOCUMENT['background_explained']} |",
+        f"| background pixels explained, the document's per-bearing model | {_pct(_doc_bg(d))} | - | - |",
         f"| background pixels of the scenes within 3 sigma (each frame's own model) | "
         f"{_pct(d['background_in_scenes'])} of {d['background_pixels']:,} | - | - |",
         f"| ground good or excellent (annotator's outline) | {_pct(s['ground_good_or_excellent'])} of "
@@ -474,7 +491,8 @@ def write_outputs(result: dict, out: Path) -> None:
     if be:
         lines += ["", f"Background model from k object-free frames of a site, tested on its last {be['n_test_per_site']} "
                   f"({', '.join(be['sites'])}): " + "; ".join(
-                      f"k = {k}: {_pct(v['explained'])} of {v['pixels']:,} pixels" for k, v in be["by_training_frames"].items())]
+                      f"k = {k}: {_pct(v['explained'])} of {v['pixels']:,} pixels (the document's per-bearing model: "
+                      f"{_pct(v.get('explained_document'))})" for k, v in be["by_training_frames"].items())]
         r = be.get("histogram_fit_rms")
         if r:
             lines += [f"Histogram fits, mean RMS error over {r['n_histograms']} bearings (peak count {r['peak']:.0f}): "

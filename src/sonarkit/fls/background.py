@@ -18,6 +18,14 @@ Beyond the document:
   polynomial and an 8-term sum of sines by RMS error (Sec. III.A, Fig. 15-16).
 * :func:`background_explained` is the document's BgFit measure, and :func:`background_roc` its ROC
   over the number of standard deviations (Fig. 18: from .01 to 17).
+* A range profile (``BackgroundParams.range_profile``, on by default in :func:`fit_background`):
+  the background's level also varies along the range (the transducer's ring-down in the first
+  bins, a time-varied gain's error), which a per-bearing Gaussian cannot follow. The model is then
+  ``mu_a p(r)`` and ``sigma_a p(r)``, ``p`` per range bin the median over the training frames'
+  bearings of each pixel over its bearing's median (1 at the median bin), and the per-bearing
+  Gaussian of the background test is fitted to the frames divided by it (``mu_p``, ``sigma_p``;
+  the document's ``mu``, ``sigma`` are kept as the level the other models read). Without a profile
+  (``profile`` None, as :func:`fit_background_robust` gives) the test is the document's.
 
 Example
 -------
@@ -53,6 +61,8 @@ class BackgroundParams:
     min_sigma: a floor on sigma, in intensity units (ours: keeps a constant column usable).
     robust_iter: iterations of the robust estimate's 3-sigma clipping (ours).
     bearing_window: running-median window across bearings of the robust estimate (ours; 1: none).
+    range_profile: :func:`fit_background` also fits the level's profile along the range (ours; see
+        the module docstring); False: the document's per-bearing model.
     """
 
     n_sigma: float = 3.0
@@ -61,6 +71,7 @@ class BackgroundParams:
     min_sigma: float = 0.5
     robust_iter: int = 4
     bearing_window: int = 9
+    range_profile: bool = True
 
     def __post_init__(self):
         if self.n_sigma <= 0 or not 0 < self.score <= 1 or self.hist_bins < 8 or self.bearing_window < 1:
@@ -70,27 +81,67 @@ class BackgroundParams:
 @dataclass
 class BackgroundModel:
     """Per-bearing Gaussian: ``mu`` and ``sigma`` (n_beams,), fitted on ``n_frames`` frames at the
-    bearings ``bearings`` (radians; used to carry the model to a frame of another beam count)."""
+    bearings ``bearings`` (radians; used to carry the model to a frame of another beam count), and
+    optionally a range ``profile`` (n_bins,) at the ranges ``profile_ranges`` with the per-bearing
+    Gaussian of the frames divided by it, ``mu_p`` and ``sigma_p``: the background test is then
+    ``|I / p(r) - mu_p| < k sigma_p`` (see the module docstring). ``mu`` and ``sigma`` stay the
+    document's per-bearing fit, which the other models use as the background's level."""
 
     mu: np.ndarray
     sigma: np.ndarray
     bearings: np.ndarray
     n_frames: int = 0
     method: str = "histogram"
+    profile: Optional[np.ndarray] = None
+    profile_ranges: Optional[np.ndarray] = None
+    mu_p: Optional[np.ndarray] = None
+    sigma_p: Optional[np.ndarray] = None
 
-    def for_bearings(self, bearings: np.ndarray) -> "BackgroundModel":
-        """The model at other bearings (linear interpolation; the edge values beyond the span)."""
+    def for_bearings(self, bearings: np.ndarray, ranges: Optional[np.ndarray] = None) -> "BackgroundModel":
+        """The model at other bearings (linear interpolation; the edge values beyond the span) and,
+        given a frame's ``ranges``, its profile at those ranges."""
         bearings = np.asarray(bearings, dtype=float)
-        if bearings is self.bearings or (bearings.shape == self.bearings.shape and np.allclose(bearings, self.bearings)):
+        same_b = bearings is self.bearings or (bearings.shape == self.bearings.shape
+                                               and np.allclose(bearings, self.bearings))
+        prof, pr = self.profile, self.profile_ranges
+        if ranges is not None and prof is not None and pr is not None:
+            ranges = np.asarray(ranges, dtype=float)
+            if not (ranges.shape == pr.shape and np.allclose(ranges, pr)):
+                prof, pr = np.interp(ranges, pr, prof), ranges
+        if same_b and prof is self.profile:
             return self
-        return BackgroundModel(np.interp(bearings, self.bearings, self.mu),
-                               np.interp(bearings, self.bearings, self.sigma), bearings, self.n_frames,
-                               self.method)
+
+        def at(v):
+            return v if (v is None or same_b) else np.interp(bearings, self.bearings, v)
+
+        return BackgroundModel(at(self.mu), at(self.sigma), bearings, self.n_frames, self.method, prof, pr,
+                               at(self.mu_p), at(self.sigma_p))
+
+    def test_arrays(self, n_bins: int):
+        """``(profile or None, mu, sigma)`` of the background test on a frame of ``n_bins`` bins:
+        the profiled Gaussian when the profile has that many bins, else the document's."""
+        p = self.profile_for(n_bins)
+        if p is None or self.mu_p is None or self.sigma_p is None:
+            return None, self.mu, self.sigma
+        return p, self.mu_p, self.sigma_p
+
+    def profile_for(self, n_bins: int) -> Optional[np.ndarray]:
+        """The range profile (float32) when it has ``n_bins`` entries, else None (no profile)."""
+        if self.profile is None or len(self.profile) != n_bins:
+            return None
+        return np.asarray(self.profile, dtype=np.float32)
 
     def to_dict(self) -> dict:
-        return {"mu": np.round(self.mu, 4).tolist(), "sigma": np.round(self.sigma, 4).tolist(),
-                "bearings_deg": np.round(np.rad2deg(self.bearings), 6).tolist(), "n_frames": int(self.n_frames),
-                "method": self.method}
+        d = {"mu": np.round(self.mu, 4).tolist(), "sigma": np.round(self.sigma, 4).tolist(),
+             "bearings_deg": np.round(np.rad2deg(self.bearings), 6).tolist(), "n_frames": int(self.n_frames),
+             "method": self.method}
+        if self.profile is not None and self.mu_p is not None and self.sigma_p is not None:
+            d["profile"] = np.round(self.profile, 5).tolist()
+            d["mu_p"] = np.round(self.mu_p, 4).tolist()
+            d["sigma_p"] = np.round(self.sigma_p, 4).tolist()
+            if self.profile_ranges is not None:
+                d["profile_ranges"] = np.round(self.profile_ranges, 5).tolist()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "BackgroundModel":
@@ -103,7 +154,21 @@ class BackgroundModel:
             raise ValueError("background model: bearings_deg must be ascending")
         if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(sigma)) and np.all(sigma > 0)):
             raise ValueError("background model: mu and sigma must be finite, sigma > 0")
-        return cls(mu, sigma, b, int(d.get("n_frames", 0)), str(d.get("method", "histogram")))
+        prof = pr = mp = sp = None
+        if d.get("profile") is not None:
+            prof = np.asarray(d["profile"], dtype=float)
+            if prof.ndim != 1 or len(prof) < 1 or not np.all(np.isfinite(prof)) or not np.all(prof > 0):
+                raise ValueError("background model: profile must be a list of positive numbers")
+            mp = np.asarray(d.get("mu_p", []), dtype=float)
+            sp = np.asarray(d.get("sigma_p", []), dtype=float)
+            if not (mp.shape == sp.shape == mu.shape and np.all(np.isfinite(mp)) and np.all(np.isfinite(sp))
+                    and np.all(sp > 0)):
+                raise ValueError("background model: a profile needs mu_p and sigma_p, one finite entry per bearing")
+            if d.get("profile_ranges") is not None:
+                pr = np.asarray(d["profile_ranges"], dtype=float)
+                if pr.shape != prof.shape or not np.all(np.isfinite(pr)) or (len(pr) > 1 and np.any(np.diff(pr) <= 0)):
+                    raise ValueError("background model: profile_ranges needs one ascending entry per profile bin")
+        return cls(mu, sigma, b, int(d.get("n_frames", 0)), str(d.get("method", "histogram")), prof, pr, mp, sp)
 
 
 def smooth(polar: np.ndarray) -> np.ndarray:
@@ -148,7 +213,8 @@ def _gauss_fit_hist(counts: np.ndarray, centres: np.ndarray) -> tuple[float, flo
 
 
 def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
-                   params: BackgroundParams = BackgroundParams(), smoothed: bool = False) -> BackgroundModel:
+                   params: BackgroundParams = BackgroundParams(), smoothed: bool = False,
+                   ranges: Optional[np.ndarray] = None) -> BackgroundModel:
     """Document E, Sec. II.A / III.A: a Gaussian fitted to each bearing's intensity histogram of
     object-free training frames.
 
@@ -156,11 +222,15 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
         arrays; ``masks`` (same shape, True = annotated object, excluded: the document set "all
         annotated areas to 0"); pixels of intensity 0 (the image border) are excluded as in the
         document. ``smoothed``: the frames are already smoothed (else :func:`smooth` is applied).
+        ``ranges``: the frames' range bins (for carrying the range profile to other frames; taken
+        from the frames when they are :class:`FLSFrame`).
     """
     stack = _stack(frames)
+    f0 = frames[0] if not isinstance(frames, np.ndarray) else None
     if bearings is None:
-        f0 = frames[0] if not isinstance(frames, np.ndarray) else None
         bearings = getattr(f0, "bearings", None)
+    if ranges is None:
+        ranges = getattr(f0, "ranges", None)
     F, nb, nr = stack.shape
     if bearings is None:
         bearings = np.linspace(-0.5, 0.5, nb)
@@ -169,6 +239,20 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
     valid = stack > 0
     if masks is not None:
         valid &= ~np.asarray(masks, dtype=bool).reshape(stack.shape)
+    mu, sigma = _fit_rows(stack, valid, params)
+    prof = _range_profile(stack, valid) if params.range_profile and nr >= 8 else None
+    mu_p = sigma_p = pr = None
+    if prof is not None:
+        mu_p, sigma_p = _fit_rows((stack / prof[None, None, :]).astype(np.float32), valid, params)
+        if ranges is not None and len(ranges) == nr:
+            pr = np.asarray(ranges, dtype=float)
+    return BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "histogram",
+                           None if prof is None else prof.astype(float), pr, mu_p, sigma_p)
+
+
+def _fit_rows(stack, valid, params):
+    """The per-bearing Gaussian fitted to each bearing's histogram (of the valid pixels)."""
+    F, nb, nr = stack.shape
     hi = float(max(stack.max(), 1.0))
     edges = np.linspace(0.0, hi, params.hist_bins + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
@@ -183,8 +267,29 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
             continue
         counts, _ = np.histogram(v, bins=edges)
         mu[i], sigma[i] = _gauss_fit_hist(counts.astype(float), centres)
-    mu, sigma = _fill(mu, sigma, params)
-    return BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "histogram")
+    return _fill(mu, sigma, params)
+
+
+def _range_profile(stack: np.ndarray, valid: np.ndarray) -> Optional[np.ndarray]:
+    """Per range bin, the median over the frames' bearings of each valid pixel over its bearing's
+    median along the range; scaled to 1 at its median bin, floored at a twentieth. None when too few
+    pixels are valid."""
+    x = np.where(valid, stack, np.nan).astype(np.float32)
+    with np.errstate(all="ignore"):
+        import warnings as _w
+
+        with _w.catch_warnings():
+            _w.simplefilter("ignore", RuntimeWarning)
+            m = np.nanmedian(x, axis=2, keepdims=True)              # per frame and bearing
+            r = x / np.where(m > 0, m, np.nan)
+            p = np.nanmedian(r.reshape(-1, r.shape[2]), axis=0)
+    if not np.isfinite(p).any():
+        return None
+    idx = np.arange(len(p))
+    ok = np.isfinite(p) & (p > 0)
+    p = np.interp(idx, idx[ok], p[ok])
+    p = p / float(np.median(p))
+    return np.maximum(p, 0.05).astype(np.float32)
 
 
 def _fill(mu, sigma, params):
@@ -296,12 +401,23 @@ def background_inside(polar_smoothed: np.ndarray, model: BackgroundModel,
     """Where :func:`background_score` is non-zero: the boolean mask of the pixels within
     ``n_sigma`` standard deviations of their bearing's mean."""
     k = params.n_sigma if n_sigma is None else n_sigma
-    mu = model.mu.astype(np.float32)
-    tol = (k * model.sigma).astype(np.float32)
-    img = np.asarray(polar_smoothed)
+    img, mu, sg = _test_input(polar_smoothed, model)
+    mu = mu.astype(np.float32)
+    tol = (k * sg).astype(np.float32)
     if img.dtype == np.float32 and img.ndim == 2 and img.shape[0] == len(mu):
         return _inside_rows(img, mu, tol)                         # one pass, the same float32 sums
     return np.abs(img - mu[:, None]) < tol[:, None]
+
+
+def _test_input(img, model: BackgroundModel):
+    """``(image, mu, sigma)`` of the background test: ``img`` divided by the model's range profile
+    with the profiled Gaussian, or (no profile, or not of the frame's bin count) as given with the
+    document's."""
+    img = np.asarray(img)
+    p, mu, sg = model.test_arrays(img.shape[-1]) if img.ndim == 2 else (None, model.mu, model.sigma)
+    if p is None:
+        return img, mu, sg
+    return (img.astype(np.float32, copy=False) / p[None, :]).astype(np.float32), mu, sg
 
 
 @njit(cache=True)
@@ -324,7 +440,8 @@ def background_explained(frames_smoothed, truth_background, model: BackgroundMod
     total = 0
     for img, bg in zip(frames_smoothed, truth_background):
         bg = np.asarray(bg, dtype=bool) & (np.asarray(img) > 0)
-        inside = np.abs(img - model.mu[:, None]) < n_sigma * model.sigma[:, None]
+        x, mu, sg = _test_input(img, model)
+        inside = np.abs(x - mu[:, None]) < n_sigma * sg[:, None]
         fit += int((inside & bg).sum())
         total += int(bg.sum())
     return fit / total if total else float("nan")
@@ -343,7 +460,8 @@ def background_roc(frames_smoothed, truth_background, model: BackgroundModel,
         img = np.asarray(img)
         bg = np.asarray(bg, dtype=bool)
         valid = img > 0
-        z = np.abs(img - model.mu[:, None]) / model.sigma[:, None]
+        x, mu, sg = _test_input(img, model)
+        z = np.abs(x - mu[:, None]) / sg[:, None]
         d_bg.append(z[bg & valid])
         d_ot.append(z[~bg & valid])
     zb = np.sort(np.concatenate(d_bg)) if d_bg else np.zeros(0)

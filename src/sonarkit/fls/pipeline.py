@@ -303,7 +303,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     if bg is None:
         bg = fit_background_robust([s], bearings=frame.bearings, params=params.background, smoothed=True)
     else:
-        bg = bg.for_bearings(frame.bearings)
+        bg = bg.for_bearings(frame.bearings, frame.ranges)
     m_bg = background_inside(s, bg, params.background)          # background_score > 0
     t["background"] = time.perf_counter() - t0
 

@@ -174,7 +174,7 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
         if progress:
             progress(i + 1, 3 * n)
     bgm = fit_background(sm, masks=[lab != LABELS["background"] for lab in labels], bearings=frames[0].bearings,
-                         params=params.background, smoothed=True)
+                         params=params.background, smoothed=True, ranges=frames[0].ranges)
 
     has_modem = [bool((lab == LABELS["modem"]).sum() >= params.min_part_pixels) for lab in labels]
     nb = shape[0]
