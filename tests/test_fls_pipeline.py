@@ -165,6 +165,9 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     n_std = sum(1 for t in truth for ob in t["obstacles"] if ob["size_m"] >= 1 and ob["n_px"] > 0
                 and (ob["contrast_sigma"] or 0) >= dt["min_contrast_sigma"])
     assert dt["n"] == n_std
+    # the ground against the outline of the ground visible on the smoothed frame, beside the others
+    gv = s["details"]["ground_good_or_excellent_visible"]
+    assert gv is not None and 0 <= gv <= 1
     assert "standing out" in (tmp_path / "ev" / "summary.md").read_text()
 
 

@@ -204,3 +204,19 @@ def test_obstacle_truth_carries_contrast():
     _, t2 = fls.simulate_frame(np.random.default_rng(1), faint)
     (o2,) = t2["obstacles"]
     assert o2["contrast_sigma"] is None or o2["contrast_sigma"] < o["contrast_sigma"]
+
+
+def test_ground_visible_on_the_smoothed_frame_holds_the_labelled_ground():
+    """``ground_visible`` asks for 3 sigmas of the *smoothed* frame's speckle: every labelled ground
+    cell is in it, no obstacle cell is, and it reaches farther than the per-pixel labels."""
+    frames, truths = fls.simulate_set(6, seed=3, sensor=SMALL, modem_rate=0.0, pulse_rate=0.0)
+    more = 0
+    for t in truths:
+        gv, lab = t["ground_visible"], t["labels"]
+        assert gv is not None and gv.shape == lab.shape and gv.dtype == bool
+        assert gv[lab == LABELS["ground"]].all()
+        assert not gv[lab == LABELS["obstacle"]].any()
+        more += int(gv.sum()) - int((lab == LABELS["ground"]).sum())
+    assert more > 0
+    _, tb = fls.simulate_set(2, seed=3, sensor=SMALL, kind="background")
+    assert all(t["ground_visible"] is None or not t["ground_visible"].any() for t in tb)

@@ -62,6 +62,7 @@ class SimSet:
     truth: list
     path: Path
     background: Optional["SimSet"] = None
+    ground_visible: Optional[np.ndarray] = None
 
 
 def load_sim_set(root) -> SimSet:
@@ -89,7 +90,10 @@ def load_sim_set(root) -> SimSet:
     if len(truth) != len(frames):
         raise InputError(f"{tp}: {len(truth)} truth entries for {len(frames)} frames")
     bg = load_sim_set(root / "background") if (root / "background" / "frames.npz").is_file() else None
-    return SimSet(frames, labels, ex.get("obstacle_ids"), truth, root, bg)
+    gv = ex.get("ground_visible")
+    if gv is not None and gv.shape != labels.shape:
+        gv = None
+    return SimSet(frames, labels, ex.get("obstacle_ids"), truth, root, bg, gv)
 
 
 def background_experiment(bs: "SimSet", ks=(1, 4, 8), n_test: int = 4) -> dict:
@@ -224,8 +228,8 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             bg_models.append(bgm)
         # ground
         g_true = lab == LABELS["ground"]
-        e = e_strict = math.nan
-        cls = strict_cls = "no ground"
+        e = e_strict = e_vis = math.nan
+        cls = strict_cls = vis_cls = "no ground"
         if res.fit is not None:
             cart_true = fan_to_cartesian(f, g_true.astype(np.uint8), params.cart_height_px, "nearest").image > 0
             if cart_true.sum() >= params.ground.min_cluster_px:
@@ -235,6 +239,10 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
                 cls = fit_class(e)
                 e_strict = ground_fit_score(fit_mask, silhouette(cart_true), water_side=params.ground.water_side)
                 strict_cls = fit_class(e_strict)
+                if ss.ground_visible is not None:
+                    e_vis = ground_fit_score(fit_mask, _outline(f, ss.ground_visible[i] > 0, params.cart_height_px),
+                                             water_side=params.ground.water_side)
+                    vis_cls = fit_class(e_vis)
         # obstacles
         ids = ss.ids[i] if ss.ids is not None else None
         masks_all, masks_kept, det_flags, kinds = [], [], [], []
@@ -278,9 +286,10 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             st["classes"][cls] += 1
             st["good_or_excellent"] += cls in ("excellent", "good")
             st["strict_good_or_excellent"] = st.get("strict_good_or_excellent", 0) + (strict_cls in ("excellent", "good"))
+            st["visible_good_or_excellent"] = st.get("visible_good_or_excellent", 0) + (vis_cls in ("excellent", "good"))
         rows.append({"index": i, "site": site, "modem": bool(t["modem"]), "modem_found": res.modem,
                      "pulse": bool(t["pulse"]), "pulse_found": res.pulse, "ground_e": e, "ground_class": cls,
-                     "ground_e_strict": e_strict,
+                     "ground_e_strict": e_strict, "ground_e_visible": e_vis,
                      "obstacles_true": len(masks_all), "obstacles_true_1m": len(masks_kept),
                      "obstacles_found_1m": int(fk.sum()), "obstacles_detected": len(correct),
                      "obstacles_detected_correct": int(correct.sum()), "ms": 1000 * times[-1]})
@@ -313,6 +322,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         s["share"] = _rate(s["good_or_excellent"], s["ground_frames"])
         s["strict_share"] = _rate(s.get("strict_good_or_excellent", 0), s["ground_frames"])
     ge_strict = sum(s.get("strict_good_or_excellent", 0) for s in by_site.values())
+    ge_vis = sum(s.get("visible_good_or_excellent", 0) for s in by_site.values())
     summary = {
         "n_frames": len(rows),
         "modem": det("modem"),
@@ -325,6 +335,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         "details": {
             "ground_frames": gf, "ground_by_site": by_site,
             "ground_good_or_excellent_strict": _rate(ge_strict, gf),
+            "ground_good_or_excellent_visible": _rate(ge_vis, gf) if ss.ground_visible is not None else None,
             "obstacles": {"true_1m_labelled": obs_kept, "found": found_kept, "true_all": obs_all,
                           "found_all": found_all, "recall_all": _rate(found_all, obs_all),
                           "removed_by_filter": removed, "detected": n_pred, "detected_correct": n_pred_ok,
@@ -448,6 +459,9 @@ def write_outputs(result: dict, out: Path) -> None:
         f"{_pct(d['background_in_scenes'])} of {d['background_pixels']:,} | - | - |",
         f"| ground good or excellent (annotator's outline) | {_pct(s['ground_good_or_excellent'])} of "
         f"{d['ground_frames']} frames | >= 95 % | {DOCUMENT['ground_good_or_excellent']} |",
+        *([f"| ground good or excellent (outline of the ground visible on the smoothed frame) | "
+           f"{_pct(d['ground_good_or_excellent_visible'])} of {d['ground_frames']} frames | - | - |"]
+          if d.get("ground_good_or_excellent_visible") is not None else []),
         f"| ground good or excellent (strict: per-pixel truth's silhouette) | "
         f"{_pct(d['ground_good_or_excellent_strict'])} of {d['ground_frames']} frames | - | - |",
         f"| obstacles >= {o['min_size_m']:g} m found | {_pct(s['obstacle_recall'])} of {o['true_1m_labelled']} "

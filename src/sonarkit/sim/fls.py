@@ -109,7 +109,8 @@ def simulate_frame(rng: np.random.Generator, params: Optional[FLSSimParams] = No
     Returns ``(frame, truth)``: ``frame`` an :class:`FLSFrame` (polar counts 0..255 as float32);
     ``truth`` a dict with ``labels`` (n_beams, n_bins) uint8 (:data:`LABELS` codes),
     ``obstacle_ids`` (same shape, uint16: 1 + the obstacle's index on its labelled pixels, or
-    None), the frame flags ``modem`` / ``pulse`` (the interference shows: at least one pixel is
+    None), ``ground_visible`` (same shape, bool: the ground as it shows on the smoothed frame, see
+    :mod:`sonarkit.sim.fls_render`; None for a background frame), the frame flags ``modem`` / ``pulse`` (the interference shows: at least one pixel is
     labelled with it) and ``modem_injected`` / ``pulse_injected`` (it was added), ``site``, ``kind``, the geometry
     (``altitude_m``, ``tilt_deg`` = sonar tilt + pitch, ``sonar_tilt_deg``, ``pitch_deg``,
     ``roll_deg``, ``vbeam_deg``, ``water_depth_m``, ``ground_onset_m`` per bearing: the flat bed's
@@ -138,7 +139,7 @@ def simulate_frame(rng: np.random.Generator, params: Optional[FLSSimParams] = No
         "surface": bool(info["surface"]), "noise": p.session.noise, "display": p.session.display,
         "label_sigma": p.label_sigma, "noise_cv": float(info["cv"]),
         "obstacles": _obstacle_truth(p, ids, g.ranges, g.dphi, g.dr, info.get("contrast")) if p.kind == "scene" else [],
-        "labels": labels, "obstacle_ids": ids, "params": p,
+        "labels": labels, "obstacle_ids": ids, "ground_visible": info.get("ground_visible"), "params": p,
         "modem_region": None, "pulse_band": None,
     }
     if p.modem is not None:
@@ -228,7 +229,7 @@ def write_sim_fls(out_dir, n_frames: int = 100, seed: int = 0, site: Optional[st
                   exact_rates: bool = False, write_ids: bool = False, sensor: Optional[SensorParams] = None,
                   progress: Optional[Callable[[int, int], None]] = None) -> dict:
     """Simulate a set and write ``out_dir/frames.npz`` (sonarkit-fls, extra ``labels``; and
-    ``obstacle_ids`` when ``write_ids``) and ``out_dir/truth.json`` (``{"simulator", "seed",
+    ``obstacle_ids`` and ``ground_visible`` when ``write_ids``) and ``out_dir/truth.json`` (``{"simulator", "seed",
     "labels", "frames": [per frame truth]}``), each through a temporary file renamed into place.
     ``sensor``: the sonar (:class:`SensorParams`; default the BlueView-like one). Returns
     ``{"frames": path, "truth": path, "n_frames", "n_modem", "n_pulse"}``."""
@@ -243,6 +244,8 @@ def write_sim_fls(out_dir, n_frames: int = 100, seed: int = 0, site: Optional[st
     if write_ids:
         extras["obstacle_ids"] = np.stack([t["obstacle_ids"] if t["obstacle_ids"] is not None else
                                            np.zeros_like(t["labels"], np.uint16) for t in truths])
+        extras["ground_visible"] = np.stack([t["ground_visible"] if t.get("ground_visible") is not None else
+                                             np.zeros(t["labels"].shape, bool) for t in truths]).astype(np.uint8)
     meta = {"simulator": "sonarkit.sim.fls", "seed": int(seed), "kind": kind, "labels": LABELS}
     fpath, tpath = out / "frames.npz", out / "truth.json"
     write_fls_npz(fpath, frames, extras=extras, meta=meta)

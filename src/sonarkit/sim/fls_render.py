@@ -29,7 +29,10 @@ The echo model (our own, built on the document's description of what the images 
   Rayleigh, Gaussian or K-distributed sample. Interference (modem, pulse; Sec. II.B) adds in
   amplitude, being another source.
 * **Labels**: a cell takes the label of the source that raises its noise-free amplitude most,
-  if by at least ``label_sigma`` background standard deviations; else ``background``.
+  if by at least ``label_sigma`` background standard deviations; else ``background``. Beside
+  them, ``ground_visible``: the cells whose echo rises ``label_sigma`` sigmas of the speckle *of
+  the smoothed frame* (5 x 5 Gaussian, as the chain and a viewer's eye integrate) over the
+  background, the obstacles' cells excepted: the ground an annotator sees on the display.
 """
 
 from __future__ import annotations
@@ -515,7 +518,15 @@ def render(rng: np.random.Generator, p: FLSSimParams):
     q = np.float32((1 + p.label_sigma * cv_eff) ** 2 - 1)
     labels = np.ones((nb, nr), np.uint8)
     best = None
+    visible = None
     if ratio is not None:
+        # the ground as it shows on the frame smoothed as the chain smooths it (5 x 5 Gaussian):
+        # the speckle's sigma there is the blur's (the sensor's and the smoothing's) share of it
+        kc = np.convolve(cv2.getGaussianKernel(5, 0).ravel(),
+                         cv2.getGaussianKernel(5, ss.psf_sigma).ravel() if ss.psf_sigma > 0 else np.ones(1))
+        q_s = np.float32((1 + p.label_sigma * cv * float(np.sum(kc ** 2))) ** 2 - 1)
+        visible = np.zeros((nb, nr), np.bool_)
+        visible[:, jr:] = ratio >= q_s
         lab = labels[:, jr:]
         np.copyto(lab, np.uint8(4), where=ratio >= q)
         for k, (i0, i1, c0, c1) in bed_wins:
@@ -564,5 +575,7 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         A *= ss.bg_level * gain
     np.clip(A, 1, 255, out=A)
     np.rint(A, out=A)
-    info.update(cv=cv_eff, label_ratio=q, geom=g)
+    if visible is not None:
+        visible &= labels != 5                      # the obstacles' own cells are not ground
+    info.update(cv=cv_eff, label_ratio=q, geom=g, ground_visible=visible)
     return A, labels, ids, info
