@@ -370,3 +370,77 @@ def test_rosbag_not_a_bag_and_missing_package(tmp_path, monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_rosbags)
     with pytest.raises(InputError, match=r"pip install 'sonarkit\[ros\]'"):
         list(read_frames(p))
+
+
+def _fan_picture(h=480, w=320, apex=(160.0, 600.0), fov_deg=30.0, r_far=570.0, r_near=140.0, seed=0):
+    """A fan-shaped picture: speckle 1..255 inside the fan, 0 outside."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:h, 0:w]
+    dx, dy = xx + 0.5 - apex[0], apex[1] - (yy + 0.5)
+    d = np.hypot(dx, dy)
+    b = np.degrees(np.arctan2(dx, dy))
+    inside = (d >= r_near) & (d <= r_far) & (np.abs(b) <= fov_deg / 2)
+    img = np.where(inside, rng.integers(1, 256, (h, w)), 0).astype(np.uint8)
+    return img
+
+
+def test_measure_fan_recovers_a_drawn_fan():
+    from sonarkit.io.fls_image import measure_fan
+
+    for apex, fov, rf, rn in (((160.0, 600.0), 30.0, 570.0, 140.0), ((160.0, 748.0), 24.4, 720.0, 290.0),
+                              ((512.0, 820.0), 120.0, 800.0, 40.0)):
+        w = 320 if fov < 90 else 1024
+        h = 480 if fov < 90 else 820
+        f = measure_fan(_fan_picture(h, w, apex, fov, rf, rn))
+        assert f is not None, fov
+        assert abs(f["fov_deg"] - fov) < 0.5, (fov, f)
+        assert math.hypot(f["apex_px"][0] - apex[0], f["apex_px"][1] - apex[1]) < 0.01 * rf, (fov, f)
+        assert abs(f["r_far_px"] - rf) < 0.01 * rf and abs(f["r_near_px"] - rn) < 0.02 * rf + 2, (fov, f)
+    rng = np.random.default_rng(1)
+    assert measure_fan(rng.integers(1, 256, (200, 300)).astype(np.uint8)) is None     # a full rectangle
+    assert measure_fan(np.zeros((50, 50), np.uint8)) is None
+
+
+def test_a_shared_sidecar_gives_way_to_the_pictures_own_fan(tmp_path, monkeypatch):
+    """A shipped pattern sidecar (one geometry for a data set) on a frame with another range
+    window: the measured fan is used, with a warning; a sidecar of the picture itself is kept."""
+    import sonarkit.io.fls_image as fi
+
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    (shipped / "set.json").write_text(json.dumps({"layout": "fan", "fov_deg": 30.0, "range_min_m": 1.2,
+                                                  "range_max_m": 5.0, "apex_px": [160.0, 600.0],
+                                                  "px_per_m": 114.0}))
+    (shipped / "patterns.json").write_text(json.dumps({"patterns": [{"glob": "tank-*.png", "sidecar": "set.json"}]}))
+    monkeypatch.setattr(fi, "SHIPPED_SIDECARS", shipped)
+    same = tmp_path / "tank-1.png"
+    other = tmp_path / "tank-2.png"
+    _png(same, _fan_picture(apex=(160.0, 600.0), fov_deg=30.0, r_far=570.0, r_near=137.0))
+    _png(other, _fan_picture(apex=(160.0, 748.0), fov_deg=24.4, r_far=720.0, r_near=290.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        f1 = read_image_frame(same)                       # agrees: no warning
+    assert math.isclose(math.degrees(f1.fov), 30.0, rel_tol=1e-6)
+    with pytest.warns(fi.FanMismatchWarning, match="tank-2.png.*measured fan is used"):
+        f2 = read_image_frame(other)
+    assert abs(math.degrees(f2.fov) - 24.4) < 0.5 and abs(f2.range_max - 5.0) < 1e-6
+    assert abs(f2.geometry.apex_px[1] - 748.0) < 5
+    # the picture's own sidecar is kept, with the warning
+    (tmp_path / "tank-2.png.json").write_text(json.dumps({"layout": "fan", "fov_deg": 30.0, "range_max_m": 5.0,
+                                                          "apex_px": [160.0, 600.0], "px_per_m": 114.0}))
+    with pytest.warns(fi.FanMismatchWarning, match="is kept"):
+        f3 = read_image_frame(other)
+    assert math.isclose(math.degrees(f3.fov), 30.0, rel_tol=1e-6)
+
+
+def test_real_aris_fans_agree_with_their_sidecars():
+    from sonarkit.io.fls_image import FanMismatchWarning, measure_fan
+
+    folder = real_file("aris", "boxes.json").parent
+    for p in sorted(folder.glob("*.png")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", FanMismatchWarning)
+            read_image_frame(p)
+    import cv2
+    f = measure_fan(cv2.imread(str(folder / "marine-debris-aris3k-1022.png"), cv2.IMREAD_GRAYSCALE))
+    assert abs(f["fov_deg"] - 24.4) < 0.5 and abs(f["apex_px"][1] - 748.2) < 5

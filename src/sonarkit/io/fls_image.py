@@ -229,6 +229,10 @@ def load_sidecar(path) -> ImageGeometry:
     return parse_sidecar(d, str(path))
 
 
+FAN_TOL_DEG = 1.5
+FAN_TOL_SHARE = 0.015
+
+
 def _shipped(name: str) -> Optional[Path]:
     p = SHIPPED_SIDECARS / (name + ".json")
     if p.is_file():
@@ -342,10 +346,51 @@ def image_to_frame(img: np.ndarray, geometry: Optional[ImageGeometry], name: str
     return _polar_frame(img, geometry, name)
 
 
+class FanMismatchWarning(UserWarning):
+    """A fan picture's own fan differs from its sidecar's."""
+
+
+def _fan_check(img: np.ndarray, g: ImageGeometry, name: str, shared: bool, warn: bool) -> ImageGeometry:
+    """A fan sidecar checked against the fan measured on the picture (:func:`measure_fan`). When
+    they differ (field of view by more than ``FAN_TOL_DEG``, or apex by more than ``FAN_TOL_SHARE``
+    of the far arc's radius) and the sidecar is a shared one (the shipped set's pattern: one
+    geometry for a whole data set, of which a frame may have another range window), the measured
+    fan is used, its range scaled to the sidecar's ``range_max_m``; a sidecar of this very picture
+    (or of its folder) is kept. Either way a :class:`FanMismatchWarning` names the file."""
+    if g.layout != "fan" or g.apex_px is None or g.fov_deg is None:
+        return g
+    f = measure_fan(img)
+    if f is None:
+        return g
+    ppm = g.px_per_m if g.px_per_m is not None else g.apex_px[1] / g.range_max_m
+    r_far = g.range_max_m * ppm
+    d_apex = math.hypot(f["apex_px"][0] - g.apex_px[0], f["apex_px"][1] - g.apex_px[1])
+    if abs(f["fov_deg"] - g.fov_deg) <= FAN_TOL_DEG and d_apex <= FAN_TOL_SHARE * r_far:
+        return g
+    what = (f"{name}: its fan ({f['fov_deg']:.1f} degrees, apex at ({f['apex_px'][0]:.0f}, {f['apex_px'][1]:.0f}) px) "
+            f"differs from the sidecar's ({g.fov_deg:g} degrees, apex at ({g.apex_px[0]:.0f}, {g.apex_px[1]:.0f}) px)")
+    if not shared:
+        if warn:
+            warnings.warn(FanMismatchWarning(what + f"; the sidecar {g.origin} is kept"), stacklevel=3)
+        return g
+    from dataclasses import replace
+
+    ppm_m = f["r_far_px"] / g.range_max_m
+    r_min = max(0.0, min(f["r_near_px"] / ppm_m, 0.95 * g.range_max_m))
+    if warn:
+        warnings.warn(FanMismatchWarning(what + f"; the measured fan is used, range {r_min:.2f}-{g.range_max_m:g} m "
+                                                f"(range_max_m from {g.origin})"), stacklevel=3)
+    return replace(g, fov_deg=round(f["fov_deg"], 3), apex_px=(round(f["apex_px"][0], 2), round(f["apex_px"][1], 2)),
+                   px_per_m=ppm_m, range_min_m=r_min, n_beams=None, n_bins=None,
+                   origin=f"{g.origin} + the fan measured on {name}")
+
+
 def read_image_frame(path, sidecar: Union[None, str, Path, dict] = None, n_beams: Optional[int] = None,
                      n_bins: Optional[int] = None, warn: bool = True) -> FLSFrame:
-    """The FLS frame of one image file (geometry from ``sidecar`` or :func:`find_sidecar`)."""
+    """The FLS frame of one image file (geometry from ``sidecar`` or :func:`find_sidecar`; a fan
+    checked against the picture's own, see :func:`_fan_check`)."""
     path = Path(path)
+    shared = False
     if isinstance(sidecar, dict):
         g = parse_sidecar(sidecar, f"{path.name} (sidecar given)")
     elif sidecar is not None:
@@ -353,14 +398,93 @@ def read_image_frame(path, sidecar: Union[None, str, Path, dict] = None, n_beams
     else:
         sc = find_sidecar(path)
         g = load_sidecar(sc) if sc is not None else None
+        shared = sc is not None and sc.parent == SHIPPED_SIDECARS and sc.name != path.name + ".json"
     img = read_image(path)
     if g is None and warn:
         warnings.warn(NoGeometryWarning(
             f"{path}: no sidecar geometry ({path.name}.json or geometry.json); read in pixel units "
             f"with a nominal {NOMINAL_FOV_DEG:g} degree fan"), stacklevel=2)
+    if g is not None and g.layout == "fan" and np.asarray(img).ndim == 2:
+        g = _fan_check(np.asarray(img), g, path.name, shared, warn)
     return image_to_frame(img, g, path.name, n_beams, n_bins)
 
 
 def read_image_frames(path, **options) -> Iterator[FLSFrame]:
     """:func:`read_image_frame` as an iterator of its one frame (index 0), for :mod:`sonarkit.io.fls`."""
     yield read_image_frame(path, **options)
+
+
+def measure_fan(img: np.ndarray) -> Optional[dict]:
+    """The fan of a fan-shaped picture measured from the picture itself (ours): its two straight
+    sides (per row the first and last non-zero column of the largest lit region, each fitted by a
+    line, twice, without the rows over 2.5 robust sigmas off), their meeting point (the apex), the
+    angle between them (the field of view) and the far and near arcs' radii in pixels (the fifth
+    farthest lit pixel from the apex, and the fifth nearest within 1 degree of the beam axis). Returns ``{"apex_px": (col, row), "fov_deg", "r_far_px", "r_near_px"}``
+    or None when the picture holds no such fan (no sides, or sides that do not meet below it)."""
+    import cv2
+
+    a = np.asarray(img)
+    if a.ndim != 2 or min(a.shape) < 16:
+        return None
+    lit = (a > 0).astype(np.uint8)
+    lit = cv2.morphologyEx(lit, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(lit, connectivity=8)
+    if n < 2:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    m = lab == k
+    rows = np.flatnonzero(m.any(axis=1))
+    if len(rows) < 16:
+        return None
+    left = np.argmax(m[rows], axis=1).astype(float)
+    right = (m.shape[1] - 1 - np.argmax(m[rows][:, ::-1], axis=1)).astype(float) + 1.0
+    lo, hi = rows[0], rows[-1]
+    span = hi - lo
+
+    def line(cols, sel):
+        y, x = rows[sel].astype(float) + 0.5, cols[sel]
+        keep = np.ones(len(y), bool)
+        coef = None
+        for _ in range(2):
+            A = np.column_stack([y[keep], np.ones(keep.sum())])
+            coef, *_ = np.linalg.lstsq(A, x[keep], rcond=None)
+            e = np.abs(x - (coef[0] * y + coef[1]))
+            keep = e <= max(2.5 * 1.4826 * np.median(e), 1.0)
+            if keep.sum() < 8:
+                return None
+        # a side is straight: few rows off it, none far (a window reaching the far arc is not)
+        if keep.mean() < 0.9 or float(np.max(e[keep])) > 2.0:
+            return None
+        return coef
+
+    # the sides: the per-row extremes above the near arc and below the far arc's corners, which a
+    # wide fan reaches low down; the tallest window of rows that both sides fit straight
+    cl = cr = None
+    bottom = hi - 0.15 * span
+    for f in (0.7, 0.55, 0.4, 0.25, 0.15):
+        sel = (rows >= bottom - f * span) & (rows <= bottom)
+        if sel.sum() < 8:
+            continue
+        cl, cr = line(left, sel), line(right, sel)
+        if cl is not None and cr is not None:
+            break
+    if cl is None or cr is None or abs(cl[0] - cr[0]) < 1e-6:
+        return None
+    ar = (cr[1] - cl[1]) / (cl[0] - cr[0])                       # where the sides meet
+    ac = cl[0] * ar + cl[1]
+    if ar < hi - 0.5 * span:                                     # the apex must be below the fan's middle
+        return None
+    th_l = math.atan2(cl[0] * (lo - ar), ar - lo)                # the sides' bearings, + to starboard
+    th_r = math.atan2(cr[0] * (lo - ar), ar - lo)
+    fov = math.degrees(th_r - th_l)
+    if not 1.0 < fov < 179.0:
+        return None
+    yy, xx = np.nonzero(m)
+    d = np.hypot(xx + 0.5 - ac, yy + 0.5 - ar)
+    bearing = np.degrees(np.arctan2(xx + 0.5 - ac, ar - (yy + 0.5)))
+    axis = np.abs(bearing - math.degrees(th_l + th_r) / 2) < 1.0
+    far = np.partition(d, len(d) - 5)[len(d) - 5]                # the 5th farthest lit pixel
+    dn = d[axis] if axis.sum() >= 10 else d
+    r_far, r_near = float(far), float(np.partition(dn, 4)[4])    # the 5th nearest on the axis
+    return {"apex_px": (float(ac), float(ar)), "fov_deg": float(fov), "r_far_px": r_far, "r_near_px": r_near,
+            "axis_deg": float(math.degrees(th_l + th_r) / 2)}
