@@ -243,25 +243,26 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
     prof = _range_profile(stack, valid) if params.range_profile and nr >= 8 else None
     mu_p = sigma_p = pr = None
     if prof is not None:
-        mu_p, sigma_p = _fit_rows((stack / prof[None, None, :]).astype(np.float32), valid, params)
+        mu_p, sigma_p = _fit_rows(stack, valid, params, prof)
         if ranges is not None and len(ranges) == nr:
             pr = np.asarray(ranges, dtype=float)
     return BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "histogram",
                            None if prof is None else prof.astype(float), pr, mu_p, sigma_p)
 
 
-def _fit_rows(stack, valid, params):
-    """The per-bearing Gaussian fitted to each bearing's histogram (of the valid pixels)."""
+def _fit_rows(stack, valid, params, prof=None):
+    """The per-bearing Gaussian fitted to each bearing's histogram (of the valid pixels; of the
+    frames divided by ``prof`` along the range when given), one bearing's pixels at a time."""
     F, nb, nr = stack.shape
-    hi = float(max(stack.max(), 1.0))
+    top = stack.max(axis=0) if prof is None else stack.max(axis=0) / prof[None, :]
+    hi = float(max(top.max(), 1.0))
     edges = np.linspace(0.0, hi, params.hist_bins + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
     mu = np.empty(nb)
     sigma = np.empty(nb)
-    per = stack.transpose(1, 0, 2).reshape(nb, -1)
-    pv = valid.transpose(1, 0, 2).reshape(nb, -1)
     for i in range(nb):
-        v = per[i][pv[i]]
+        row = stack[:, i, :] if prof is None else stack[:, i, :] / prof[None, :]
+        v = row[valid[:, i, :]]
         if v.size < 3:
             mu[i] = sigma[i] = np.nan
             continue
@@ -271,10 +272,13 @@ def _fit_rows(stack, valid, params):
 
 
 def _range_profile(stack: np.ndarray, valid: np.ndarray) -> Optional[np.ndarray]:
-    """Per range bin, the median over the frames' bearings of each valid pixel over its bearing's
-    median along the range; scaled to 1 at its median bin, floored at a twentieth. None when too few
-    pixels are valid."""
-    x = np.where(valid, stack, np.nan).astype(np.float32)
+    """Per range bin, the median over the frames' bearings (a sample of at most 16 frames and 256
+    bearings) of each valid pixel over its bearing's median along the range; scaled to 1 at its
+    median bin, floored at a twentieth. None when too few pixels are valid."""
+    # a sample is enough for a median per bin: at most 16 frames, at most 256 bearings of each
+    fs = slice(None, None, max(1, stack.shape[0] // 16))
+    bs = slice(None, None, max(1, stack.shape[1] // 256))
+    x = np.where(valid[fs, bs], stack[fs, bs], np.nan).astype(np.float32)
     with np.errstate(all="ignore"):
         import warnings as _w
 
