@@ -195,8 +195,9 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     # recording and geometry, when a frame is outside it (only the background and obstacles run)
     outside = {}
     trained = model.trained_on or {}
-    for f in frames:
-        if not model_applies(model, f, cparams):
+    applies = [bool(model_applies(model, f, cparams)) for f in frames]
+    for f, ok in zip(frames, applies):
+        if not ok:
             g = outside.setdefault((round(math.degrees(f.fov)), round(f.range_max, 2), f.units), [])
             if f.source not in g:
                 g.append(f.source)
@@ -223,7 +224,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
                                   "height_m": None if math.isnan(o["height_m"]) else round(o["height_m"], 3)}
                                  for o in res.obstacles],
                    "obstacles_px": [o["px"] for o in res.obstacles], "units": f.units,
-                   "model_applies": bool(model_applies(model, f, cparams)),
+                   "model_applies": applies[n],
                    "ms": round(1000 * t_all[-1], 2)}
             if boxes_doc is not None:
                 bx = _boxes_for(boxes_doc, f.source)

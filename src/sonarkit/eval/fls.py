@@ -113,9 +113,8 @@ def background_experiment(bs: "SimSet", ks=(1, 4, 8), n_test: int = 4) -> dict:
     ks = [k for k in ks if k + n_test <= n_site] or [n_site - n_test]
     out = {}
     rms = None
-    from ..fls.background import BackgroundParams
+    from ..fls.background import BackgroundModel
 
-    doc_params = BackgroundParams(range_profile=False)
     for k in ks:
         fit_n = fit_d = tot = 0
         for site, fs in by_site.items():
@@ -124,7 +123,7 @@ def background_experiment(bs: "SimSet", ks=(1, 4, 8), n_test: int = 4) -> dict:
             train = [smooth(f.polar) for f in fs[:k]]
             test = [smooth(f.polar) for f in fs[-n_test:]]
             m = fit_background(train, bearings=fs[0].bearings, smoothed=True, ranges=fs[0].ranges)
-            md = fit_background(train, bearings=fs[0].bearings, smoothed=True, params=doc_params)
+            md = BackgroundModel(m.mu, m.sigma, m.bearings, m.n_frames, m.method)   # the document's: no profile
             truth = [np.ones(x.shape, bool) for x in test]
             n = sum(int((x > 0).sum()) for x in test)
             fit_n += background_explained(test, truth, m) * n

@@ -39,6 +39,7 @@ True
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
@@ -119,17 +120,11 @@ class BackgroundModel:
 
     def test_arrays(self, n_bins: int):
         """``(profile or None, mu, sigma)`` of the background test on a frame of ``n_bins`` bins:
-        the profiled Gaussian when the profile has that many bins, else the document's."""
-        p = self.profile_for(n_bins)
-        if p is None or self.mu_p is None or self.sigma_p is None:
+        the profiled Gaussian (the profile as float32) when the profile has that many bins, else the
+        document's."""
+        if self.profile is None or len(self.profile) != n_bins or self.mu_p is None or self.sigma_p is None:
             return None, self.mu, self.sigma
-        return p, self.mu_p, self.sigma_p
-
-    def profile_for(self, n_bins: int) -> Optional[np.ndarray]:
-        """The range profile (float32) when it has ``n_bins`` entries, else None (no profile)."""
-        if self.profile is None or len(self.profile) != n_bins:
-            return None
-        return np.asarray(self.profile, dtype=np.float32)
+        return np.asarray(self.profile, dtype=np.float32), self.mu_p, self.sigma_p
 
     def to_dict(self) -> dict:
         d = {"mu": np.round(self.mu, 4).tolist(), "sigma": np.round(self.sigma, 4).tolist(),
@@ -279,14 +274,11 @@ def _range_profile(stack: np.ndarray, valid: np.ndarray) -> Optional[np.ndarray]
     fs = slice(None, None, max(1, stack.shape[0] // 16))
     bs = slice(None, None, max(1, stack.shape[1] // 256))
     x = np.where(valid[fs, bs], stack[fs, bs], np.nan).astype(np.float32)
-    with np.errstate(all="ignore"):
-        import warnings as _w
-
-        with _w.catch_warnings():
-            _w.simplefilter("ignore", RuntimeWarning)
-            m = np.nanmedian(x, axis=2, keepdims=True)              # per frame and bearing
-            r = x / np.where(m > 0, m, np.nan)
-            p = np.nanmedian(r.reshape(-1, r.shape[2]), axis=0)
+    with warnings.catch_warnings():                                # all-NaN rows and columns: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        m = np.nanmedian(x, axis=2, keepdims=True)                 # per frame and bearing
+        r = x / np.where(m > 0, m, np.nan)
+        p = np.nanmedian(r.reshape(-1, r.shape[2]), axis=0)
     if not np.isfinite(p).any():
         return None
     idx = np.arange(len(p))
@@ -482,8 +474,6 @@ def compare_histogram_fits(frames_smoothed, masks=None, every: int = 16, hist_bi
     non-linear parameters, so not all 1024 bearings are fitted), as a share of the histograms' peak
     count too. Returns ``{"gaussian": rms, "polynomial": rms, "sum_of_sines": rms, "peak": ...,
     "n_histograms": n}``."""
-    import warnings
-
     from scipy.optimize import curve_fit
 
     stack = _stack(frames_smoothed)

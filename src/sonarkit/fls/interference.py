@@ -714,7 +714,6 @@ def modem_tile_score(image, params: "ModemParams" = None, tiles: Optional[tuple]
     such a sonar)."""
     params = params or ModemParams()
     pyr = image if isinstance(image, Pyramid) else Pyramid(image)
-    ty, tx = (int(t) for t in tiles) if tiles is not None else (8, 4)
     spec = _oriented_spectrum(pyr, params.downsample)
     if spec is None:
         return float("nan")
@@ -722,6 +721,8 @@ def modem_tile_score(image, params: "ModemParams" = None, tiles: Optional[tuple]
     h, w = a.shape
     if tiles is None:
         ty, tx = max(2, min(8, h // 64)), max(2, min(4, w // 56))
+    else:
+        ty, tx = (int(t) for t in tiles)
     th, tw = h // ty, w // tx
     if th < 8 or tw < 8:
         return float("nan")
@@ -1540,8 +1541,7 @@ def threshold_at_fpr(scores, truth, max_fpr: float, greater: bool = True):
     one (a margin on both sides); with none admissible, just beyond the highest score."""
     fpr, tpr, thr = roc(scores, truth, greater)
     ok = np.nonzero(fpr <= max_fpr + 1e-12)[0]
-    k = int(ok[-1])
-    k = int(ok[np.argmax(tpr[ok] >= tpr[k])])                      # the first reaching that rate
+    k = int(ok[np.argmax(tpr[ok] >= tpr[ok[-1]])])                 # the first reaching the best rate
     o = thr if greater else -thr                                   # oriented: higher fires
     if k == 0:
         top = o[1] if len(o) > 1 else 0.0

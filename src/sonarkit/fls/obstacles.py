@@ -69,6 +69,10 @@ class ObstacleParams:
         and cuts the ARIS frames' obstacles outside the boxes from 6.0 to 2.0 a frame, at about the
         same recall, at about 2 ms a frame more than ``"old"``; the default since the chain was
         made faster (issue 9: the same results, within the 25 ms budget with it).
+    ring_share, ring_max_m, ring_min_fov_deg: the evidence detector's ring rule (ours, issue 9;
+        :func:`ring_columns`; ``ring_share`` 0: off): range bins where ``ring_share`` of the
+        bearings stand out, in a run thinner than ``ring_max_m``, at one range, on a sonar of at
+        least ``ring_min_fov_deg`` with a fitted ground, hold no obstacle candidate.
     """
 
     link_px: int = 3
@@ -940,10 +944,11 @@ def ring_columns(cand: np.ndarray, frame, params: "ObstacleParams" = None) -> np
     range. A wide sonar tilted at the bed sees the seabed's nadir echo through its side lobes at the
     range of its altitude on every bearing (and the surface's in shallow water): an arc at one range
     across the swath, brighter than its surroundings, which is the bed's geometry and no obstacle (on
-    the simulated sets it was kept as an "obstacle" in most frames). A straight wall is an arc of one
-    range only over the bearings near its normal, which a wide swath's share does not reach; a
-    narrow sonar (field of view under ``ring_min_fov_deg``) cannot tell the two apart, and keeps
-    both. Returns a boolean per range bin (all False: no ring, or the rule does not apply)."""
+    the simulated sets it was kept as an "obstacle" in most frames). A straight wall square-on is
+    nearly an arc of one range too near its normal: a run is a ring only when its cells lie at one
+    range across their bearings better than on a straight line (:func:`_one_range`). A narrow
+    sonar (field of view under ``ring_min_fov_deg``) cannot tell the two apart, and keeps both.
+    Returns a boolean per range bin (all False: no ring, or the rule does not apply)."""
     params = params or ObstacleParams()
     c = np.asarray(cand, bool)
     nb, nr = c.shape

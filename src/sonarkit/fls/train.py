@@ -13,7 +13,8 @@
 * the frame-level detectors: every score of every frame (Sec. III.A.1-2's experiments), a ROC per
   score, and per artifact the score detecting the most annotated frames within a false-positive
   budget (``max_fpr``: 1 % for the modem, 2 % for the pulse, the issue's targets), its threshold
-  halfway between the last admitted score and the next; the top- and bottom-pulse detectors then
+  the highest that detects that many (:func:`~sonarkit.fls.interference.threshold_at_fpr`: halfway
+  between the last admitted score and the next); the top- and bottom-pulse detectors then
   get half the pulse budget each, since a frame has pulse noise when either fires. Each part's
   detector is calibrated on the frames with that part's pulse against the frames with no pulse at
   all: a frame whose pulse is in the other part is neither (its band's faint middle reaches across
@@ -245,7 +246,7 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
             d, _ = choose_detector(cols["pulse"], truth, params.max_fpr_pulse / 2, [name], use=part_use[part])
             if d:
                 detectors["pulse_" + part] = d
-        pulse_truth = np.array([a or b for a, b in zip(has_top, has_bot)])
+        pulse_truth = any_pulse
         fire = np.zeros(len(pulse_truth), bool)
         for part in ("top", "bottom"):
             d = detectors["pulse_" + part]

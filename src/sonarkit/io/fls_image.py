@@ -63,7 +63,7 @@ import fnmatch
 import json
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterator, Optional, Union
 
@@ -298,12 +298,17 @@ def _polar_frame(img: np.ndarray, g: ImageGeometry, name: str) -> FLSFrame:
                     source=name, units="m", geometry=geom, extra={"sidecar": g.origin})
 
 
+def _px_per_m(g: ImageGeometry) -> float:
+    """A fan's scale: the sidecar's, or the far arc touching the top edge (``apex_row / range_max_m``)."""
+    return g.px_per_m if g.px_per_m is not None else g.apex_px[1] / g.range_max_m
+
+
 def _fan_frame(img: np.ndarray, g: ImageGeometry, name: str, n_beams=None, n_bins=None) -> FLSFrame:
     import cv2
 
     h, w = img.shape
     ac, ar = g.apex_px
-    ppm = g.px_per_m if g.px_per_m is not None else ar / g.range_max_m
+    ppm = _px_per_m(g)
     fov = math.radians(g.fov_deg)
     nb = int(n_beams or g.n_beams or _clamp(math.ceil(fov * g.range_max_m * ppm)))
     nr = int(n_bins or g.n_bins or _clamp(round((g.range_max_m - g.range_min_m) * ppm)))
@@ -362,8 +367,7 @@ def _fan_check(img: np.ndarray, g: ImageGeometry, name: str, shared: bool, warn:
     f = measure_fan(img)
     if f is None:
         return g
-    ppm = g.px_per_m if g.px_per_m is not None else g.apex_px[1] / g.range_max_m
-    r_far = g.range_max_m * ppm
+    r_far = g.range_max_m * _px_per_m(g)
     d_apex = math.hypot(f["apex_px"][0] - g.apex_px[0], f["apex_px"][1] - g.apex_px[1])
     if abs(f["fov_deg"] - g.fov_deg) <= FAN_TOL_DEG and d_apex <= FAN_TOL_SHARE * r_far:
         return g
@@ -373,8 +377,6 @@ def _fan_check(img: np.ndarray, g: ImageGeometry, name: str, shared: bool, warn:
         if warn:
             warnings.warn(FanMismatchWarning(what + f"; the sidecar {g.origin} is kept"), stacklevel=3)
         return g
-    from dataclasses import replace
-
     ppm_m = f["r_far_px"] / g.range_max_m
     r_min = max(0.0, min(f["r_near_px"] / ppm_m, 0.95 * g.range_max_m))
     if warn:

@@ -110,8 +110,9 @@ def simulate_frame(rng: np.random.Generator, params: Optional[FLSSimParams] = No
     ``truth`` a dict with ``labels`` (n_beams, n_bins) uint8 (:data:`LABELS` codes),
     ``obstacle_ids`` (same shape, uint16: 1 + the obstacle's index on its labelled pixels, or
     None), ``ground_visible`` (same shape, bool: the ground as it shows on the smoothed frame, see
-    :mod:`sonarkit.sim.fls_render`; None for a background frame), the frame flags ``modem`` / ``pulse`` (the interference shows: at least one pixel is
-    labelled with it) and ``modem_injected`` / ``pulse_injected`` (it was added), ``site``, ``kind``, the geometry
+    :mod:`sonarkit.sim.fls_render`; None for a background frame), the frame flags ``modem`` /
+    ``pulse`` (the interference shows: at least one pixel is labelled with it) and
+    ``modem_injected`` / ``pulse_injected`` (it was added), ``site``, ``kind``, the geometry
     (``altitude_m``, ``tilt_deg`` = sonar tilt + pitch, ``sonar_tilt_deg``, ``pitch_deg``,
     ``roll_deg``, ``vbeam_deg``, ``water_depth_m``, ``ground_onset_m`` per bearing: the flat bed's
     first ensonified range, inf where never), ``surface`` (the water surface is in frame),
@@ -229,8 +230,9 @@ def write_sim_fls(out_dir, n_frames: int = 100, seed: int = 0, site: Optional[st
                   exact_rates: bool = False, write_ids: bool = False, sensor: Optional[SensorParams] = None,
                   progress: Optional[Callable[[int, int], None]] = None) -> dict:
     """Simulate a set and write ``out_dir/frames.npz`` (sonarkit-fls, extra ``labels``; and
-    ``obstacle_ids`` and ``ground_visible`` when ``write_ids``) and ``out_dir/truth.json`` (``{"simulator", "seed",
-    "labels", "frames": [per frame truth]}``), each through a temporary file renamed into place.
+    ``obstacle_ids`` and ``ground_visible`` when ``write_ids``) and ``out_dir/truth.json``
+    (``{"simulator", "seed", "labels", "frames": [per frame truth]}``), each through a temporary
+    file renamed into place.
     ``sensor``: the sonar (:class:`SensorParams`; default the BlueView-like one). Returns
     ``{"frames": path, "truth": path, "n_frames", "n_modem", "n_pulse"}``."""
     from ..io.base import atomic_write
