@@ -413,7 +413,12 @@ def ring_like(W: Wall, px: np.ndarray, py: np.ndarray, params: WallParams = Wall
     r = np.hypot(px, py)
     line_rms = float(np.sqrt(np.mean((resid - resid.mean()) ** 2)))
     arc_rms = float(np.std(r))
-    return line_rms > params.ring_min_rms_m and arc_rms < params.ring_ratio * line_rms
+    return _ring_rule(len(px), line_rms, arc_rms, params)
+
+
+def _ring_rule(n: int, line_rms: float, arc_rms: float, params: WallParams) -> bool:
+    """:func:`ring_like`'s decision from the points' count and two spreads."""
+    return n >= 3 and line_rms > params.ring_min_rms_m and arc_rms < params.ring_ratio * line_rms
 
 
 def drop_rings(walls: list[Wall], x, y, params: WallParams = WallParams()) -> list[Wall]:
@@ -427,8 +432,7 @@ def drop_rings(walls: list[Wall], x, y, params: WallParams = WallParams()) -> li
     for W in walls:
         ux, uy, L = _wall_frame(W)
         n, line_rms, arc_rms = _segment_rms(x, y, W.x0, W.y0, ux, uy, L, float(params.inlier_m))
-        ring = n >= 3 and line_rms > params.ring_min_rms_m and arc_rms < params.ring_ratio * line_rms
-        if not ring:
+        if not _ring_rule(n, line_rms, arc_rms, params):
             keep.append(W)
     return keep
 
