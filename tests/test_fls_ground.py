@@ -510,3 +510,42 @@ def test_rings_are_thin_bands_with_dark_water_after_them_not_a_patchy_bed():
     # were taken for a train of rings
     from dataclasses import replace as _rep
     assert len(_rings(_share_image(sh), dr, _rep(p, ring_merge=1.0))) > 5
+
+
+@pytest.mark.parametrize("psf", [0.0, 1.3, 2.0])
+def test_onset_level_holds_under_correlated_speckle(psf):
+    # a sonar's speckle is correlated over neighbouring cells: the raw spread measured around the
+    # smoothed pixels then falls short, and without the background's own 3-sigma floor the onset
+    # level lay inside the background's spread (a quarter of the water "above" at a 1.3-cell spread)
+    from dataclasses import replace as _rep
+
+    import cv2
+
+    from sonarkit.fls.background import fit_background, smooth
+    from sonarkit.fls.ground import _above
+
+    rng = np.random.default_rng(11)
+    nb, nr = 512, 400
+
+    def frame(bed):
+        u = rng.gamma(4.0, 0.25, (nb, nr)).astype(np.float32)
+        if psf > 0:
+            u = cv2.GaussianBlur(u, (0, 0), psf)
+        u /= u.mean()
+        lvl = 40.0 * (1 + 0.3 * np.sin(np.arange(nb) / 40.0))[:, None] * np.ones((1, nr))
+        if bed:
+            lvl = lvl * np.where(np.arange(nr)[None, :] >= 250, 4.0, 1.0)
+        return (lvl * u).astype(np.float32)
+
+    train = [smooth(frame(False)) for _ in range(4)]
+    bg = fit_background(train, smoothed=True)
+    raw = frame(True)
+    s = smooth(raw)
+    mu, sg = np.asarray(bg.mu, np.float32), np.asarray(bg.sigma, np.float32)
+    p = EdgeParams()
+    above, _ = _above(s, raw, raw > 0, mu, sg, p)
+    water, bed = above[:, 20:230].mean(), above[:, 260:].mean()
+    assert water < 0.02 and bed > 0.95, (water, bed)
+    if psf >= 1.3:
+        loose, _ = _above(s, raw, raw > 0, mu, sg, _rep(p, background_floor=False))
+        assert loose[:, 20:230].mean() > 0.05          # what the floor prevents

@@ -171,6 +171,24 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     assert "standing out" in (tmp_path / "ev" / "summary.md").read_text()
 
 
+def test_cli_train_on_a_sim_folder_reads_its_labels(simdir, tmp_path, capsys):
+    # `sonarkit sim fls`'s output folder as the input: its frames.npz with its labels (every model),
+    # not the frames alone (a background-only model)
+    m_file, m_dir = tmp_path / "file.json", tmp_path / "dir.json"
+    code, _, err = run(["fls", "train", str(simdir / "train" / "frames.npz"), "--out", str(m_file)], capsys)
+    assert code == 0, err
+    code, _, err = run(["fls", "train", str(simdir / "train"), "--out", str(m_dir)], capsys)
+    assert code == 0, err
+    assert "background only" not in err
+    a, b = json.loads(m_file.read_text()), json.loads(m_dir.read_text())
+    assert b["detectors"] and a["detectors"] == b["detectors"]
+    code, _, err = run(["fls", "train", str(tmp_path / "empty"), "--out", str(tmp_path / "x.json")], capsys)
+    assert one_line_error(code, err)
+    (tmp_path / "empty").mkdir()
+    code, _, err = run(["fls", "train", str(tmp_path / "empty"), "--out", str(tmp_path / "x.json")], capsys)
+    assert one_line_error(code, err) and "no FLS frame files" in err
+
+
 def test_cli_classify_npz_and_errors(simdir, tmp_path, capsys):
     out = tmp_path / "c"
     code, _, err = run(["fls", "classify", str(simdir / "test" / "frames.npz"), "--out", str(out)], capsys)

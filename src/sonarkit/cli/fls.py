@@ -47,9 +47,17 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
 
     if not inputs:
         raise InputError("give at least one frames file or folder")
+    from ..io.fls import frame_files
+
     frames, labels, unlabelled = [], [], []
+    files = []
     for p in inputs:
         p = Path(p)
+        if not p.exists():
+            raise InputError(f"{p}: no such file or folder")
+        # a folder (e.g. `sonarkit sim fls`'s output) is its frame files, each with its own labels
+        files += (frame_files(p) or [p]) if p.is_dir() else [p]     # an empty folder: read_frames' error
+    for p in files:
         fr = list(_frames_of([p]))
         lab = _labels_of(p)
         if lab is not None and len(lab) == len(fr):

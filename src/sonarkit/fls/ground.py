@@ -851,6 +851,17 @@ class EdgeParams:
     min_share: fewer bearings than this share with an onset: the frame holds no ground (empty mask).
     max_rel_resid: the flat bed is rejected (no ground) when the robust spread of the onsets around
         it exceeds this share of the median onset and "median" model is not used either.
+    background_floor: the onset level is at least the background model's own ``mu + k_sigma
+        sigma`` (the smoothed frames' per-bearing spread, median over bearings; in a log display
+        ``mu + k_sigma sigma``, in a linear one ``mu (1 + k_sigma sigma / mu)``): a pixel the
+        document's background test calls background is no ground onset. The speckle's raw spread
+        is measured from the raw pixels around the smoothed ones, which holds for independent
+        cells but falls short where a sonar's speckle is correlated over neighbouring cells (its
+        beam and pulse oversample the image): at a 1.3-cell point spread it gave a cv of 0.05 for
+        0.15, the level fell inside the background's spread and a quarter of the water rose
+        above it (issue 9: the simulated 60 degree, 30 m sonar, ground good or excellent 48 ->
+        67 % with the floor; 86.3 -> 90.2 % on average over the 90 m seeds 24-27, seed 28
+        unchanged).
     ring_share, ring_max_m, ring_merge: a ring (:func:`_rings`) is a run of range bins where at least
         ``ring_share`` of the bearings are above the level, shorter than ``ring_max_m``, with dark
         water after it: two runs are one band unless the share falls below ``ring_merge`` x
@@ -873,6 +884,7 @@ class EdgeParams:
     profile_open_bins: int = 0
     open_bearings: int = 11
     open_main: bool = False
+    background_floor: bool = True
     ring_share: float = 0.35
     ring_max_m: float = 3.0
     ring_merge: float = 0.5
@@ -1134,11 +1146,17 @@ def _above(s, raw, valid, mu, sg, p):
     v8 = np.ascontiguousarray(valid, dtype=bool)
     if p.level == "auto" and _display_is_log(raw, s):
         sd = _local_sd(raw, s, mu_sub, step, subsampled=True)
-        above = _above_nb(s32, mu32, prof32, v8, np.float32(p.k_log * sd), 0).view(bool)
+        c = p.k_log * sd
+        if p.background_floor:
+            c = max(c, p.k_sigma * float(np.median(sg)))
+        above = _above_nb(s32, mu32, prof32, v8, np.float32(c), 0).view(bool)
         f = sd
     elif p.level in ("cv", "auto"):
         cv = _local_cv(raw, s, mu_sub, step, subsampled=True)
-        above = _above_nb(s32, mu32, prof32, v8, np.float32(1 + p.k_sigma * cv), 1).view(bool)
+        c = 1 + p.k_sigma * cv
+        if p.background_floor:
+            c = max(c, 1 + p.k_sigma * float(np.median(sg / np.maximum(mu, 1e-3))))
+        above = _above_nb(s32, mu32, prof32, v8, np.float32(c), 1).view(bool)
         f = cv
     else:
         f = _raw_sigma_factor(raw, s, mu, sg)
