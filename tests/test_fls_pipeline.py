@@ -161,6 +161,12 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     assert sum(v["n"] for v in kinds.values()) == o["true_1m_labelled"]
     assert sum(v["found"] for v in kinds.values()) == o["found"]
     assert sum(v["found_detectable"] for v in kinds.values()) == dt["found"]
+    bi = o["by_interference"]
+    assert sum(v["n"] for v in bi.values()) == o["true_1m_labelled"]
+    assert sum(v["found"] for v in bi.values()) == o["found"]
+    assert sum(v["frames"] for v in bi.values()) == 12
+    n_modem = sum(1 for t in json.loads((simdir / "test" / "truth.json").read_text())["frames"] if t["modem"])
+    assert bi.get("modem", {"frames": 0})["frames"] == n_modem
     truth = json.loads((simdir / "test" / "truth.json").read_text())["frames"]
     n_std = sum(1 for t in truth for ob in t["obstacles"] if ob["size_m"] >= 1 and ob["n_px"] > 0
                 and (ob["contrast_sigma"] or 0) >= dt["min_contrast_sigma"])

@@ -191,6 +191,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     n_det = found_det = 0                 # kept and standing out from their surroundings
     faint = 0                             # kept, but under min_contrast_sigma (or unmeasured)
     by_kind = {}
+    by_interf = {}
     n_pred = n_pred_ok = 0
     times = []
     by_site = {}
@@ -271,6 +272,12 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             e_["found"] += int(hit)
             e_["n_detectable"] += int(dd)
             e_["found_detectable"] += int(hit and dd)
+        # per the frame's interference (truth): how much of the recall modem / pulse frames hold
+        cond = "modem" if t.get("modem") else ("pulse" if t.get("pulse") else "clean")
+        e_ = by_interf.setdefault(cond, {"frames": 0, "n": 0, "found": 0})
+        e_["frames"] += 1
+        e_["n"] += len(masks_kept)
+        e_["found"] += int(fk.sum())
         found_all += int(fa.sum())
         found_kept += int(fk.sum())
         obs_kept += len(masks_kept)
@@ -344,7 +351,9 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
                                          "removed_faint": faint},
                           "by_kind": {k: dict(v, recall=_rate(v["found"], v["n"]),
                                               recall_detectable=_rate(v["found_detectable"], v["n_detectable"]))
-                                      for k, v in sorted(by_kind.items())}},
+                                      for k, v in sorted(by_kind.items())},
+                          "by_interference": {k: dict(v, recall=_rate(v["found"], v["n"]))
+                                              for k, v in sorted(by_interf.items())}},
             "background_pixels": tot_n,
             "background_in_scenes": _rate(fit_n, tot_n),
             "background_experiment": bexp,
@@ -491,6 +500,15 @@ def write_outputs(result: dict, out: Path) -> None:
         for kd, v in (o.get("by_kind") or {}).items():
             lines.append(f"| {kd} | {v['found']} / {v['n']} ({_pct(v['recall'])}) | "
                          f"{v['found_detectable']} / {v['n_detectable']} ({_pct(v['recall_detectable'])}) |")
+        lines.append("")
+    bi = o.get("by_interference")
+    if bi:
+        names = {"clean": "neither modem nor pulse", "modem": "modem (with or without pulse)", "pulse": "pulse only"}
+        lines += ["| frames (truth) | frames | obstacles >= 1 m found |", "|---|---|---|"]
+        for k in ("clean", "pulse", "modem"):
+            if k in bi:
+                v = bi[k]
+                lines.append(f"| {names[k]} | {v['frames']} | {v['found']} / {v['n']} ({_pct(v['recall'])}) |")
         lines.append("")
     lines += [
         "| site | frames with ground | excellent | good | poor | unacceptable | good or excellent | strict |",
