@@ -191,3 +191,54 @@ def test_the_ring_rule_needs_a_wide_swath_and_a_fitted_ground():
     _, olab, _ = obstacle_stage(fn, sn, bg, np.ones(sn.shape, bool), np.ones(sn.shape, bool), None,
                                 ObstacleParams(detector="evidence"))
     assert len(np.unique(np.nonzero(olab[:, 78:86])[0])) > 0.8 * NB
+
+
+def _water(seed=3, level=30.0):
+    rng = np.random.default_rng(seed)
+    return level * np.sqrt(rng.standard_exponential((NB, NR))) / 0.886
+
+
+def test_coarse_level_sees_past_an_object_wider_than_the_window():
+    from sonarkit.fls.obstacles import LocalParams, coarse_level, local_level
+
+    img = _water()
+    img[60:200, 80:200] *= 4.0                       # 140 beams x 120 bins: wider than the window
+    s = smooth(np.asarray(img, np.float32))
+    fine = local_level(s, _bg(), LocalParams())
+    coarse = coarse_level(fine, _bg(), 3)
+    rows, cols = np.arange(110, 150).repeat(40), np.tile(np.arange(120, 160), 40)
+    lf, _ = fine.at(rows, cols)
+    lc, _ = coarse.at(rows, cols)
+    water = float(np.median(s[:40, :]))
+    obj = float(np.median(s[110:150, 120:160]))
+    assert abs(np.median(lf) - obj) < 0.25 * obj          # the fine window: the object is its own level
+    assert np.median(lc) < water + 0.3 * (obj - water)    # the coarse one: the water's
+    # kept cells keep the fine level
+    keep = np.zeros(s.shape, bool)
+    keep[100:160, 110:170] = True
+    lk, _ = coarse_level(fine, _bg(), 3, keep=keep).at(rows, cols)
+    assert np.allclose(lk, lf)
+
+
+def test_whole_objects_grows_a_wide_object_but_adds_no_new_one():
+    from dataclasses import replace
+
+    no_ground = np.zeros((NB, NR), bool)
+    p = ObstacleParams(detector="evidence")
+    img = _water()
+    img[60:200, 80:200] *= 4.0                       # a wide object: the fine scale finds its rim
+    polar = np.asarray(img, np.float32)
+    obs0, lab0, _ = _run(polar, gmask=no_ground, params=p)
+    obs1, lab1, _ = _run(polar, gmask=no_ground, params=replace(p, grow_coarse=3))
+    cov0, cov1 = (lab0[60:200, 80:200] > 0).mean(), (lab1[60:200, 80:200] > 0).mean()
+    assert cov0 < 0.6 and cov1 > 0.9, (cov0, cov1)
+    assert 1 <= len(obs1) <= len(obs0)
+    big = max(obs1, key=lambda o: o["n_pixels"])
+    b0, b1, c0, _ = big["box"]                     # beams, bins (inclusive)
+    assert b0 <= 64 and b1 >= 195 and c0 <= 84, big["box"]
+    # a faint wide object, no cell of which stands out at the fine scale: no seed, nothing grown
+    img = _water()
+    img[60:200, 80:200] *= 1.6
+    obs2, lab2, _ = _run(np.asarray(img, np.float32), gmask=no_ground, params=p)
+    obs3, lab3, _ = _run(np.asarray(img, np.float32), gmask=no_ground, params=replace(p, grow_coarse=3))
+    assert not obs2 and not obs3

@@ -248,6 +248,41 @@ def test_cli_classify_evidence_obstacles_on_the_aris_frames(tmp_path, capsys):
     assert code == 2 and err.strip().splitlines() == ["sonarkit: error: --obstacles must be old or evidence, not 'best'"]
 
 
+def test_cli_whole_objects_on_the_aris_frames(tmp_path, capsys):
+    """``--whole-objects``: the same boxes hit, no more obstacles outside them, and the obstacles
+    touching each annotated box cover it better (mean IoU of their union's bounding box)."""
+    aris = real_file("aris", "boxes.json").parent
+    truth = json.loads((aris / "boxes.json").read_text())["frames"]
+
+    def iou(a, b):
+        iw = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+        ih = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+        i = iw * ih
+        return i / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - i)
+
+    got = {}
+    for flag in ([], ["--whole-objects"]):
+        out = tmp_path / ("w" if flag else "d")
+        code, _, err = run(["fls", "classify", str(aris), "--out", str(out), "--boxes", str(aris / "boxes.json"),
+                            "--no-images"] + flag, capsys)
+        assert code == 0, err
+        doc = json.loads((out / "frames.json").read_text())
+        ious = []
+        for f in doc["frames"]:
+            obs = [(o["col"], o["row"], o["col"] + o["w"], o["row"] + o["h"]) for o in f["obstacles_px"]]
+            for b in truth[f["source"]]:
+                bb = (b["x"], b["y"], b["x"] + b["w"], b["y"] + b["h"])
+                hit = [o for o in obs if iou(o, bb) > 0]
+                u = (min(o[0] for o in hit), min(o[1] for o in hit), max(o[2] for o in hit), max(o[3] for o in hit)) \
+                    if hit else None
+                ious.append(iou(u, bb) if u else 0.0)
+        got[bool(flag)] = (doc["boxes_summary"], float(np.mean(ious)))
+    (d, iou_d), (w, iou_w) = got[False], got[True]
+    assert w["found"] == d["found"] == 6
+    assert w["obstacles_outside_per_frame"] <= d["obstacles_outside_per_frame"]
+    assert iou_w > iou_d + 0.05, (iou_d, iou_w)
+
+
 def test_the_mask_mixture_is_the_score_mixture():
     from sonarkit.fls.pipeline import _mixture_labels
     rng = np.random.default_rng(8)

@@ -162,9 +162,11 @@ def _score_boxes(frame, result, boxes: list) -> dict:
 
 
 def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = None, boxes: Optional[Path] = None,
-                 images: bool = True, say=echo, obstacles: str = "evidence") -> dict:
+                 images: bool = True, say=echo, obstacles: str = "evidence", whole_objects: bool = False) -> dict:
     """Classify every frame of ``inputs``; ``out/frames.json`` and a label PNG per frame.
-    ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence)."""
+    ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence);
+    ``whole_objects``: grow the evidence detector's obstacles at a coarser scale
+    (``ObstacleParams.grow_coarse`` 3)."""
     import dataclasses
 
     from ..fls.model import default_model, load_model
@@ -172,7 +174,8 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     from ..fls.pipeline import ClassifyParams, classify_frame, frame_background, model_applies
 
     check_choice("--obstacles", obstacles, ["old", "evidence"])
-    cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles))
+    cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles,
+                                                                             grow_coarse=3 if whole_objects else 0))
 
     if not inputs:
         raise InputError("give at least one recording, image or folder")
@@ -307,9 +310,13 @@ def fls_classify(
     obstacles: str = typer.Option("evidence", "--obstacles", help="obstacle detector: evidence (default: "
                                                                   "clusters by peak or shadow, fewer false obstacles) | "
                                                                   "old (cells over a local level, ~2 ms faster)"),
+    whole_objects: bool = typer.Option(False, "--whole-objects", help="grow each obstacle over what stands out at a "
+                                                                      "coarser scale (objects wider than the local "
+                                                                      "window; ~4 ms a 1024 x 461 frame)"),
 ):
     """Per frame: background, modem, pulse, ground and obstacles; frames.json and a label PNG (document E's Fig. 31 colours)."""
-    run_classify(inputs, out, model_path=model, boxes=boxes, images=images, obstacles=obstacles)
+    run_classify(inputs, out, model_path=model, boxes=boxes, images=images, obstacles=obstacles,
+                 whole_objects=whole_objects)
 
 
 @fls_app.command("evaluate")

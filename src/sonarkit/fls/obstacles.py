@@ -29,7 +29,8 @@ import numpy as np
 
 from ..core.jit import njit
 
-__all__ = ["ObstacleParams", "LocalParams", "LocalLevel", "find_obstacles", "shadow_rescue", "local_level", "altitude_from_onset"]
+__all__ = ["ObstacleParams", "LocalParams", "LocalLevel", "find_obstacles", "shadow_rescue", "local_level", "coarse_level",
+           "altitude_from_onset"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,16 @@ class ObstacleParams:
         :func:`ring_columns`; ``ring_share`` 0: off): range bins where ``ring_share`` of the
         bearings stand out, in a run thinner than ``ring_max_m``, at one range, on a sonar of at
         least ``ring_min_fov_deg`` with a fitted ground, hold no obstacle candidate.
+    grow_coarse: whole objects (ours, issue 9; 0: off, else the coarse scale, e.g. 3): the
+        evidence detector's obstacles grown over the linked cells that stand out at a coarser
+        scale (:func:`coarse_level`; ``sonarkit fls classify --whole-objects``). An object wider
+        than the local window (a chain, a wall) is its own surroundings there and only its rim is
+        found; grown, its extent is the object's. On the three ARIS frames the union of the
+        obstacles touching each annotated box matched it with a mean IoU of 0.65 instead of 0.52
+        (the wall of frame 1001 0.27 -> 0.92), with the same boxes hit and the same obstacles
+        outside them; on the simulated seeds 24 / 26 recall and precision were unchanged (one
+        frame in 18 grows). Off by default: it costs about 4 ms a 1024 x 461 frame (the budget
+        is 25 ms), 3 ms an ARIS frame.
     """
 
     link_px: int = 3
@@ -101,6 +112,7 @@ class ObstacleParams:
     ring_share: float = 0.3
     ring_max_m: float = 3.0
     ring_min_fov_deg: float = 60.0
+    grow_coarse: int = 0
 
     def __post_init__(self):
         if self.link_px < 0 or self.min_area_m2 < 0 or self.min_pixels < 1 or self.open_px < 0:
@@ -177,7 +189,47 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     prof = None
     if params.range_profile and nb >= 3:
         prof = _column_quantile(np.ascontiguousarray(smoothed, dtype=np.float32), bb, float(params.profile_q))
-    return LocalLevel(lv, sv, bb, br, (nb, nr), prof)
+    out = LocalLevel(lv, sv, bb, br, (nb, nr), prof)
+    out._quant = (q, lq, sq, float(lo), float(scale), k)
+    return out
+
+
+def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=None) -> "LocalLevel":
+    """The surroundings at a second, coarser scale (ours, issue 9): the same median window on
+    every ``coarse``-th cell of :func:`local_level`'s decimated grid (``coarse`` times wider and
+    longer), and per cell the lower of the two levels (with that scale's spread). An object wider
+    than the fine window (a chain, a wall, a large hull) is its own surroundings at the fine scale,
+    whose level then follows it and leaves only its rim standing out; the coarse window still sees
+    past it. ``keep`` (a boolean polar mask, e.g. the fitted ground) keeps the fine level on its
+    cells: the bed's far texture is not the nearer water's. Returns a new :class:`LocalLevel`
+    (``level`` itself when the grid is too small for the coarse window)."""
+    import cv2
+
+    q, lq, sq, lo, scale, k = level._quant
+    n1, n2 = q.shape
+    c = int(coarse)
+    if c <= 1 or min(n1, n2) < 3 * c:
+        return level
+    qc = np.ascontiguousarray(q[c // 2::c, c // 2::c])
+    kc = min(k, (min(qc.shape) - 1) | 1)
+    if kc < 3:
+        return level
+    lc = _median_blur(qc, kc)
+    sc = _median_blur(cv2.absdiff(qc, lc), kc)
+
+    def up(a):
+        a = np.repeat(np.repeat(a, c, 0), c, 1)
+        return np.pad(a, ((0, max(0, n1 - a.shape[0])), (0, max(0, n2 - a.shape[1]))), mode="edge")[:n1, :n2]
+
+    lc, sc = up(lc), up(sc)
+    lower = lc < lq
+    if keep is not None:
+        lower &= ~np.asarray(keep, bool)[level.bb // 2::level.bb, level.br // 2::level.br][:n1, :n2]
+    lv = np.where(lower, lc, lq).astype(np.float32) / np.float32(scale) + np.float32(lo)
+    sv = np.maximum(np.where(lower, np.minimum(sc, sq), sq).astype(np.float32), 0.5) * np.float32(1.4826 / scale)
+    if background is not None:
+        np.maximum(sv, np.asarray(background.sigma, np.float32)[level.bb // 2::level.bb][:n1, None], out=sv)
+    return LocalLevel(lv, sv, level.bb, level.br, level.shape, level.profile)
 
 
 @dataclass
@@ -191,6 +243,7 @@ class LocalLevel:
     br: int
     shape: tuple
     profile: Optional[np.ndarray] = None
+    _quant: Optional[tuple] = None
 
     def _prof(self):
         return _EMPTY1F if self.profile is None else self.profile
@@ -1009,6 +1062,32 @@ def _one_range(c: np.ndarray, frame, a: int, b: int, dr: float) -> bool:
     return res_c + 0.5 * dr <= res_l
 
 
+def _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level, params, ring_cols=None):
+    """The evidence detector's obstacles grown over the cells that stand out at the coarse scale
+    (:func:`coarse_level`, ``k_low`` sigmas, off the fitted ground, the ring's range bins
+    ``ring_cols`` excepted) and are linked to them (``link_px``); a cluster of such cells that
+    touches no obstacle adds none. The obstacles are then measured anew on the grown cells."""
+    import dataclasses
+
+    lc = coarse_level(level, bg, params.grow_coarse, keep=gmask if gmask.any() else None)
+    if lc is level:
+        return obstacles, olab
+    cand = lc.exceeds(s, params.k_low, observed)
+    if ring_cols is not None and ring_cols.any():
+        cand[:, ring_cols] = False
+    seed = olab > 0
+    m = (cand | seed).view(np.uint8)
+    n, lab = _linked_components(np.ascontiguousarray(m), params.link_px)
+    touch = np.zeros(n, bool)
+    touch[np.unique(lab[seed])] = True
+    touch[0] = False
+    grown = _select(lab, np.ascontiguousarray(m), touch)
+    if int(grown.sum()) == int(seed.sum()):
+        return obstacles, olab
+    p2 = dataclasses.replace(params, open_px=0, min_pixels=1)
+    return find_obstacles(grown, frame, s, gmask, onset, p2, g_level, bg, level=level)
+
+
 def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParams = ObstacleParams(),
                    local: LocalParams = LocalParams()):
     """The chain's obstacle stage (:func:`~sonarkit.fls.pipeline.classify_frame`): ``(obstacles,
@@ -1020,10 +1099,11 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         if gmask.any() else math.nan
     if params.detector == "evidence":
         cand = level.exceeds(s, params.k_low, observed)
+        ring_cols = None
         if params.ring_share > 0 and gmask.any():
-            cols = ring_columns(cand, frame, params)
-            if cols.any():
-                cand[:, cols] = False
+            ring_cols = ring_columns(cand, frame, params)
+            if ring_cols.any():
+                cand[:, ring_cols] = False
         ev = _evidence(cand, frame, s, level, gmask, params)
         if ev is None:
             return [], np.zeros(s.shape, np.int32), cand
@@ -1035,6 +1115,9 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         sums = (np.where(good, count, 0), np.where(good, area, 0.0), np.where(good, zsum, 0.0))
         obstacles, olab = find_obstacles(m, frame, s, gmask, onset, p2, g_level, bg, level=level,
                                          components=(n, lab), _sums=sums)
+        if params.grow_coarse > 1 and obstacles:
+            obstacles, olab = _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level, params,
+                                    ring_cols)
         return obstacles, olab, cand
     bright = level.exceeds(s, local.k_sigma, observed)
     obstacles, olab = find_obstacles(bright, frame, s, gmask, onset, params, g_level, bg, level=level)
