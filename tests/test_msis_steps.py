@@ -685,10 +685,14 @@ def test_echo_off_walls_places_the_corner_by_its_echo_not_a_walls_last_returns()
     assert len(walls) == 2
     err = {}
     for off in (False, True):
-        cs = wall_corners(walls, WallParams(echo_off_walls=off), points=(px, py, inten))
+        cs = wall_corners(walls, WallParams(echo_fuse=True, echo_off_walls=off), points=(px, py, inten))
         assert len(cs) == 1 and cs[0].rule == "extended_echo"
         err[off] = math.hypot(cs[0].x - 6.0, cs[0].y - 2.0)
     assert err[True] < 0.08 and err[False] > err[True] + 0.03
+    # the default places it where the two straight walls' lines meet, the echo only accepting it
+    cs = wall_corners(walls, WallParams(), points=(px, py, inten))
+    assert len(cs) == 1 and cs[0].rule == "extended_echo"
+    assert math.hypot(cs[0].x - 6.0, cs[0].y - 2.0) < 0.03
 
 
 def test_dering_compiled_uint8_pass_is_the_general_one():

@@ -69,10 +69,18 @@ class WallParams:
     Joining (rough walls): ``join_m + join_per_m r`` from a segment end.
     Extension (smooth walls fading before their corner): ``extend`` on; the corner's own echo is
     ``echo_min_points`` returns within ``echo_radius_m + echo_radius_per_m r +
-    echo_radius_per_ext e`` (``e`` the extension) and off every third wall, and the position is
-    fused with that echo's arc (the returns within ``echo_blob_m`` of the brightest one's range,
-    ``echo_sigma_m`` floor); or both walls at least ``extend_min_length_m`` long and extended by at
-    most ``extend_ratio`` of their length; never more than ``max_extension_m``;
+    echo_radius_per_ext e`` (``e`` the extension) and off every third wall; or both walls at least
+    ``extend_min_length_m`` long and extended by at most ``extend_ratio`` of their length; never
+    more than ``max_extension_m``. The corner sits where the two lines meet. ``echo_fuse`` also
+    fuses that point with the echo's arc (the returns within ``echo_blob_m`` of the brightest
+    one's range, ``echo_sigma_m`` floor; information-weighted), off by default: the arc's
+    centroid lies farther from the corner than the lines' meeting point (on 65 extended corners of
+    smooth 10-40 m tanks at 30 m range, median 8.1 cm against 2.9 cm, 90th percentile 51 against
+    17 cm), and fusing it cost detection in every setting but navigation noise (``sonarkit eval
+    msis``, a hit within 0.2 m, with -> without: 30 m setting 85.0 -> 96.6 % detected and 14.8 ->
+    5.4 % false, 20 m 91.9 -> 96.6 % and 6.8 -> 1.5 %, the 18 default cells 96.5 -> 96.9 % and
+    2.6 -> 2.0 %, all 23 cells on seed 2 92.6 -> 93.5 % and 5.5 -> 4.7 %, the navigation-noise
+    cells 79.9 -> 79.2 % and 18.2 -> 18.7 %);
     ``echo_off_walls`` places the fused corner by the echo returns that are not the two walls'
     own (off by default: on development scans, seed 11, it gained 1-3 points in five smooth and
     mixed cells, where a wall's fading last returns pull the corner along the wall, and lost 2-5
@@ -113,6 +121,7 @@ class WallParams:
     min_range_m: float = 0.0
     sight_extend_ratio: float = 1.0
     echo_sigma_m: float = 0.15
+    echo_fuse: bool = False
     echo_off_walls: bool = False
     echo_radius_per_ext: float = 0.04
     echo_blob_m: float = 0.1
@@ -691,7 +700,7 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
                     # near the meeting point would pull it along that wall)
                     off = idx[~(on[a, idx] | on[b, idx])]
                     idx = off if len(off) >= 2 else idx[:0]
-            if rule == "extended_echo" and len(idx):
+            if rule == "extended_echo" and params.echo_fuse and len(idx):
                 top = idx[np.argmax(pis[idx])]
                 blob = idx[np.abs(prs[idx] - prs[top]) <= params.echo_blob_m]
                 qx, qy = pxs[blob], pys[blob]
