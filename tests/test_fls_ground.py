@@ -549,3 +549,12 @@ def test_onset_level_holds_under_correlated_speckle(psf):
     if psf >= 1.3:
         loose, _ = _above(s, raw, raw > 0, mu, sg, _rep(p, background_floor=False))
         assert loose[:, 20:230].mean() > 0.05          # what the floor prevents
+    # a log (dB) display of the same frames: the additive floor mu + 3 sigma
+    def to_db(a):
+        return (20.0 + 20.0 * np.log10(np.maximum(a, 1e-3))).astype(np.float32)
+
+    bg_l = fit_background([smooth(to_db(frame(False))) for _ in range(4)], smoothed=True)
+    raw_l = to_db(frame(True))
+    s_l = smooth(raw_l)
+    above_l, _ = _above(s_l, raw_l, raw_l > 0, np.asarray(bg_l.mu, np.float32), np.asarray(bg_l.sigma, np.float32), p)
+    assert above_l[:, 20:230].mean() < 0.02 and above_l[:, 260:].mean() > 0.95

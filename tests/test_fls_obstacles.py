@@ -236,9 +236,31 @@ def test_whole_objects_grows_a_wide_object_but_adds_no_new_one():
     big = max(obs1, key=lambda o: o["n_pixels"])
     b0, b1, c0, _ = big["box"]                     # beams, bins (inclusive)
     assert b0 <= 64 and b1 >= 195 and c0 <= 84, big["box"]
-    # a faint wide object, no cell of which stands out at the fine scale: no seed, nothing grown
+    # with a contrast floor the grown object is measured against the coarse surroundings and kept
+    pc = replace(p, min_contrast_sigma=1.0)
+    _, lab4, _ = _run(polar, gmask=no_ground, params=replace(pc, grow_coarse=3))
+    assert (lab4[60:200, 80:200] > 0).mean() > 0.9
+    # a faint wide object beside a compact bright one: every grown obstacle holds a cell the fine
+    # scale found (growth adds no obstacle of its own), and the compact one stays compact
     img = _water()
-    img[60:200, 80:200] *= 1.6
-    obs2, lab2, _ = _run(np.asarray(img, np.float32), gmask=no_ground, params=p)
-    obs3, lab3, _ = _run(np.asarray(img, np.float32), gmask=no_ground, params=replace(p, grow_coarse=3))
-    assert not obs2 and not obs3
+    img[20:90, 60:220] *= 1.6
+    img[170:180, 140:150] *= 8.0
+    polar = np.asarray(img, np.float32)
+    obs2, lab2, _ = _run(polar, gmask=no_ground, params=p)
+    obs3, lab3, _ = _run(polar, gmask=no_ground, params=replace(p, grow_coarse=3))
+    for k in range(1, len(obs3) + 1):
+        assert (lab2[lab3 == k] > 0).any()
+    small2 = lab2[170:180, 140:150].max()
+    small3 = lab3[170:180, 140:150].max()
+    assert small2 > 0 and small3 > 0
+    assert (lab3 == small3).sum() < 3 * (lab2 == small2).sum()
+
+
+def test_coarse_level_needs_local_levels_own_answer():
+    import pytest as _pytest
+
+    from sonarkit.fls.obstacles import LocalLevel, coarse_level
+
+    bare = LocalLevel(np.ones((4, 4), np.float32), np.ones((4, 4), np.float32), 2, 8, (8, 32))
+    with _pytest.raises(ValueError, match="local_level"):
+        coarse_level(bare, None, 3)

@@ -195,6 +195,23 @@ def test_cli_train_on_a_sim_folder_reads_its_labels(simdir, tmp_path, capsys):
     assert one_line_error(code, err) and "no FLS frame files" in err
 
 
+def test_cli_train_reads_a_ros2_bag_folder_once(tmp_path, capsys):
+    # a ROS 2 bag is a folder too, but one recording: its frames once, not once per storage file
+    pytest.importorskip("rosbags")
+    from test_io_fls import write_sonar_bag
+
+    import shutil
+
+    bag = tmp_path / "s_bag"
+    write_sonar_bag(bag, n=3)
+    db = next(bag.glob("*.db3"))
+    shutil.copy(db, bag / ("x_" + db.name))          # a second storage file in the folder
+    model = tmp_path / "m.json"
+    code, out, err = run(["fls", "train", str(bag), "--out", str(model)], capsys)
+    assert code == 0, err
+    assert json.loads(model.read_text())["trained_on"]["n_frames"] == 3
+
+
 def test_cli_classify_npz_and_errors(simdir, tmp_path, capsys):
     out = tmp_path / "c"
     code, _, err = run(["fls", "classify", str(simdir / "test" / "frames.npz"), "--out", str(out)], capsys)
@@ -281,6 +298,10 @@ def test_cli_whole_objects_on_the_aris_frames(tmp_path, capsys):
     assert w["found"] == d["found"] == 6
     assert w["obstacles_outside_per_frame"] <= d["obstacles_outside_per_frame"]
     assert iou_w > iou_d + 0.05, (iou_d, iou_w)
+    code, _, err = run(["fls", "classify", str(aris), "--out", str(tmp_path / "o"), "--whole-objects",
+                        "--obstacles", "old"], capsys)
+    assert one_line_error(code, err) and "--whole-objects" in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_the_mask_mixture_is_the_score_mixture():

@@ -47,16 +47,15 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
 
     if not inputs:
         raise InputError("give at least one frames file or folder")
-    from ..io.fls import frame_files
+    from ..io.fls import detect, frame_files
 
     frames, labels, unlabelled = [], [], []
     files = []
     for p in inputs:
         p = Path(p)
-        if not p.exists():
-            raise InputError(f"{p}: no such file or folder")
-        # a folder (e.g. `sonarkit sim fls`'s output) is its frame files, each with its own labels
-        files += (frame_files(p) or [p]) if p.is_dir() else [p]     # an empty folder: read_frames' error
+        # a folder of frame files (e.g. `sonarkit sim fls`'s output) is its files, each with its own
+        # labels; a ROS bag folder is one recording; an empty folder: read_frames' error
+        files += (frame_files(p) or [p]) if detect(p) == "folder" else [p]
     for p in files:
         fr = list(_frames_of([p]))
         lab = _labels_of(p)
@@ -174,6 +173,8 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     from ..fls.pipeline import ClassifyParams, classify_frame, frame_background, model_applies
 
     check_choice("--obstacles", obstacles, ["old", "evidence"])
+    if whole_objects and obstacles != "evidence":
+        raise InputError("--whole-objects grows the evidence detector's obstacles: use it with --obstacles evidence")
     cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles,
                                                                              grow_coarse=3 if whole_objects else 0))
 

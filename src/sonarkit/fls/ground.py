@@ -861,7 +861,8 @@ class EdgeParams:
         0.15, the level fell inside the background's spread and a quarter of the water rose
         above it (issue 9: the simulated 60 degree, 30 m sonar, ground good or excellent 48 ->
         67 % with the floor; 86.3 -> 90.2 % on average over the 90 m seeds 24-27, seed 28
-        unchanged).
+        unchanged). It applies to the onset edge's levels ``"auto"`` and ``"cv"``; ``level="sigma"``
+        and ``mask="pixels"`` are unfloored.
     ring_share, ring_max_m, ring_merge: a ring (:func:`_rings`) is a run of range bins where at least
         ``ring_share`` of the bearings are above the level, shorter than ``ring_max_m``, with dark
         water after it: two runs are one band unless the share falls below ``ring_merge`` x

@@ -22,7 +22,7 @@ Beyond the document, each obstacle gets:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -197,7 +197,8 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
 def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=None) -> "LocalLevel":
     """The surroundings at a second, coarser scale (ours, issue 9): the same median window on
     every ``coarse``-th cell of :func:`local_level`'s decimated grid (``coarse`` times wider and
-    longer), and per cell the lower of the two levels (with that scale's spread). An object wider
+    longer), and per cell the lower of the two levels (where the coarse one is lower, with the
+    smaller of the two spreads). An object wider
     than the fine window (a chain, a wall, a large hull) is its own surroundings at the fine scale,
     whose level then follows it and leaves only its rim standing out; the coarse window still sees
     past it. ``keep`` (a boolean polar mask, e.g. the fitted ground) keeps the fine level on its
@@ -205,6 +206,8 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
     (``level`` itself when the grid is too small for the coarse window)."""
     import cv2
 
+    if level._quant is None:
+        raise ValueError("coarse_level needs local_level's own answer (a LocalLevel with its quantised grid)")
     q, lq, sq, lo, scale, k = level._quant
     n1, n2 = q.shape
     c = int(coarse)
@@ -243,7 +246,7 @@ class LocalLevel:
     br: int
     shape: tuple
     profile: Optional[np.ndarray] = None
-    _quant: Optional[tuple] = None
+    _quant: Optional[tuple] = field(default=None, repr=False, compare=False)
 
     def _prof(self):
         return _EMPTY1F if self.profile is None else self.profile
@@ -1066,7 +1069,8 @@ def _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level,
     """The evidence detector's obstacles grown over the cells that stand out at the coarse scale
     (:func:`coarse_level`, ``k_low`` sigmas, off the fitted ground, the ring's range bins
     ``ring_cols`` excepted) and are linked to them (``link_px``); a cluster of such cells that
-    touches no obstacle adds none. The obstacles are then measured anew on the grown cells."""
+    touches no obstacle adds none. The obstacles are then measured anew on the grown cells (their
+    contrast against the coarse level)."""
     import dataclasses
 
     lc = coarse_level(level, bg, params.grow_coarse, keep=gmask if gmask.any() else None)
@@ -1085,7 +1089,9 @@ def _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level,
     if int(grown.sum()) == int(seed.sum()):
         return obstacles, olab
     p2 = dataclasses.replace(params, open_px=0, min_pixels=1)
-    return find_obstacles(grown, frame, s, gmask, onset, p2, g_level, bg, level=level)
+    # measured against the coarse surroundings: against the fine ones a grown interior is its own
+    # level, and a contrast floor (min_contrast_sigma) would drop the object it grew
+    return find_obstacles(grown, frame, s, gmask, onset, p2, g_level, bg, level=lc)
 
 
 def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParams = ObstacleParams(),

@@ -81,8 +81,8 @@ class WallParams:
     5.4 % false, 20 m 91.9 -> 96.6 % and 6.8 -> 1.5 %, the 18 default cells 96.5 -> 96.9 % and
     2.6 -> 2.0 %, all 23 cells on seed 2 92.6 -> 93.5 % and 5.5 -> 4.7 %, the navigation-noise
     cells 79.9 -> 79.2 % and 18.2 -> 18.7 %);
-    ``echo_off_walls`` places the fused corner by the echo returns that are not the two walls'
-    own (off by default: on development scans, seed 11, it gained 1-3 points in five smooth and
+    ``echo_off_walls`` (with ``echo_fuse`` only) places the fused corner by the echo returns that
+    are not the two walls' own (off by default: on development scans, seed 11, it gained 1-3 points in five smooth and
     mixed cells, where a wall's fading last returns pull the corner along the wall, and lost 2-5
     in the navigation-noise cells, where those returns are the local evidence the drifted lines
     lack); ``extension_sigma`` metres of offset error per metre of extension; ``wedge_check`` (the sonar
@@ -689,8 +689,8 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
                 offs.append(line_offset_var(resid, W.n_points, W.t_var if math.isfinite(W.t_var) else 1.0, t_at)
                             + (params.extension_sigma * e) ** 2)
             cov = intersection_cov(((n1x, n1y), (n2x, n2y)), offs, params.sigma_floor_m)
-            if rule == "extended_echo":
-                # fuse the lines' meeting point with the corner's own echo (information-weighted)
+            if rule == "extended_echo" and params.echo_fuse:
+                # (echo_fuse) fuse the lines' meeting point with the corner's own echo (information-weighted)
                 # the echo: a point target smeared across the beam width into an arc at its range; take
                 # the arc of the brightest point near the meeting point (its centroid is on the
                 # corner's bearing), not the brightest point itself (speckle moves it along the arc)
