@@ -86,3 +86,33 @@ def test_live_interrupted(sig, code, word, tmp_path):
     assert err.decode().strip().splitlines() == [f"sonarkit: {word}"]
     lines = jsonl.read_text().splitlines()                    # what was written stays, whole lines
     assert len(lines) >= 1 and all(json.loads(x)["n_beams"] > 300 for x in lines)
+
+
+@pytest.mark.parametrize("signum, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
+def test_an_interrupt_inside_compiled_code_is_still_an_interrupt(signum, code, word, capsys):
+    # a signal landing while a numba kernel runs comes out of the call as "SystemError: ...
+    # returned a result with an exception set" caused by our handler's exception: the same exit
+    # and one line as any interrupt, no traceback (seen once in CI, in `msis live` under SIGTERM)
+    import typer
+
+    from sonarkit.cli.common import Interrupted, run_app
+
+    app = typer.Typer()
+
+    @app.command()
+    def go():
+        try:
+            raise Interrupted(signum)
+        except Interrupted as e:
+            raise SystemError("CPUDispatcher(<function k>) returned a result with an exception set") from e
+
+    @app.command()
+    def other():
+        raise SystemError("a real bug")
+
+    with pytest.raises(SystemExit) as ex:
+        run_app(app, ["go"])
+    assert ex.value.code == code
+    assert capsys.readouterr().err.strip().splitlines() == [f"sonarkit: {word}"]
+    with pytest.raises(SystemError, match="a real bug"):      # anything else keeps its traceback
+        run_app(app, ["other"])

@@ -207,6 +207,21 @@ def _on_signal(signum, frame):
     raise Interrupted(signum)
 
 
+def _interrupt_behind(exc: BaseException) -> Optional[BaseException]:
+    """The :class:`Interrupted` or ``KeyboardInterrupt`` an exception was raised from (None: none).
+    A signal that lands while compiled code runs (a numba kernel) raises our handler's exception
+    inside the call, and CPython reports it as ``SystemError: ... returned a result with an
+    exception set`` with the interrupt as its cause."""
+    seen = set()
+    e = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, (Interrupted, KeyboardInterrupt)):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def _usage_error_line(exc) -> str:
     """Click's usage error as one line: its message, and the command's help to look at."""
     msg = " ".join(exc.format_message().split()).rstrip(".")
@@ -261,10 +276,16 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
             typer.echo("sonarkit: aborted", err=True)
             code = EXIT_SIGINT
         except Exception as exc:
-            if not _is_usage_error(exc):
+            intr = _interrupt_behind(exc)
+            if intr is not None:
+                sigterm = isinstance(intr, Interrupted) and intr.signum == signal.SIGTERM
+                code = EXIT_SIGTERM if sigterm else EXIT_SIGINT
+                typer.echo(f"sonarkit: {'terminated' if sigterm else 'interrupted'}", err=True)
+            elif not _is_usage_error(exc):
                 raise
-            typer.echo(f"sonarkit: error: {_usage_error_line(exc)}", err=True)
-            code = 2
+            else:
+                typer.echo(f"sonarkit: error: {_usage_error_line(exc)}", err=True)
+                code = 2
     finally:
         warnings.showwarning = old_showwarning
         for sig, h in old_handlers.items():
