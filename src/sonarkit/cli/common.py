@@ -222,6 +222,14 @@ def _interrupt_behind(exc: BaseException) -> Optional[BaseException]:
     return None
 
 
+def _report_interrupt(exc: BaseException) -> int:
+    """The one line of an interrupt (SIGTERM: ``sonarkit: terminated``, else ``sonarkit:
+    interrupted``) and its exit code (143 / 130)."""
+    sigterm = isinstance(exc, Interrupted) and exc.signum == signal.SIGTERM
+    typer.echo(f"sonarkit: {'terminated' if sigterm else 'interrupted'}", err=True)
+    return EXIT_SIGTERM if sigterm else EXIT_SIGINT
+
+
 def _usage_error_line(exc) -> str:
     """Click's usage error as one line: its message, and the command's help to look at."""
     msg = " ".join(exc.format_message().split()).rstrip(".")
@@ -261,12 +269,8 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
             code = rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
             if code == EXIT_SIGINT:
                 typer.echo("sonarkit: interrupted", err=True)
-        except Interrupted as exc:
-            code = EXIT_SIGTERM if exc.signum == signal.SIGTERM else EXIT_SIGINT
-            typer.echo(f"sonarkit: {'terminated' if code == EXIT_SIGTERM else 'interrupted'}", err=True)
-        except KeyboardInterrupt:
-            code = EXIT_SIGINT
-            typer.echo("sonarkit: interrupted", err=True)
+        except (Interrupted, KeyboardInterrupt) as exc:
+            code = _report_interrupt(exc)
         except InputError as exc:
             typer.echo(f"sonarkit: error: {' '.join(str(exc).split())}", err=True)
             code = 2
@@ -278,9 +282,7 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
         except Exception as exc:
             intr = _interrupt_behind(exc)
             if intr is not None:
-                sigterm = isinstance(intr, Interrupted) and intr.signum == signal.SIGTERM
-                code = EXIT_SIGTERM if sigterm else EXIT_SIGINT
-                typer.echo(f"sonarkit: {'terminated' if sigterm else 'interrupted'}", err=True)
+                code = _report_interrupt(intr)
             elif not _is_usage_error(exc):
                 raise
             else:

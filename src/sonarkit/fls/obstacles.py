@@ -155,8 +155,6 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     :class:`LocalLevel`): the cells decimated by ``block``, quantised to 8 bits between their 0.5 and
     99.5 percentiles, a ``window`` median and the median absolute deviation from it, upsampled by
     repetition. ``background`` (per-bearing ``sigma``) floors ``S``."""
-    import cv2
-
     nb, nr = smoothed.shape
     bb = max(1, min(int(params.block[0]), nb))
     br = max(1, min(int(params.block[1]), nr))
@@ -178,20 +176,34 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     k = int(params.window) | 1
     k = min(k, (min(n1, n2) - 1) | 1)
     if k >= 3:
-        lq = _median_blur(q, k)
-        sq = _median_blur(cv2.absdiff(q, lq), k)
+        lq, sq = _median_mad(q, k)
     else:
         lq, sq = q, np.zeros_like(q)
-    lv = lq.astype(np.float32) / np.float32(scale) + np.float32(lo)
-    sv = np.maximum(sq.astype(np.float32), 0.5) * np.float32(1.4826 / scale)
-    if background is not None:
-        np.maximum(sv, np.asarray(background.sigma, np.float32)[bb // 2::bb][:n1, None], out=sv)
+    lv, sv = _level_spread(lq, sq, float(lo), scale, background, bb)
     prof = None
     if params.range_profile and nb >= 3:
         prof = _column_quantile(np.ascontiguousarray(smoothed, dtype=np.float32), bb, float(params.profile_q))
-    out = LocalLevel(lv, sv, bb, br, (nb, nr), prof)
-    out._quant = (q, lq, sq, float(lo), float(scale), k)
-    return out
+    return LocalLevel(lv, sv, bb, br, (nb, nr), prof, _quant=(q, lq, sq, float(lo), float(scale), k))
+
+
+def _median_mad(q: np.ndarray, k: int):
+    """The ``k`` x ``k`` median of the uint8 grid ``q`` and the same window's median absolute
+    deviation from it (both uint8)."""
+    import cv2
+
+    lq = _median_blur(q, k)
+    return lq, _median_blur(cv2.absdiff(q, lq), k)
+
+
+def _level_spread(lq, sq, lo: float, scale: float, background, bb: int):
+    """The quantised median and MAD grids back in the frame's units: the level, and the robust
+    spread (MAD x 1.4826, at least half a quantisation step) floored at the background's sigma on
+    each decimated bearing (every ``bb``-th)."""
+    lv = lq.astype(np.float32) / np.float32(scale) + np.float32(lo)
+    sv = np.maximum(sq.astype(np.float32), 0.5) * np.float32(1.4826 / scale)
+    if background is not None:
+        np.maximum(sv, np.asarray(background.sigma, np.float32)[bb // 2::bb][:lv.shape[0], None], out=sv)
+    return lv, sv
 
 
 def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=None) -> "LocalLevel":
@@ -204,8 +216,6 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
     past it. ``keep`` (a boolean polar mask, e.g. the fitted ground) keeps the fine level on its
     cells: the bed's far texture is not the nearer water's. Returns a new :class:`LocalLevel`
     (``level`` itself when the grid is too small for the coarse window)."""
-    import cv2
-
     if level._quant is None:
         raise ValueError("coarse_level needs local_level's own answer (a LocalLevel with its quantised grid)")
     q, lq, sq, lo, scale, k = level._quant
@@ -217,8 +227,7 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
     kc = min(k, (min(qc.shape) - 1) | 1)
     if kc < 3:
         return level
-    lc = _median_blur(qc, kc)
-    sc = _median_blur(cv2.absdiff(qc, lc), kc)
+    lc, sc = _median_mad(qc, kc)
 
     def up(a):
         a = np.repeat(np.repeat(a, c, 0), c, 1)
@@ -228,10 +237,8 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
     lower = lc < lq
     if keep is not None:
         lower &= ~np.asarray(keep, bool)[level.bb // 2::level.bb, level.br // 2::level.br][:n1, :n2]
-    lv = np.where(lower, lc, lq).astype(np.float32) / np.float32(scale) + np.float32(lo)
-    sv = np.maximum(np.where(lower, np.minimum(sc, sq), sq).astype(np.float32), 0.5) * np.float32(1.4826 / scale)
-    if background is not None:
-        np.maximum(sv, np.asarray(background.sigma, np.float32)[level.bb // 2::level.bb][:n1, None], out=sv)
+    lv, sv = _level_spread(np.where(lower, lc, lq), np.where(lower, np.minimum(sc, sq), sq), lo, scale,
+                           background, level.bb)
     return LocalLevel(lv, sv, level.bb, level.br, level.shape, level.profile)
 
 
