@@ -83,10 +83,7 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
         shapes = {f.polar.shape for f in unlabelled}
         if len(shapes) > 1:
             raise InputError(f"{inputs[0]}: frames of several shapes {sorted(shapes)}; train one shape at a time")
-        from ..fls.background import smooth
-
-        bg = fit_background([smooth(f.polar) for f in unlabelled], bearings=unlabelled[0].bearings, smoothed=True,
-                            ranges=unlabelled[0].ranges)
+        bg = fit_background(unlabelled)
         model = FLSModel(background=bg, trained_on={"n_frames": len(unlabelled), "background_only": True})
         warnings.warn(f"{inputs[0]}: no annotated frames: the model holds the background only (frames taken as "
                       "object-free); classify uses the shipped interference and ground templates")

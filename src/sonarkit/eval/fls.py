@@ -159,14 +159,12 @@ def _site_backgrounds(bs: "SimSet", k: int = 8) -> dict:
     """Per site (a sonar session), the background model of its first ``k`` object-free frames: the
     calibration a vehicle makes at the start of a mission (document E, Sec. III.A trains the
     background on object-free frames; its figure says ten are enough)."""
-    from ..fls.background import fit_background, smooth
+    from ..fls.background import fit_background
 
     by_site = {}
     for f, t in zip(bs.frames, bs.truth):
         by_site.setdefault(t.get("site", "?"), []).append(f)
-    return {site: fit_background([smooth(f.polar) for f in fs[:k]], bearings=fs[0].bearings, smoothed=True,
-                                 ranges=fs[0].ranges)
-            for site, fs in by_site.items()}
+    return {site: fit_background(fs[:k]) for site, fs in by_site.items()}
 
 
 def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[int, int], None]] = None,

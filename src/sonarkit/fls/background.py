@@ -413,7 +413,7 @@ def _test_input(img, model: BackgroundModel):
     p, mu, sg = model.test_arrays(img.shape[-1]) if img.ndim == 2 else (None, model.mu, model.sigma)
     if p is None:
         return img, mu, sg
-    return (img.astype(np.float32, copy=False) / p[None, :]).astype(np.float32), mu, sg
+    return img.astype(np.float32, copy=False) / p[None, :], mu, sg     # (p is float32)
 
 
 @njit(cache=True)
