@@ -351,6 +351,25 @@ def test_learned_models_only_on_their_sonar(trained):
     assert not model_applies(model, tank, p) and not model_applies(model, narrow, p)
     r = classify_frame(tank, model)
     assert r.fit is None and not (r.labels == LABELS["ground"]).any() and r.scores == {}
+    # a frame in pixel units is no sonar's, whatever its numbers (the chain models no ground or
+    # interference there, and frames.json says so)
+    px = FLSFrame(f.polar, f.bearings, f.ranges, units="px")
+    assert not model_applies(model, px, p)
+    r = classify_frame(px, model)
+    assert r.fit is None and r.scores == {}
+
+
+def test_cli_classify_a_picture_without_geometry_says_no_model_applies(tmp_path, capsys):
+    import cv2
+
+    img = (np.random.default_rng(2).random((200, 120)) * 200).astype(np.uint8)
+    pic = tmp_path / "frame.png"
+    cv2.imwrite(str(pic), img)
+    code, _, err = run(["fls", "classify", str(pic), "--out", str(tmp_path / "o"), "--no-images"], capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "o" / "frames.json").read_text())
+    assert [r["model_applies"] for r in doc["frames"]] == [False]
+    assert "pixel units" in err and "outside the model's sonar" not in err
 
 
 def test_joint_thresholds_keep_the_frame_budget():

@@ -206,7 +206,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     trained = model.trained_on or {}
     applies = [bool(model_applies(model, f, cparams)) for f in frames]
     for f, ok in zip(frames, applies):
-        if not ok:
+        if not ok and f.units == "m":            # a pixel-unit frame has had its own warning
             g = outside.setdefault((round(math.degrees(f.fov)), round(f.range_max, 2), f.units), [])
             if f.source not in g:
                 g.append(f.source)

@@ -267,7 +267,9 @@ def model_applies(model, frame, params: "ClassifyParams") -> bool:
     They are used on a frame whose far range and field of view are within
     ``params.model_range_factor`` and ``params.model_fov_factor`` of the training frames' (or when the
     model does not say what it was trained on); on another sonar only the background and the
-    obstacles are modelled."""
+    obstacles are modelled. A frame in pixel units (no geometry) is no sonar's: False."""
+    if frame.units != "m":
+        return False
     t = model.trained_on or {}
     r = t.get("range_max_m")
     fov = t.get("fov_deg")
@@ -313,7 +315,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     scores = {}
     modem = pulse = False
     m_modem = m_pulse = None                                    # boolean masks, None: empty
-    applies = frame.units == "m" and model_applies(model, frame, params)
+    applies = model_applies(model, frame, params)
     if it is not None and applies:
         want_m = tuple({score_info(det["modem"]["score"])[0]} - {None}) if "modem" in det else ()
         want_p = tuple({score_info(det[k]["score"])[0] for k in ("pulse_top", "pulse_bottom") if k in det} - {None})
