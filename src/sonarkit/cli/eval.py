@@ -74,6 +74,32 @@ def eval_msis(
                  cells=cells, detectable=detectable)
 
 
+@eval_app.command("msis-tanks")
+def eval_msis_tanks(
+    scenes: int = typer.Option(30, "--scenes", help="random tanks a cell"),
+    seed: int = typer.Option(1, "--seed", min=0),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    out: Optional[Path] = typer.Option(None, "--out", help="also write eval_msis_tanks.json here"),
+):
+    """The corner chain on tank scenes of the second simulator (sonarkit.sim.tank, written apart
+    from the first): each scene's full turn as a Ping360 byte stream, read back and put through the
+    chain's defaults; per cell of wall material x corner echo x head step, every corner counted."""
+    from ..eval.msis_tanks import evaluate_tanks, tank_cells, tanks_table
+    from ..msis.report import write_json
+
+    if scenes < 1:
+        raise InputError("--scenes must be at least 1")
+    if out is not None:
+        check_out_dir(Path(out))
+    with progress_bar() as bar:
+        task = bar.add_task("tank scenes", total=scenes * len(tank_cells()))
+        res = evaluate_tanks(scenes, seed, progress=lambda done, total: bar.update(task, completed=done))
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        write_json(Path(out) / "eval_msis_tanks.json", res)
+    print(json.dumps(res, indent=1) if json_out else tanks_table(res))
+
+
 @eval_app.command("fuzz")
 def eval_fuzz(
     files: int = typer.Option(2000, "--files", help="mutated files per format"),

@@ -64,7 +64,8 @@ class SegmentParams:
         ``ring_smile_r2`` of their variance), which a ring's speckled ranges do not.
     level: ``"noise"`` (default, beyond the document): the object threshold of each beam is its
         own noise floor (median beyond the blanking) plus ``noise_k`` times the scan's noise
-        spread (median over beams of the 90th percentile less the median), at least
+        spread (median over beams of the 90th percentile less the median, capped by the range
+        segments' spread: ``spread_segment_factor``), at least
         ``min_spread`` of the full scale a spread; see the module docstring. ``"fixed"``: the
         document's ``object_db`` (22 dB) through the scan's dB-per-count calibration.
     noise_k: the margin of ``level="noise"`` in noise spreads (4; chosen with ``sonarkit eval
@@ -73,6 +74,16 @@ class SegmentParams:
         22 dB against its 13 dB noise threshold at the nominal gain).
     min_spread: the smallest spread, as a fraction of the data's full scale (1.5 %: 4 counts
         of 255), so that noise-free or zero-clipped data still need a real echo.
+    spread_segments, spread_segment_factor: (ours, issue 5's cross-check) the spread is at most
+        ``spread_segment_factor`` (1.5) times the median over beams and ``spread_segments`` (8)
+        range segments of each segment's own 90th percentile less its median (1 segment: no cap).
+        Echoes fill a beam's 90th percentile once they cover a tenth of its bins: in a 5 m tank
+        with thick wall echoes the whole-beam spread was four times the noise's and the level
+        rose above every wall (the second simulator, :mod:`sonarkit.sim.tank`: 0 of 4 corners in
+        such scenes, 4 of 4 with the cap). On noise the two estimates agree within 1.5 (the whole
+        beam also holds the floor's slow change along range; a floor clipped at zero shortens a
+        short segment's spread more), so the cap leaves every other scan's level as it was (our
+        own simulator's evaluation and the SeaNet samples' returns unchanged).
     noise_db: the low noise threshold (13 dB); the CFAR floor with ``level="fixed"``.
     object_db: the object threshold (22 dB) of ``level="fixed"``; a return must reach it.
     db_per_count: dB per stored count; ``None`` takes the scan's settings.
@@ -108,6 +119,8 @@ class SegmentParams:
     level: str = "noise"
     noise_k: float = 4.0
     min_spread: float = 0.015
+    spread_segments: int = 8
+    spread_segment_factor: float = 1.5
     noise_db: float = 13.0
     object_db: float = 22.0
     db_per_count: Optional[float] = None
@@ -295,6 +308,41 @@ def _row_quantiles_u8(img, first_bin, q_lo, q_hi):
 
 
 @njit(cache=True)
+def _fill_hist(hist, img, i, a, b, scale):
+    """``hist`` (258 bins) cleared and filled with ``img[i, a:b] * scale`` (0..257, clipped)."""
+    hist[:] = 0
+    for j in range(a, b):
+        v = img[i, j] * scale
+        k = int(v) if v > 0 else 0
+        if k > 257:
+            k = 257
+        hist[k] += 1
+
+
+@njit(cache=True)
+def _segment_spreads(img, first_bin, scale, n_seg, q_lo, q_hi):
+    """Per row and per one of ``n_seg`` equal range segments of ``img[i, first_bin:] * scale``
+    (0..256; the last segment takes the remainder), the ``q_hi`` quantile less the ``q_lo`` one,
+    from a 258-bin histogram: ``(n_rows, n_seg)`` float64."""
+    n, m = img.shape
+    out = np.zeros((n, n_seg))
+    cnt = m - first_bin
+    if cnt <= 0 or n_seg < 1:
+        return out
+    seg = cnt // n_seg
+    hist = np.zeros(258, np.int64)
+    for i in range(n):
+        for g in range(n_seg):
+            a = first_bin + g * seg
+            b = m if g == n_seg - 1 else a + seg
+            _fill_hist(hist, img, i, a, b, scale)
+            c = b - a
+            lo, hi = _hist_quantiles(hist, int(q_lo * (c - 1)), int(q_hi * (c - 1)))
+            out[i, g] = hi - lo
+    return out
+
+
+@njit(cache=True)
 def _row_quantiles(img, first_bin, scale, q_lo, q_hi):
     """Per row, the ``q_lo`` and ``q_hi`` quantiles of ``img[i, first_bin:] * scale`` (0..256),
     from a 257-bin histogram (one pass a row; resolution one count of 256)."""
@@ -308,13 +356,7 @@ def _row_quantiles(img, first_bin, scale, q_lo, q_hi):
     k_lo = int(q_lo * (cnt - 1))
     k_hi = int(q_hi * (cnt - 1))
     for i in range(n):
-        hist[:] = 0
-        for j in range(first_bin, m):
-            v = img[i, j] * scale
-            k = int(v) if v > 0 else 0
-            if k > 257:
-                k = 257
-            hist[k] += 1
+        _fill_hist(hist, img, i, first_bin, m, scale)
         lo[i], hi[i] = _hist_quantiles(hist, k_lo, k_hi)
     return lo, hi
 
@@ -602,6 +644,30 @@ def mask_rings(scan: PolarImage, rings: list[tuple[float, float]], spare: Option
     return replace(scan, intensities=img)
 
 
+def _noise_spread(img, fb: int, scale: float, lo_v: float, q50, q90, params: SegmentParams) -> float:
+    """The scan's noise spread (histogram units): the median over beams of a beam's 90th
+    percentile less its median (beyond the blanking), but at most ``params.spread_segment_factor``
+    times the median over beams and range segments of the same within each of
+    ``params.spread_segments`` segments of at least 32 bins (1: no cap). Echoes fill a beam's 90th
+    percentile as soon as they cover a tenth of its bins (a small tank, a thick wall at short range,
+    reverberation) but seldom half of its segments; on noise the two agree within the factor
+    (the whole beam also holds the floor's slow change along range, and a floor clipped at zero
+    counts shortens a short segment's spread more than a whole beam's)."""
+    if len(q50) == 0:
+        return 0.0
+    whole = float(np.median(q90 - q50))
+    cnt = img.shape[1] - fb
+    k = int(min(params.spread_segments, cnt // 32)) if cnt > 0 else 0
+    if k <= 1:
+        return whole
+    if img.dtype == np.uint8:
+        sp = _segment_spreads(np.ascontiguousarray(img), fb, 1.0, k, 0.5, 0.9)
+    else:
+        data = np.ascontiguousarray(img, dtype=np.float64) - lo_v if lo_v != 0.0 else np.ascontiguousarray(img)
+        sp = _segment_spreads(np.nan_to_num(data, nan=0.0) if data.dtype.kind == "f" else data, fb, scale, k, 0.5, 0.9)
+    return min(whole, params.spread_segment_factor * float(np.median(sp)))
+
+
 def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> tuple[np.ndarray, np.ndarray]:
     """The adaptive levels of ``level="noise"``: per beam, its noise floor and object threshold
     (stored units), from the bins beyond the blanking range (see the module docstring).
@@ -631,7 +697,7 @@ def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> t
         data = np.ascontiguousarray(img, dtype=np.float64) - lo_v if lo_v != 0.0 else np.ascontiguousarray(img)
         q50, q90 = _row_quantiles(np.nan_to_num(data, nan=0.0) if data.dtype.kind == "f" else data, fb, scale,
                                   0.5, 0.9)
-    spread = float(np.median(q90 - q50)) if len(q50) else 0.0
+    spread = _noise_spread(img, fb, scale, lo_v, q50, q90, params)
     spread = max(spread, params.min_spread * 256.0 * (255.0 / 256.0 if scale == 1.0 else 1.0))
     floor = q50 / scale + lo_v
     return floor, (q50 + params.noise_k * spread) / scale + lo_v

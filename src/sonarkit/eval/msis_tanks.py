@@ -1,0 +1,162 @@
+"""The corner chain on tank scenes of the second simulator (:mod:`sonarkit.sim.tank`), as a user
+would run it: each scene's one full turn written as a Ping360 byte stream, read back by
+:mod:`sonarkit.io.ping360`, cut into scans (:func:`~sonarkit.msis.scans.assemble_scans`) and put
+through :func:`~sonarkit.msis.pipeline.process_scan`.
+
+Cells: wall material (rough, smooth, mixed: a material per wall) x corner echo (absent, present)
+x head step (1, 2 gradians); head gain, receiver scale, noise, range gain, echo trail and
+transmit ring drawn at random in every scene. A true corner is one of the tank's four; all four
+are in line of sight and within the range. A corner is found when a detection lies within
+``TOL_M`` (0.3 m, the tolerance of issue 5's independent scenes; 0.2 m beside it, the
+tolerance of ``sonarkit eval msis``), one-to-one, nearest first; every other detection is false.
+The headline's denominator is every corner of every scene; beside it, the *detectable* ones: both
+walls' noise-free echo 10 dB over the noise floor along at least 0.5 m of wall
+(:data:`~sonarkit.sim.tank.SEEN_DB`, :data:`~sonarkit.sim.tank.SEEN_MIN_M`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from typing import Callable, Optional
+
+import numpy as np
+
+__all__ = ["evaluate_tanks", "tank_cells", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
+
+TOL_M = 0.3
+TOL_TIGHT_M = 0.2
+
+
+def tank_cells() -> list[dict]:
+    return [{"material": m, "glint": g, "step_grad": s}
+            for m in ("rough", "smooth", "mixed") for g in ("absent", "present") for s in (1, 2)]
+
+
+def _variants() -> dict:
+    from ..msis.pipeline import MsisParams
+    from ..msis.segment import SegmentParams
+
+    return {"walls": MsisParams(),
+            "walls_whole_beam_spread": MsisParams(segment=SegmentParams(spread_segments=1)),
+            "window": MsisParams(method="window")}
+
+
+VARIANT_NOTES = {"walls": "default",
+                 "walls_whole_beam_spread": "noise spread over whole beams (before the range segments)",
+                 "window": "document A's sliding window, noise levels"}
+
+
+def _match(found, truth, tol):
+    pairs = sorted((math.hypot(c.x - t["x"], c.y - t["y"]), i, j)
+                   for i, c in enumerate(found) for j, t in enumerate(truth))
+    uf, ut = set(), set()
+    for d, i, j in pairs:
+        if d > tol:
+            break
+        if i in uf or j in ut:
+            continue
+        uf.add(i)
+        ut.add(j)
+    return len(ut), len(found) - len(uf)
+
+
+def _one(job) -> dict:
+    from ..io.ping360 import read as read_ping360
+    from ..msis.pipeline import process_scan
+    from ..msis.scans import assemble_scans
+    from ..sim.tank import random_tank, tank_bytes, tank_corners
+
+    ci, cell, k, seed = job
+    rng = np.random.default_rng([seed, ci, k])
+    sc = random_tank(rng, cell["material"], cell["glint"], cell["step_grad"])
+    data, info = tank_bytes(sc, rng, info=True)
+    fd, path = tempfile.mkstemp(suffix=".ping360")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        scans = list(assemble_scans(read_ping360(path)))
+    finally:
+        os.unlink(path)
+    truth = [t for t in tank_corners(sc, info["seen_m"]) if t["in_range"]]
+    det = [t for t in truth if t["detectable"]]
+    out = {"cell": ci, "n_true": len(truth), "n_detectable": len(det), "n_scans": len(scans), "variants": {}}
+    for name, p in _variants().items():
+        corners = process_scan(scans[0], p).corners if scans else []
+        hit, false = _match(corners, truth, TOL_M)
+        hit_t, false_t = _match(corners, truth, TOL_TIGHT_M)
+        hit_d, _ = _match(corners, det, TOL_M)
+        out["variants"][name] = {"hit": hit, "false": false, "found": len(corners), "hit_tight": hit_t,
+                                 "false_tight": false_t, "hit_detectable": hit_d}
+    return out
+
+
+def evaluate_tanks(n_per_cell: int = 30, seed: int = 1, progress: Optional[Callable[[int, int], None]] = None,
+                   cells: Optional[list] = None) -> dict:
+    """Run every cell of :func:`tank_cells` (or ``cells``) on ``n_per_cell`` random tanks; returns
+    per cell and variant the corners, hits and false detections, and the totals."""
+    cells = cells if cells is not None else tank_cells()
+    jobs = [(ci, c, k, seed) for ci, c in enumerate(cells) for k in range(n_per_cell)]
+    names = list(_variants())
+    zero = {"n_true": 0, "n_detectable": 0, "hit": 0, "hit_detectable": 0, "false": 0, "found": 0, "hit_tight": 0,
+            "false_tight": 0, "scenes": 0, "no_scan": 0}
+    acc = [{v: dict(zero) for v in names} for _ in cells]
+    for n, job in enumerate(jobs):
+        r = _one(job)
+        for v, m in r["variants"].items():
+            a = acc[r["cell"]][v]
+            a["n_true"] += r["n_true"]
+            a["n_detectable"] += r["n_detectable"]
+            a["scenes"] += 1
+            a["no_scan"] += r["n_scans"] == 0
+            for key in ("hit", "false", "found", "hit_tight", "false_tight", "hit_detectable"):
+                a[key] += m[key]
+        if progress:
+            progress(n + 1, len(jobs))
+
+    def rates(a):
+        return dict(a, detection_rate=a["hit"] / a["n_true"] if a["n_true"] else None,
+                    detection_rate_detectable=a["hit_detectable"] / a["n_detectable"] if a["n_detectable"] else None,
+                    false_rate=a["false"] / a["found"] if a["found"] else 0.0,
+                    detection_rate_tight=a["hit_tight"] / a["n_true"] if a["n_true"] else None,
+                    false_rate_tight=a["false_tight"] / a["found"] if a["found"] else 0.0)
+
+    out_cells = [{"cell": c, "variants": {v: rates(acc[ci][v]) for v in names}} for ci, c in enumerate(cells)]
+    totals = {}
+    for v in names:
+        t = dict(zero)
+        for ci in range(len(cells)):
+            for key in t:
+                t[key] += acc[ci][v][key]
+        totals[v] = rates(t)
+    return {"simulator": "sonarkit.sim.tank", "n_per_cell": n_per_cell, "seed": seed, "tolerance_m": TOL_M,
+            "tight_tolerance_m": TOL_TIGHT_M, "cells": out_cells, "totals": totals,
+            "variant_notes": VARIANT_NOTES}
+
+
+def _pct(v):
+    return "n/a" if v is None else f"{100 * v:.1f} %"
+
+
+def tanks_table(res: dict) -> str:
+    """The evaluation as Markdown tables: per cell the default, then every variant over all cells."""
+    lines = [f"Tank scenes of the second simulator ({res['n_per_cell']} a cell, seed {res['seed']}); "
+             f"found within {res['tolerance_m']} m (within {res['tight_tolerance_m']} m beside it); detectable: both "
+             "walls echo 10 dB over the noise floor along at least 0.5 m:",
+             "", "| cell | corners (detectable) | walls: found, of all | of detectable | false | within 0.2 m "
+             "| window: found | false |", "|---|---|---|---|---|---|---|---|"]
+    for c in res["cells"]:
+        cell, w, win = c["cell"], c["variants"]["walls"], c["variants"]["window"]
+        name = f"{cell['material']}, corner echo {cell['glint']}, {cell['step_grad']} grad"
+        lines.append(f"| {name} | {w['n_true']} ({w['n_detectable']}) | {_pct(w['detection_rate'])} "
+                     f"| {_pct(w['detection_rate_detectable'])} | {_pct(w['false_rate'])} of {w['found']} "
+                     f"| {_pct(w['detection_rate_tight'])} | {_pct(win['detection_rate'])} | {_pct(win['false_rate'])} |")
+    lines += ["", "| variant | what | found, of all | of detectable | false | within 0.2 m: found / false "
+              "| scenes without a scan |", "|---|---|---|---|---|---|---|"]
+    for v, t in res["totals"].items():
+        lines.append(f"| `{v}` | {res['variant_notes'].get(v, '')} | {_pct(t['detection_rate'])} of {t['n_true']} | "
+                     f"{_pct(t['detection_rate_detectable'])} of {t['n_detectable']} | "
+                     f"{_pct(t['false_rate'])} of {t['found']} | {_pct(t['detection_rate_tight'])} / "
+                     f"{_pct(t['false_rate_tight'])} | {t['no_scan']} of {t['scenes']} |")
+    return "\n".join(lines)

@@ -1,0 +1,126 @@
+"""The second MSIS simulator (sonarkit.sim.tank), its evaluation and the noise spread it motivated."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from clihelp import one_line_error, run
+from sonarkit.eval.msis_tanks import evaluate_tanks, tank_cells
+from sonarkit.io import ping360
+from sonarkit.msis.segment import SegmentParams, noise_levels
+from sonarkit.sim.tank import TankScene, _cast, backscatter, random_tank, render_tank, tank_bytes, tank_corners
+
+
+def test_backscatter_laws_hand_computed():
+    # smooth, n = 10, 30 degrees: cos(30)^10 = 0.75^5 = 0.2373
+    assert backscatter("smooth", math.radians(30), 10.0) == pytest.approx(0.75 ** 5, rel=1e-9)
+    # rough, 60 degrees: 0.9 * 0.25 + 0.1 * sqrt(0.5)
+    assert backscatter("rough", math.radians(60)) == pytest.approx(0.225 + 0.1 * math.sqrt(0.5), rel=1e-9)
+    assert backscatter("rough", 0.0) == pytest.approx(1.0) and backscatter("smooth", 0.0, 17.0) == pytest.approx(1.0)
+    # a smooth wall fades far faster off normal incidence than a rough one
+    assert backscatter("smooth", math.radians(40), 12.0) < 0.05 < backscatter("rough", math.radians(40))
+    with pytest.raises(ValueError):
+        backscatter("glass", 0.1)
+
+
+def test_ray_casting_hand_computed():
+    sc = TankScene(length_m=10.0, width_m=10.0, sensor_xy=(5.0, 5.0), heading_rad=0.0)
+    r, wall, inc, dc = _cast(sc, np.radians([0.0, 30.0, 45.0, 180.0, -90.0]))
+    assert r == pytest.approx([5.0, 5 / math.cos(math.radians(30)), 5 * math.sqrt(2), 5.0, 5.0])
+    assert list(wall[[0, 1, 3, 4]]) == [1, 1, 3, 0]
+    assert inc[:2] == pytest.approx([0.0, math.radians(30)])
+    assert dc[2] == pytest.approx(0.0, abs=1e-9) and dc[0] == pytest.approx(5.0)
+
+
+def test_corners_in_the_sensor_frame():
+    # heading 90 degrees: ahead is the tank's +y, starboard its -x
+    sc = TankScene(length_m=6.0, width_m=8.0, sensor_xy=(2.0, 3.0), heading_rad=math.pi / 2, range_m=10.0)
+    c = {t["id"]: t for t in tank_corners(sc)}
+    assert (c[0]["x"], c[0]["y"]) == pytest.approx((-3.0, 2.0))
+    assert (c[2]["x"], c[2]["y"]) == pytest.approx((5.0, -4.0))
+    assert c[2]["range_m"] == pytest.approx(math.hypot(5, 4)) and all(t["in_range"] for t in c.values())
+    seen = tank_corners(sc, seen_m=[2.0, 0.1, 2.0, 2.0])
+    # corner k joins walls k-1 and k: wall 1 unseen spoils corners 1 and 2
+    assert [t["detectable"] for t in seen] == [True, False, False, True]
+
+
+def test_stream_reads_back_with_the_wall_where_it_is(tmp_path):
+    sc = TankScene(length_m=9.0, width_m=6.0, sensor_xy=(3.0, 3.0), heading_rad=0.0, step_grad=2, range_m=8.0,
+                   snr_db=35.0, tvg=1.0, trail_m=0.03)
+    data, info = tank_bytes(sc, np.random.default_rng(4), info=True)
+    p = tmp_path / "tank.ping360"
+    p.write_bytes(data)
+    beams = list(ping360.read(p))
+    assert len(beams) == 200 and all(len(b.intensities) == 600 for b in beams)
+    assert beams[0].ranges[-1] == pytest.approx(8.0, abs=0.05)
+    # angle 0 looks along the tank's x: the wall x = 9 at 6 m, the strongest return there
+    b0 = beams[0]
+    assert abs(b0.ranges[int(np.argmax(b0.intensities))] - 6.0) < 0.1
+    # angle 100 gradians (90 degrees, starboard): the wall y = 6 at 3 m
+    b90 = min(beams, key=lambda b: abs(b.bearing - math.pi / 2))
+    assert b90.bearing == pytest.approx(math.pi / 2)
+    assert abs(b90.ranges[int(np.argmax(b90.intensities))] - 3.0) < 0.1
+    assert all(v > 1.0 for v in info["seen_m"])
+
+
+def test_random_tanks_vary_and_stay_valid():
+    rng = np.random.default_rng(0)
+    scenes = [random_tank(rng) for _ in range(40)]
+    assert {s.step_grad for s in scenes} == {1, 2}
+    assert min(s.gain_db for s in scenes) < -3 and max(s.gain_db for s in scenes) > 3
+    assert any("smooth" in s.materials and "rough" in s.materials for s in scenes)
+    for s in scenes:
+        assert all(t["in_range"] for t in tank_corners(s))
+    with pytest.raises(ValueError):
+        random_tank(rng, material="glass")
+
+
+def test_noise_spread_holds_when_echoes_fill_a_tenth_of_each_beam():
+    """A small tank: thick wall echoes over 30 % of every beam's bins beyond the blanking. The
+    whole-beam 90th percentile is then an echo; the range segments' median spread stays near the noise's."""
+    from sonarkit.core.model import PolarImage
+
+    rng = np.random.default_rng(1)
+    nb, nr = 200, 600
+    noise = 30 + 4 * 10 * np.log10(rng.exponential(1.0, (nb, nr)))
+    img = noise.copy()
+    img[:, 300:400] += 120                          # bins 300..400 of 120..600: 21 % of them, every beam
+    img[:, 420:460] += 90
+    img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    clean = np.clip(np.rint(noise), 0, 255).astype(np.uint8)
+    ranges = (np.arange(nr) + 0.5) * 0.01
+    bearings = np.linspace(0, 2 * np.pi, nb, endpoint=False)
+
+    def margin(data, **kw):
+        scan = PolarImage(intensities=data, bearings=bearings, ranges=ranges, times=np.arange(nb) * 0.1)
+        f, t = noise_levels(scan, SegmentParams(**kw))
+        return float(np.median(t - f))
+
+    ref = margin(clean)
+    # on noise alone the whole beams' spread stands (the segments' only caps it)
+    assert ref == pytest.approx(margin(clean, spread_segments=1))
+    # with the echoes: capped at 1.5 times the segments' spread, against over twice the noise's uncapped
+    assert ref <= margin(img) <= 1.6 * ref
+    assert margin(img, spread_segments=1) > 2 * ref
+
+
+def test_tank_evaluation_small_seeded():
+    res = evaluate_tanks(1, seed=7)
+    tot = res["totals"]
+    assert len(res["cells"]) == len(tank_cells()) == 12
+    assert tot["walls"]["n_true"] == 48 and 0 < tot["walls"]["n_detectable"] <= 48
+    assert tot["walls"]["detection_rate"] >= 0.85 and tot["walls"]["false_rate"] <= 0.05
+    assert tot["walls"]["detection_rate"] >= tot["window"]["detection_rate"] + 0.3
+
+
+def test_cli_eval_msis_tanks(capsys, tmp_path):
+    code, out, err = run(["eval", "msis-tanks", "--scenes", "1", "--seed", "2", "--json", "--out", str(tmp_path / "o")],
+                         capsys)
+    assert code in (0, None)
+    doc = json.loads(out)
+    assert doc["totals"]["walls"]["n_true"] == 48
+    assert json.loads((tmp_path / "o" / "eval_msis_tanks.json").read_text())["seed"] == 2
+    code, out, err = run(["eval", "msis-tanks", "--scenes", "0"], capsys)
+    assert one_line_error(code, err)
