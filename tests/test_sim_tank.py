@@ -113,6 +113,7 @@ def test_tank_evaluation_small_seeded():
     assert tot["walls"]["n_true"] == 48 and 0 < tot["walls"]["n_detectable"] <= 48
     assert tot["walls"]["detection_rate"] >= 0.85 and tot["walls"]["false_rate"] <= 0.05
     assert tot["walls"]["detection_rate"] >= tot["window"]["detection_rate"] + 0.3
+    assert tot["walls"]["detection_rate"] >= tot["walls_before"]["detection_rate"]
 
 
 def test_cli_eval_msis_tanks(capsys, tmp_path):
@@ -124,3 +125,45 @@ def test_cli_eval_msis_tanks(capsys, tmp_path):
     assert json.loads((tmp_path / "o" / "eval_msis_tanks.json").read_text())["seed"] == 2
     code, out, err = run(["eval", "msis-tanks", "--scenes", "0"], capsys)
     assert one_line_error(code, err)
+
+
+def test_floor_echo_on_every_bearing_is_not_noise():
+    """The floor met by the vertical beam: an echo from 2.8 m on out on every bearing, over more
+    than half of each beam. Its bins are kept out of the noise floor, and the walls of a square tank
+    (2.6-3.7 m away, in front of the floor's onset and behind it) are still each beam's return
+    (dering_rings); without, the floor is the floor echo's and fewer walls behind it are seen."""
+    from sonarkit.core.model import PolarImage
+    from sonarkit.msis.pipeline import MsisParams, scan_points
+
+    rng = np.random.default_rng(3)
+    nb, nr = 400, 600
+    ranges = (np.arange(nr) + 0.5) * 0.01
+    bearings = np.linspace(0, 2 * np.pi, nb, endpoint=False)
+    noise = 20 + 3 * 10 * np.log10(rng.exponential(1.0, (nb, nr)))
+    floor_echo = np.where(ranges >= 2.8, 45 * np.exp(-(ranges - 2.8) / 3.0), 0.0)
+    img = noise + floor_echo[None, :]
+    wall_r = 2.6 / np.maximum(np.abs(np.cos(bearings)), np.abs(np.sin(bearings)))
+    wall_bin = np.floor(wall_r / 0.01).astype(int)
+    for i, j in enumerate(wall_bin):
+        img[i, j - 2:j + 3] += 40
+    img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    scan = PolarImage(intensities=img, bearings=bearings, ranges=ranges, times=np.arange(nb) * 0.1)
+    clean = PolarImage(intensities=np.clip(np.rint(noise), 0, 255).astype(np.uint8), bearings=bearings,
+                       ranges=ranges, times=np.arange(nb) * 0.1)
+    f_ref, _ = noise_levels(clean)
+    f, _ = noise_levels(scan)
+    f_off, _ = noise_levels(scan, SegmentParams(dering_rings=False))
+    assert abs(float(np.median(f)) - float(np.median(f_ref))) <= 3
+    assert float(np.median(f_off)) > float(np.median(f_ref)) + 10
+
+    def on_wall(params, which):
+        ret, _, _, _ = scan_points(scan, params)
+        got = dict(zip(ret.beam.tolist(), ret.bin.tolist()))
+        return sum(1 for i in which if abs(got.get(i, -99) - wall_bin[i]) <= 3)
+
+    everywhere = range(nb)
+    behind = [i for i in range(nb) if wall_r[i] > 2.9]
+    assert len(behind) > 0.3 * nb
+    assert on_wall(MsisParams(), everywhere) >= 0.9 * nb
+    off = MsisParams(segment=SegmentParams(dering_rings=False))
+    assert on_wall(MsisParams(), behind) >= on_wall(off, behind) + 5

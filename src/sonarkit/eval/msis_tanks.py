@@ -39,12 +39,16 @@ def _variants() -> dict:
     from ..msis.segment import SegmentParams
 
     return {"walls": MsisParams(),
-            "walls_whole_beam_spread": MsisParams(segment=SegmentParams(spread_segments=1)),
+            "walls_no_spread_cap": MsisParams(segment=SegmentParams(spread_segments=1)),
+            "walls_no_floor_rule": MsisParams(segment=SegmentParams(dering_rings=False)),
+            "walls_before": MsisParams(segment=SegmentParams(spread_segments=1, dering_rings=False)),
             "window": MsisParams(method="window")}
 
 
 VARIANT_NOTES = {"walls": "default",
-                 "walls_whole_beam_spread": "noise spread over whole beams (before the range segments)",
+                 "walls_no_spread_cap": "noise spread over whole beams only (no range-segment cap)",
+                 "walls_no_floor_rule": "no floor rule (an echo from one range on every bearing counted as noise)",
+                 "walls_before": "neither: the chain before this check",
                  "window": "document A's sliding window, noise levels"}
 
 

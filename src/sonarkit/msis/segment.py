@@ -101,6 +101,14 @@ class SegmentParams:
         and kept at ``dering_k`` of them (3, chosen with ``sonarkit eval msis`` on seed 11 between
         2, 2.5, 3 and 3.5); only on scans of at least ``dering_min_beams`` beams (a narrow sector
         gives no median).
+    dering_rings: (ours, issue 5's cross-check; with ``dering``) the same beyond the blanking, on
+        every run of range bins where the median over beams stands a noise spread over its level
+        along range (:func:`_profile_zones`): the tank's floor met by the vertical beam echoes from
+        one range on on every bearing, often over metres, and in a small tank over half of each
+        beam, so the beams' noise floors and spread are measured without those bins
+        (:func:`noise_levels`) and the bins are re-expressed against their range's median over
+        beams (:func:`dering`). On the second simulator's scenes with such a floor it raised the
+        corners found from 76.5 % (9.1 % false) to 88.8 % (0 % false).
     cfar_train, cfar_guard, cfar_pfa: CA-CFAR training and guard cells (each side) and the false
         alarm probability (exponential power model: alpha = N (Pfa^(-1/N) - 1)). 48 / 12 cells
         (0.8 / 0.2 m at 600 bins over 10 m) were chosen on simulated scans: an oblique wall
@@ -134,6 +142,7 @@ class SegmentParams:
     dering: bool = True
     dering_k: float = 3.0
     dering_min_beams: int = 32
+    dering_rings: bool = True
 
 
 @dataclass
@@ -361,6 +370,33 @@ def _row_quantiles(img, first_bin, scale, q_lo, q_hi):
     return lo, hi
 
 
+@njit(cache=True)
+def _row_quantiles_cols(img, cols, scale, q_lo, q_hi):
+    """:func:`_row_quantiles` over the columns where ``cols`` (bool per bin) only."""
+    n, m = img.shape
+    lo = np.zeros(n)
+    hi = np.zeros(n)
+    hist = np.zeros(258, np.int64)
+    cnt = 0
+    for j in range(m):
+        cnt += cols[j]
+    if cnt <= 0:
+        return lo, hi
+    k_lo = int(q_lo * (cnt - 1))
+    k_hi = int(q_hi * (cnt - 1))
+    for i in range(n):
+        hist[:] = 0
+        for j in range(m):
+            if cols[j]:
+                v = img[i, j] * scale
+                k = int(v) if v > 0 else 0
+                if k > 257:
+                    k = 257
+                hist[k] += 1
+        lo[i], hi[i] = _hist_quantiles(hist, k_lo, k_hi)
+    return lo, hi
+
+
 def ringing_end(scan: PolarImage, params: SegmentParams = SegmentParams(), noise=None) -> float:
     """How far the transducer's ringing reaches in a scan (metres, the blanking of
     ``auto_blanking``): ringing is in every beam at the same ranges, so the blanking ends at the
@@ -419,6 +455,43 @@ def _dering_u8(img, lo, hi, floor, k1, k2, spread, kfac):
             img[i, j] = 0 if r < 0 else (255 if r > 255 else np.uint8(r))
 
 
+def _dering_zone(img: np.ndarray, lo: int, hi: int, floor: np.ndarray, spread: float, params: SegmentParams) -> None:
+    """:func:`dering`'s re-expression of the bins ``lo:hi`` of every beam of ``img``, in place."""
+    if hi - lo < 1:
+        return
+    # the spread across beams from the quartile (x 1.9: the 90th percentile's distance for a
+    # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
+    n = img.shape[0]
+    k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
+    kfac = params.noise_k / max(params.dering_k, 1e-9)
+    if img.dtype == np.uint8:                      # by counting, in one compiled pass
+        _dering_u8(img, lo, hi, np.ascontiguousarray(floor, dtype=np.float32), k50, k75, float(spread), float(kfac))
+        return
+    zone = img[:, lo:hi]
+    part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
+    q50, q75 = part[k50], part[k75]
+    s_r = np.maximum(1.9 * (q75.astype(np.float32) - q50), spread).astype(np.float32)
+    gain = (spread / s_r) * kfac
+    new = floor[:, None].astype(np.float32) + (zone.astype(np.float32) - q50[None, :].astype(np.float32)) * gain[None, :]
+    if np.issubdtype(img.dtype, np.integer):  # stored values stay stored values
+        info = np.iinfo(img.dtype)
+        new = np.clip(np.rint(new), info.min, info.max)
+    img[:, lo:hi] = new
+
+
+def _ring_zones(img: np.ndarray, start: int, floor: np.ndarray, spread: float, pad: int = 2) -> list:
+    """Runs of range bins from ``start`` on where the median over beams (every ``n // 32``-th) of
+    value less the beam's floor exceeds one noise ``spread``: an echo from one range on every
+    bearing (the floor or the surface met by the vertical beam, a ring), widened by ``pad`` bins."""
+    n, m = img.shape
+    if m - start < 2 or n < 8:
+        return []
+    step = max(1, n // 32)
+    sub = img[::step, start:].astype(np.float32) - np.asarray(floor, dtype=np.float32)[::step, None]
+    on = np.median(sub, axis=0) > spread
+    return _runs(on, start, m, pad) if on.any() else []
+
+
 def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), noise=None) -> tuple[PolarImage, tuple]:
     """See through the transducer's ringing (beyond the document; ``SegmentParams.dering``).
 
@@ -445,32 +518,22 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
         return scan, levels
     lo_m = min(params.min_blanking_m, blank)
     lo, hi = first_bin(scan.ranges, lo_m), first_bin(scan.ranges, blank)
-    if hi - lo < 2:
+    ringing = hi - lo >= 2
+    if not (ringing or params.dering_rings):
         return scan, levels
     floor, thr_n = noise if noise is not None else noise_levels(scan, params)
     spread = float(np.median(thr_n - floor)) / max(params.noise_k, 1e-9)
     if not spread > 0:
         return scan, levels
+    zones = [(lo, hi)] if ringing else []
+    if params.dering_rings:
+        zones += _ring_zones(scan.intensities, max(lo, hi), floor, spread)
+    if not zones:
+        return scan, levels
     img = np.array(scan.intensities, copy=True)
-    # the spread across beams from the quartile (x 1.9: the 90th percentile's distance for a
-    # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
-    n = img.shape[0]
-    k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
-    kfac = params.noise_k / max(params.dering_k, 1e-9)
-    if img.dtype == np.uint8:                      # by counting, in one compiled pass
-        _dering_u8(img, lo, hi, np.ascontiguousarray(floor, dtype=np.float32), k50, k75, float(spread), float(kfac))
-    else:
-        zone = img[:, lo:hi]
-        part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
-        q50, q75 = part[k50], part[k75]
-        s_r = np.maximum(1.9 * (q75.astype(np.float32) - q50), spread).astype(np.float32)
-        gain = (spread / s_r) * kfac
-        new = floor[:, None].astype(np.float32) + (zone.astype(np.float32) - q50[None, :].astype(np.float32)) * gain[None, :]
-        if np.issubdtype(img.dtype, np.integer):  # stored values stay stored values
-            info = np.iinfo(img.dtype)
-            new = np.clip(np.rint(new), info.min, info.max)
-        img[:, lo:hi] = new
-    return replace(scan, intensities=img), (thr, float(lo_m))
+    for a, b in zones:
+        _dering_zone(img, a, b, floor, spread, params)
+    return replace(scan, intensities=img), (thr, float(lo_m) if ringing else blank)
 
 
 def scan_blanking(scan: PolarImage, params: SegmentParams = SegmentParams()) -> float:
@@ -644,28 +707,46 @@ def mask_rings(scan: PolarImage, rings: list[tuple[float, float]], spare: Option
     return replace(scan, intensities=img)
 
 
-def _noise_spread(img, fb: int, scale: float, lo_v: float, q50, q90, params: SegmentParams) -> float:
-    """The scan's noise spread (histogram units): the median over beams of a beam's 90th
-    percentile less its median (beyond the blanking), but at most ``params.spread_segment_factor``
-    times the median over beams and range segments of the same within each of
-    ``params.spread_segments`` segments of at least 32 bins (1: no cap). Echoes fill a beam's 90th
-    percentile as soon as they cover a tenth of its bins (a small tank, a thick wall at short range,
-    reverberation) but seldom half of its segments; on noise the two agree within the factor
-    (the whole beam also holds the floor's slow change along range, and a floor clipped at zero
-    counts shortens a short segment's spread more than a whole beam's)."""
-    if len(q50) == 0:
-        return 0.0
-    whole = float(np.median(q90 - q50))
-    cnt = img.shape[1] - fb
+def _segment_median_spread(data, fb: int, scale: float, params: SegmentParams):
+    """The median over beams and ``params.spread_segments`` range segments (of at least 32 bins,
+    beyond the blanking) of each segment's 90th percentile less its median, histogram units; None
+    when the beams are too short for two segments. ``data``: the stored values (uint8) or the
+    shifted values :func:`noise_levels` quantises with ``scale``."""
+    cnt = data.shape[1] - fb
     k = int(min(params.spread_segments, cnt // 32)) if cnt > 0 else 0
-    if k <= 1:
-        return whole
-    if img.dtype == np.uint8:
-        sp = _segment_spreads(np.ascontiguousarray(img), fb, 1.0, k, 0.5, 0.9)
-    else:
-        data = np.ascontiguousarray(img, dtype=np.float64) - lo_v if lo_v != 0.0 else np.ascontiguousarray(img)
-        sp = _segment_spreads(np.nan_to_num(data, nan=0.0) if data.dtype.kind == "f" else data, fb, scale, k, 0.5, 0.9)
-    return min(whole, params.spread_segment_factor * float(np.median(sp)))
+    if k <= 1 or data.shape[0] == 0:
+        return None
+    return float(np.median(_segment_spreads(data, fb, float(scale), k, 0.5, 0.9)))
+
+
+def _profile_zones(data, fb: int, scale: float, spread: float, pad: int = 2, q: float = 0.2) -> list:
+    """Runs of range bins (beyond ``fb``) where the median over beams (every ``n // 32``-th) stands
+    more than one ``spread`` (histogram units) over the ``q`` quantile of that median along range:
+    an echo from one range on every bearing (the floor or the surface met by the vertical beam, a
+    ring) rather than the noise. Each run widened by ``pad`` bins; ``[(a, b), ...]``."""
+    n, m = data.shape
+    if m - fb < 8 or n < 8:
+        return []
+    step = max(1, n // 32)
+    prof = np.median(data[::step, fb:], axis=0).astype(np.float64) * scale
+    on = prof > np.quantile(prof, q) + spread
+    if not on.any():
+        return []
+    return _runs(on, fb, m, pad)
+
+
+def _runs(on: np.ndarray, start: int, m: int, pad: int) -> list:
+    """The runs of ``on`` (indices from ``start``), each widened by ``pad`` within ``start..m``,
+    overlapping ones merged."""
+    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))
+    out = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        a, b = max(start, start + int(a) - pad), min(m, start + int(b) + pad)
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], b)
+        else:
+            out.append((a, b))
+    return out
 
 
 def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> tuple[np.ndarray, np.ndarray]:
@@ -691,13 +772,28 @@ def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> t
             full = max(vmax - lo_v, 1e-12) if not (0.0 <= lo_v and vmax <= full and vmax > 1.0) else full
     if img.dtype == np.uint8:
         scale = 1.0
-        q50, q90 = _row_quantiles_u8(np.ascontiguousarray(img), fb, 0.5, 0.9)
+        data = np.ascontiguousarray(img)
+        q50, q90 = _row_quantiles_u8(data, fb, 0.5, 0.9)
     else:
         scale = 256.0 / full
         data = np.ascontiguousarray(img, dtype=np.float64) - lo_v if lo_v != 0.0 else np.ascontiguousarray(img)
-        q50, q90 = _row_quantiles(np.nan_to_num(data, nan=0.0) if data.dtype.kind == "f" else data, fb, scale,
-                                  0.5, 0.9)
-    spread = _noise_spread(img, fb, scale, lo_v, q50, q90, params)
+        data = np.nan_to_num(data, nan=0.0) if data.dtype.kind == "f" else data
+        q50, q90 = _row_quantiles(data, fb, scale, 0.5, 0.9)
+    seg = _segment_median_spread(data, fb, scale, params)
+    if params.dering_rings and seg is not None and len(q50) >= params.dering_min_beams:
+        # an echo from one range on every bearing (the tank's floor) is no noise: the floor and
+        # spread from the other bins, as long as it leaves a fifth of the beam
+        zones = _profile_zones(data, fb, scale, max(seg, params.min_spread * 255.0))
+        if zones:
+            cols = np.zeros(data.shape[1], np.bool_)
+            cols[fb:] = True
+            for a, b in zones:
+                cols[a:b] = False
+            if cols.sum() >= 0.2 * (data.shape[1] - fb) and cols.sum() >= 16:
+                q50, q90 = _row_quantiles_cols(data, cols, float(scale), 0.5, 0.9)
+    spread = float(np.median(q90 - q50)) if len(q50) else 0.0
+    if seg is not None:
+        spread = min(spread, params.spread_segment_factor * seg)
     spread = max(spread, params.min_spread * 256.0 * (255.0 / 256.0 if scale == 1.0 else 1.0))
     floor = q50 / scale + lo_v
     return floor, (q50 + params.noise_k * spread) / scale + lo_v

@@ -16,6 +16,8 @@ with :mod:`sonarkit.sim.msis`, and it draws its physics differently on purpose:
   centimetres (the pulse and the wall's roughness);
 * **corner**: the dihedral's retro-reflection, a Gaussian spot of ``corner_m`` around each corner
   whose strength is ``glint`` times the strongest wall echo (0: absent);
+* **tank**: the floor met by the vertical beam (an echo from one range on on every bearing, in
+  half the scenes) and a multipath ghost of every wall farther out (in half);
 * **receiver**: spherical spreading partly compensated by a range gain (``tvg`` share of the
   40 log r), the head's gain in dB, speckle as exponential power on echoes and noise, a transmit
   ring over the first decimetres, and the Ping360's uncalibrated 8-bit counts (``counts_per_db``
@@ -57,7 +59,11 @@ class TankScene:
     counts_per_db, floor_counts: the 8-bit scale; snr_db: a normal-incidence wall echo at 1 m over
     the noise floor; trail_m: how far behind the face a wall echoes; beam_deg, n_rays: the beam
     width (-3 dB) and the rays cast over it; ring_db, ring_m: the transmit ring's level over the
-    noise floor at the head, falling linearly in dB to the floor at ``ring_m``.
+    noise floor at the head, falling linearly in dB to the floor at ``ring_m``; floor_m, floor_db,
+    floor_decay_m: the tank's floor met by the vertical beam's lower edge at ``floor_m`` (0: never),
+    its echo ``floor_db`` over the noise there on every bearing, fading over ``floor_decay_m``;
+    ghost_factor, ghost_db: a multipath copy of each wall echo at ``ghost_factor`` times its range
+    (0: none), ``ghost_db`` relative to it.
     """
 
     length_m: float
@@ -82,6 +88,11 @@ class TankScene:
     n_rays: int = 9
     ring_m: float = 0.4
     ring_db: float = 30.0
+    floor_m: float = 0.0
+    floor_db: float = 15.0
+    floor_decay_m: float = 1.5
+    ghost_factor: float = 0.0
+    ghost_db: float = -10.0
     extra: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
@@ -157,7 +168,8 @@ def render_tank(sc: TankScene, rng: np.random.Generator, info: bool = False):
     """``(angles_grad, counts)``: the head angles of one full turn (``0, step, ...``) and the 8-bit
     samples of each ping, ``(n_pings, n_samples)`` uint8; with ``info``, also a dict with per wall
     ``seen_m``: the length of wall whose noise-free echo (glint aside) stands at least
-    ``SEEN_DB`` over the noise floor in some ping (see :func:`tank_corners`)."""
+    ``SEEN_DB`` over its background (the noise, and the floor's echo at its range) in some ping
+    (see :func:`tank_corners`)."""
     angles = np.arange(0, 400, int(sc.step_grad))
     n = int(sc.n_samples)
     res = sc.range_m / n
@@ -183,7 +195,14 @@ def render_tank(sc: TankScene, rng: np.random.Generator, info: bool = False):
     face_snr = np.zeros((len(angles), 4))                 # per ping and wall: the face echo's power
     for w in range(4):
         face_snr[:, w] = np.sum(np.where(wall == w, p_face * spread_all, 0.0), axis=1)
-    face_db = 10 * np.log10(face_snr + 1e-30) + sc.snr_db
+    # over the background the wall is seen against: the noise, and the floor's echo at its range
+    r_mid = r[:, len(offs) // 2]
+    floor_echo = np.zeros_like(r_mid)
+    if sc.floor_m > 0:
+        floor_echo = np.where(r_mid >= sc.floor_m, 10 ** (sc.floor_db / 10)
+                              * np.exp(-(r_mid - sc.floor_m) / max(sc.floor_decay_m, 1e-3)), 0.0)
+    bg = 10 ** (-sc.snr_db / 10) * (1 + floor_echo)
+    face_db = 10 * np.log10((face_snr + 1e-30) / bg[:, None])
     for k in range(len(offs)):
         rk = r[:, k]
         j0 = np.floor(rk / res).astype(int)
@@ -197,6 +216,14 @@ def render_tank(sc: TankScene, rng: np.random.Generator, info: bool = False):
             jj = j0 + d
             m = ok & (jj < n)
             P[np.nonzero(m)[0], jj[m]] += amp[m] * math.exp(-d * res / trail)
+    if sc.ghost_factor > 0:
+        # a multipath ghost of every wall echo, farther by the factor, weaker by ghost_db
+        rs = np.clip(np.floor(np.arange(n) / sc.ghost_factor).astype(int), 0, n - 1)
+        P += 10 ** (sc.ghost_db / 10) * np.where(np.arange(n) / sc.ghost_factor < n, P[:, rs], 0.0)
+    if sc.floor_m > 0:
+        # the floor met by the vertical beam: from floor_m on every bearing, fading with range
+        fl = np.where(rb >= sc.floor_m, np.exp(-(rb - sc.floor_m) / max(sc.floor_decay_m, 1e-3)), 0.0)
+        P += 10 ** ((sc.floor_db - sc.snr_db) / 10) * fl[None, :]
     # receiver: speckle, the noise floor, a transmit ring, the head's gain, 8-bit counts
     P *= rng.exponential(1.0, P.shape)
     noise = 10 ** (-sc.snr_db / 10) * rng.exponential(1.0, P.shape)
@@ -267,4 +294,8 @@ def random_tank(rng: np.random.Generator, material: str = "mixed", glint: str = 
                      gain_db=float(rng.uniform(-6, 6)) if math.isnan(gain_db) else float(gain_db),
                      tvg=float(rng.uniform(0.6, 1.0)), counts_per_db=float(rng.uniform(2.0, 5.0)),
                      floor_counts=float(rng.uniform(5, 30)), snr_db=float(rng.uniform(25, 40)),
-                     trail_m=float(rng.uniform(0.02, 0.15)), ring_m=float(rng.uniform(0.3, 0.8)))
+                     trail_m=float(rng.uniform(0.02, 0.15)), ring_m=float(rng.uniform(0.3, 0.8)),
+                     floor_m=float(rng.uniform(1.5, 6.0)) if rng.random() < 0.5 else 0.0,
+                     floor_db=float(rng.uniform(8, 20)), floor_decay_m=float(rng.uniform(0.5, 3.0)),
+                     ghost_factor=float(rng.uniform(1.15, 1.6)) if rng.random() < 0.5 else 0.0,
+                     ghost_db=float(rng.uniform(-16, -6)))
