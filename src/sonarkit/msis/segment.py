@@ -370,33 +370,6 @@ def _row_quantiles(img, first_bin, scale, q_lo, q_hi):
     return lo, hi
 
 
-@njit(cache=True)
-def _row_quantiles_cols(img, cols, scale, q_lo, q_hi):
-    """:func:`_row_quantiles` over the columns where ``cols`` (bool per bin) only."""
-    n, m = img.shape
-    lo = np.zeros(n)
-    hi = np.zeros(n)
-    hist = np.zeros(258, np.int64)
-    cnt = 0
-    for j in range(m):
-        cnt += cols[j]
-    if cnt <= 0:
-        return lo, hi
-    k_lo = int(q_lo * (cnt - 1))
-    k_hi = int(q_hi * (cnt - 1))
-    for i in range(n):
-        hist[:] = 0
-        for j in range(m):
-            if cols[j]:
-                v = img[i, j] * scale
-                k = int(v) if v > 0 else 0
-                if k > 257:
-                    k = 257
-                hist[k] += 1
-        lo[i], hi[i] = _hist_quantiles(hist, k_lo, k_hi)
-    return lo, hi
-
-
 def ringing_end(scan: PolarImage, params: SegmentParams = SegmentParams(), noise=None) -> float:
     """How far the transducer's ringing reaches in a scan (metres, the blanking of
     ``auto_blanking``): ringing is in every beam at the same ranges, so the blanking ends at the
@@ -790,7 +763,7 @@ def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> t
             for a, b in zones:
                 cols[a:b] = False
             if cols.sum() >= 0.2 * (data.shape[1] - fb) and cols.sum() >= 16:
-                q50, q90 = _row_quantiles_cols(data, cols, float(scale), 0.5, 0.9)
+                q50, q90 = _row_quantiles(np.ascontiguousarray(data[:, cols]), 0, float(scale), 0.5, 0.9)
     spread = float(np.median(q90 - q50)) if len(q50) else 0.0
     if seg is not None:
         spread = min(spread, params.spread_segment_factor * seg)
