@@ -74,6 +74,23 @@ def eval_msis(
                  cells=cells, detectable=detectable)
 
 
+def _cross_check(n: int, what: str, run: Callable, table: Callable, out: Optional[Path], name: str,
+                 json_out: bool) -> None:
+    """A second simulator's evaluation: the progress bar over ``n`` units, ``out/name`` written,
+    the table (or JSON) printed."""
+    from ..msis.report import write_json
+
+    if out is not None:
+        check_out_dir(Path(out))
+    with progress_bar() as bar:
+        task = bar.add_task(what, total=n)
+        res = run(lambda done, total: bar.update(task, completed=done))
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        write_json(Path(out) / name, res)
+    print(json.dumps(res, indent=1) if json_out else table(res))
+
+
 @eval_app.command("msis-tanks")
 def eval_msis_tanks(
     scenes: int = typer.Option(30, "--scenes", help="random tanks a cell"),
@@ -85,19 +102,29 @@ def eval_msis_tanks(
     from the first): each scene's full turn as a Ping360 byte stream, read back and put through the
     chain's defaults; per cell of wall material x corner echo x head step, every corner counted."""
     from ..eval.msis_tanks import evaluate_tanks, tank_cells, tanks_table
-    from ..msis.report import write_json
 
     if scenes < 1:
         raise InputError("--scenes must be at least 1")
-    if out is not None:
-        check_out_dir(Path(out))
-    with progress_bar() as bar:
-        task = bar.add_task("tank scenes", total=scenes * len(tank_cells()))
-        res = evaluate_tanks(scenes, seed, progress=lambda done, total: bar.update(task, completed=done))
-    if out is not None:
-        Path(out).mkdir(parents=True, exist_ok=True)
-        write_json(Path(out) / "eval_msis_tanks.json", res)
-    print(json.dumps(res, indent=1) if json_out else tanks_table(res))
+    _cross_check(scenes * len(tank_cells()), "tank scenes", lambda prog: evaluate_tanks(scenes, seed, progress=prog),
+                 tanks_table, out, "eval_msis_tanks.json", json_out)
+
+
+@eval_app.command("fls-seabed")
+def eval_fls_seabed(
+    frames: int = typer.Option(100, "--frames", help="random frames"),
+    seed: int = typer.Option(1, "--seed", min=0),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    out: Optional[Path] = typer.Option(None, "--out", help="also write eval_fls_seabed.json here"),
+):
+    """The FLS chain on frames of the second FLS simulator (sonarkit.sim.seabed, written apart from
+    the first): the shipped model and each frame's own background, as without a model of your own;
+    ground fit classes, obstacles found, precision, background, interference false positives."""
+    from ..eval.fls_seabed import VARIANTS, evaluate_seabed, seabed_table
+
+    if frames < 1:
+        raise InputError("--frames must be at least 1")
+    _cross_check(frames * len(VARIANTS), "seabed frames", lambda prog: evaluate_seabed(frames, seed, progress=prog),
+                 seabed_table, out, "eval_fls_seabed.json", json_out)
 
 
 @eval_app.command("fuzz")

@@ -167,7 +167,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
 
     from ..fls.model import default_model, load_model
     from ..fls.obstacles import ObstacleParams
-    from ..fls.pipeline import ClassifyParams, classify_frame, frame_background, model_applies
+    from ..fls.pipeline import ClassifyParams, background_params_for, classify_frame, frame_background, model_applies
 
     check_choice("--obstacles", obstacles, ["old", "evidence"])
     if whole_objects and obstacles != "evidence":
@@ -199,7 +199,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             groups.setdefault((f.source, f.polar.shape), []).append(f)
         for key, fs in groups.items():
             step = max(1, len(fs) // 20)
-            bgs[key] = frame_background(fs[::step])
+            bgs[key] = frame_background(fs[::step], background_params_for(model, fs[0], cparams))
     # the learned templates and detectors belong to the sonar they were learned on: say so, once a
     # recording and geometry, when a frame is outside it (only the background and obstacles run)
     outside = {}

@@ -175,7 +175,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     from ..core.fls import fan_to_cartesian
     from ..fls.background import background_explained, background_roc, fit_background_robust, smooth
     from ..fls.ground import fit_class, ground_fit_score, silhouette
-    from ..fls.pipeline import ClassifyParams, classify_frame
+    from ..fls.pipeline import ClassifyParams, background_params_for, classify_frame
     from ..fls.train import frame_scores
 
     params = params or ClassifyParams()
@@ -206,7 +206,8 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         elif model.background is not None:
             bgm = model.background.for_bearings(f.bearings, f.ranges)
         else:
-            bgm = fit_background_robust([s], bearings=f.bearings, smoothed=True)
+            bgm = fit_background_robust([s], bearings=f.bearings, smoothed=True,
+                                        params=background_params_for(model, f, params))
         import time as _t
         t0 = _t.perf_counter()
         res = classify_frame(f, model, params, background=bgm)

@@ -61,6 +61,16 @@ class BackgroundParams:
         images; ours, the document does not say).
     min_sigma: a floor on sigma, in intensity units (ours: keeps a constant column usable).
     robust_iter: iterations of the robust estimate's 3-sigma clipping (ours).
+    robust_level: how :func:`fit_background_robust` finds each bearing's level (ours):
+        ``"median"`` (the default) the median and MAD, clipped at 3 sigma ``robust_iter`` times;
+        ``"lowest_mode"`` the lowest mode of the bearing's histogram that reaches a fifth of its
+        highest, its sigma from the pixels below it (and within 3 of those sigmas above). The median
+        takes whatever fills most of each bearing for the background: right where no ground is
+        modelled (a tank's floor in an ARIS frame is what the objects stand out from), wrong where
+        a bed seen from near range to the end of the range must be told from the water: the water's
+        echo is the darkest mode of a bearing (shadows show the same noise floor), the bed's and the
+        objects' lie above it. :class:`~sonarkit.fls.pipeline.ClassifyParams` ``ground_background``
+        picks the level for frames whose ground is modelled.
     bearing_window: running-median window across bearings of the robust estimate (ours; 1: none).
     range_profile: :func:`fit_background` also fits the level's profile along the range (ours; see
         the module docstring); False: the document's per-bearing model.
@@ -71,12 +81,15 @@ class BackgroundParams:
     hist_bins: int = 256
     min_sigma: float = 0.5
     robust_iter: int = 4
+    robust_level: str = "median"
     bearing_window: int = 9
     range_profile: bool = True
 
     def __post_init__(self):
         if self.n_sigma <= 0 or not 0 < self.score <= 1 or self.hist_bins < 8 or self.bearing_window < 1:
             raise ValueError("BackgroundParams: n_sigma > 0, 0 < score <= 1, hist_bins >= 8, bearing_window >= 1")
+        if self.robust_level not in ("lowest_mode", "median"):
+            raise ValueError(f"BackgroundParams.robust_level must be 'lowest_mode' or 'median', not {self.robust_level!r}")
 
 
 @dataclass
@@ -301,10 +314,9 @@ def _fill(mu, sigma, params):
 def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
                           params: BackgroundParams = BackgroundParams(), smoothed: bool = False) -> BackgroundModel:
     """Beyond the document: the background estimated from frames that may hold ground, obstacles
-    and interference (one frame is enough). Per bearing, the median and the MAD-derived sigma of
-    the non-zero pixels, re-estimated ``robust_iter`` times on the pixels within 3 sigma, then a
-    running median over ``bearing_window`` bearings. Objects are a minority of each bearing's
-    pixels in a forward-looking frame, and the clipping removes them from the estimate."""
+    and interference (one frame is enough). Per bearing, the level and sigma of its non-zero
+    pixels' lowest mode (``params.robust_level``: see :class:`BackgroundParams`; or their median
+    and MAD clipped at 3 sigma), then a running median over ``bearing_window`` bearings."""
     from scipy.ndimage import median_filter
 
     stack = _stack(frames)
@@ -316,12 +328,140 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
     if not smoothed:
         stack = np.stack([smooth(s) for s in stack])
     per = np.ascontiguousarray(stack.transpose(1, 0, 2).reshape(nb, -1), dtype=np.float64)
-    mu, sigma = _robust_rows(per, max(1, int(params.robust_iter)), float(params.n_sigma), float(params.min_sigma))
-    mu, sigma = _fill(mu, sigma, params)
-    if params.bearing_window > 1 and nb >= params.bearing_window:
-        mu = median_filter(mu, size=params.bearing_window, mode="nearest")
-        sigma = median_filter(sigma, size=params.bearing_window, mode="nearest")
-    return BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "robust")
+    def per_bearing(rows):
+        if params.robust_level == "lowest_mode":
+            m, sg = _lowest_mode_rows(rows, float(params.min_sigma))
+        else:
+            m, sg = _robust_rows(rows, max(1, int(params.robust_iter)), float(params.n_sigma), float(params.min_sigma))
+        m, sg = _fill(m, sg, params)
+        if params.bearing_window > 1 and nb >= params.bearing_window:
+            m = median_filter(m, size=params.bearing_window, mode="nearest")
+            sg = median_filter(sg, size=params.bearing_window, mode="nearest")
+        return m, sg
+
+    mu, sigma = per_bearing(per)
+    model = BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "robust")
+    if params.robust_level == "lowest_mode" and params.range_profile and nr >= 8:
+        # the water's level along the range (a ring-down near the sonar, a range gain), from the
+        # pixels near the water's level only (the bed and the objects lie far above it)
+        prof = _water_profile(stack, mu, sigma)
+        if prof is not None:
+            rows = np.ascontiguousarray((stack / prof[None, None, :]).transpose(1, 0, 2).reshape(nb, -1), dtype=np.float64)
+            mp, sp = per_bearing(rows)
+            model = BackgroundModel(mu, sigma, model.bearings, F, "robust", prof, None, mp, sp)
+    return model
+
+
+def _water_profile(stack: np.ndarray, mu: np.ndarray, sigma: np.ndarray, k: float = 6.0, window: int = 15,
+                   min_count: int = 8) -> Optional[np.ndarray]:
+    """The water's level along the range: per range bin, the median over frames and bearings (at
+    most 256 of them) of ``I / mu`` over the pixels under ``mu + k sigma`` of their bearing; bins
+    with fewer than ``min_count`` such pixels take their neighbours' (held at the ends), then a
+    running median over ``window`` bins, scaled to 1 at its median bin. None without such pixels."""
+    from scipy.ndimage import median_filter
+
+    bs = slice(None, None, max(1, stack.shape[1] // 256))
+    x = stack[:, bs].astype(np.float32)
+    m = np.asarray(mu, dtype=np.float32)[bs][None, :, None]
+    top = m + np.float32(k) * np.asarray(sigma, dtype=np.float32)[bs][None, :, None]
+    ok = (x > 0) & (x < top)
+    r = np.where(ok, x / np.maximum(m, 1e-6), np.nan).reshape(-1, x.shape[2])
+    cnt = ok.reshape(-1, x.shape[2]).sum(axis=0)
+    good = cnt >= min_count
+    if good.sum() < 2:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        p = np.nanmedian(r[:, good], axis=0)
+    idx = np.arange(x.shape[2])
+    p = np.interp(idx, idx[good], p)
+    if window > 1 and len(p) >= window:
+        p = median_filter(p, size=window, mode="nearest")
+    med = float(np.median(p))
+    if not med > 0:
+        return None
+    return np.maximum(p / med, 0.05).astype(np.float32)
+
+
+@njit(cache=True)
+def _positive_sorted(per, i, v):
+    """Row ``i`` of ``per``'s positive values (zeros and NaN are outside the fan), sorted, in a
+    copy (``v``: a scratch row of ``per``'s width)."""
+    m = 0
+    for j in range(per.shape[1]):
+        x = per[i, j]
+        if x > 0:
+            v[m] = x
+            m += 1
+    return np.sort(v[:m])
+
+
+@njit(cache=True)
+def _lowest_mode_rows(per, min_sigma, n_hist=64, frac=0.2):
+    """:func:`fit_background_robust`'s ``"lowest_mode"`` estimate per row of ``per`` (its positive
+    values): the histogram of the values between their 1st and 99th percentiles in ``n_hist``
+    bins, smoothed (1 2 3 2 1); its lowest local maximum reaching ``frac`` of the highest; sigma
+    1.4826 x the median distance below it of the values under it; then the median of the values
+    within 2 sigma of it and the sigma again about that. NaN for a row without values."""
+    nb, n = per.shape
+    mu = np.full(nb, np.nan)
+    sigma = np.full(nb, np.nan)
+    v = np.empty(n)
+    h = np.zeros(n_hist)
+    hs = np.zeros(n_hist)
+    for i in range(nb):
+        w = _positive_sorted(per, i, v)
+        m = len(w)
+        if m == 0:
+            continue
+        lo = w[int(0.01 * (m - 1))]
+        hi = w[int(0.99 * (m - 1))]
+        if not hi > lo:
+            mu[i] = w[m // 2]
+            sigma[i] = min_sigma
+            continue
+        width = (hi - lo) / n_hist
+        h[:] = 0.0
+        for t in range(m):
+            k = int((w[t] - lo) / width)
+            if 0 <= k < n_hist:
+                h[k] += 1.0
+        for k in range(n_hist):
+            acc = 3.0 * h[k]
+            for d, wt in ((1, 2.0), (2, 1.0)):
+                acc += wt * (h[k - d] if k - d >= 0 else 0.0) + wt * (h[k + d] if k + d < n_hist else 0.0)
+            hs[k] = acc / 9.0
+        top = hs.max()
+        mode_k = int(np.argmax(hs))
+        for k in range(n_hist):
+            left = hs[k - 1] if k > 0 else -1.0
+            right = hs[k + 1] if k + 1 < n_hist else -1.0
+            if hs[k] >= frac * top and hs[k] >= left and hs[k] >= right:
+                mode_k = k
+                break
+        c = lo + (mode_k + 0.5) * width
+        for _ in range(2):
+            # sigma from the values below the level (the water's lower half: no bed, no object there)
+            b = np.searchsorted(w, c)
+            if b >= 3:
+                sg = 1.4826 * np.median(c - w[:b])
+            else:
+                sg = width
+            sg = max(sg, min_sigma)
+            a0 = np.searchsorted(w, c - 2 * sg)
+            a1 = np.searchsorted(w, c + 2 * sg)
+            if a1 - a0 >= 3:
+                c = np.median(w[a0:a1])
+        b = np.searchsorted(w, c)
+        sg = max(1.4826 * np.median(c - w[:b]) if b >= 3 else width, min_sigma)
+        # the upper side too (speckle's tail is longer above), within 3 of the lower sigmas
+        a0 = np.searchsorted(w, c - 3 * sg)
+        a1 = np.searchsorted(w, c + 3 * sg)
+        if a1 - a0 >= 3:
+            sg = max(sg, 1.4826 * np.median(np.abs(w[a0:a1] - c)))
+        mu[i] = c
+        sigma[i] = max(sg, min_sigma)
+    return mu, sigma
 
 
 @njit(cache=True)
@@ -337,15 +477,9 @@ def _robust_rows(per, n_iter, n_sigma, min_sigma):
     sigma = np.full(nb, np.nan)
     v = np.empty(n)
     for i in range(nb):
-        m = 0
-        for j in range(n):
-            x = per[i, j]
-            if x > 0:
-                v[m] = x
-                m += 1
-        if m == 0:
+        w = _positive_sorted(per, i, v)
+        if len(w) == 0:
             continue
-        w = np.sort(v[:m])
         lo = -np.inf
         hi = np.inf
         mu_i = np.nan

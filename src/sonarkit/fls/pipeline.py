@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -40,7 +40,8 @@ from .background import BackgroundParams, background_inside, fit_background_robu
 from .ground import EdgeParams, GroundParams
 from .obstacles import LocalParams, ObstacleParams, obstacle_stage
 
-__all__ = ["ClassifyParams", "FrameResult", "classify_frame", "mixture", "frame_background", "row_median_iqr", "model_applies"]
+__all__ = ["ClassifyParams", "FrameResult", "classify_frame", "mixture", "frame_background", "background_params_for",
+           "row_median_iqr", "model_applies"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,12 @@ class ClassifyParams:
         bearing by more than this many robust sigmas is not ground (an object on the ground; ours).
     min_score: a pixel whose best score is below this is unexplained (ours; every model scores 0 or
         its constant, so any value in (0, 0.95) is the same rule).
+    ground_background: the level of the background estimated from the frames themselves (no
+        background in the model) where the ground is modelled (:func:`model_applies`):
+        ``BackgroundParams.robust_level`` ``"lowest_mode"`` (ours): a bed filling most of each
+        bearing is then not taken for the water (on the second simulator, :mod:`sonarkit.sim.seabed`,
+        the ground was good or excellent in 12.5 % of the frames with the median, see the README);
+        elsewhere ``background.robust_level`` (the median) stands.
     """
 
     background: BackgroundParams = field(default_factory=BackgroundParams)
@@ -74,6 +81,7 @@ class ClassifyParams:
     ground_score: float = 0.95
     ground_bright_k: float = 4.0
     min_score: float = 0.5
+    ground_background: str = "lowest_mode"
 
 
 @dataclass
@@ -238,12 +246,23 @@ def _final_labels(m1, m2, m3, m4, c, valid, olab, obstacle, none):
     return out
 
 
-def frame_background(frames, params: BackgroundParams = BackgroundParams()):
+def frame_background(frames, params: BackgroundParams = BackgroundParams(), robust_level: Optional[str] = None):
     """A background model from the frames to be classified themselves (robust: objects do not bias
-    it; one frame is enough): :func:`~sonarkit.fls.background.fit_background_robust`."""
+    it; one frame is enough): :func:`~sonarkit.fls.background.fit_background_robust`, at
+    ``robust_level`` (default ``params.robust_level``; see :func:`background_params_for`)."""
     frames = list(frames)
+    if robust_level is not None and robust_level != params.robust_level:
+        params = replace(params, robust_level=robust_level)
     return fit_background_robust([smooth(f.polar) for f in frames], bearings=frames[0].bearings,
                                  params=params, smoothed=True)
+
+
+def background_params_for(model, frame, params: "ClassifyParams") -> BackgroundParams:
+    """The background parameters of a frame's own background estimate: ``params.background`` at
+    ``params.ground_background``'s level where the model's ground applies to the frame."""
+    if model_applies(model, frame, params) and getattr(model, "ground", None) is not None:
+        return replace(params.background, robust_level=params.ground_background)
+    return params.background
 
 
 def _score_value(v) -> float:
@@ -303,7 +322,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     t0 = time.perf_counter()
     bg = background if background is not None else model.background
     if bg is None:
-        bg = fit_background_robust([s], bearings=frame.bearings, params=params.background, smoothed=True)
+        bg = fit_background_robust([s], bearings=frame.bearings, params=background_params_for(model, frame, params),
+                                   smoothed=True)
     else:
         bg = bg.for_bearings(frame.bearings, frame.ranges)
     m_bg = background_inside(s, bg, params.background)          # background_score > 0

@@ -1,0 +1,117 @@
+"""The second FLS simulator (sonarkit.sim.seabed), its evaluation and the lowest-mode background."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from clihelp import one_line_error, run
+from sonarkit.core.fls import LABELS
+from sonarkit.fls.background import BackgroundParams, fit_background_robust
+from sonarkit.sim.seabed import SeabedScene, random_seabed, render_seabed
+
+
+def test_bed_onset_follows_altitude_and_tilt():
+    """A flat bed 6 m below a sonar tilted 10 degrees down: the vertical beam's centre meets it at
+    6 / sin(10 deg) = 34.6 m; the labelled ground begins before that (the beam's skirt on the
+    steeper, brighter bed near by) and never nearer than the altitude; 3 m higher, later."""
+    sc = SeabedScene(altitude_m=6.0, tilt=math.radians(10.0), vbeam=math.radians(15.0), range_max_m=90.0,
+                     texture_db=0.5, bed_db=20.0)
+    f, lab, ids, t = render_seabed(sc, np.random.default_rng(0))
+    centre = lab[lab.shape[0] // 2]
+    first = f.ranges[np.argmax(centre == LABELS["ground"])]
+    assert 6.0 < first < 6.0 / math.sin(math.radians(10.0))
+    assert (centre[f.ranges < 6.0] == LABELS["background"]).all()
+    f2, lab2, _, _ = render_seabed(SeabedScene(altitude_m=9.0, tilt=math.radians(10.0), vbeam=math.radians(15.0),
+                                               range_max_m=90.0, texture_db=0.5, bed_db=20.0), np.random.default_rng(0))
+    c2 = lab2[lab2.shape[0] // 2]
+    assert f2.ranges[np.argmax(c2 == LABELS["ground"])] > first + 3
+    assert t["altitude_m"] == 6.0 and f.polar.shape == (1024, 461) and f.polar.min() >= 1
+
+
+def test_boxes_echo_and_cast_shadows():
+    sc = SeabedScene(altitude_m=5.0, tilt=math.radians(8.0), range_max_m=60.0, texture_db=0.5, bed_db=15.0,
+                     obstacles=((40.0, 0.0, 3.0, 1.0, 15.0),))
+    f, lab, ids, t = render_seabed(sc, np.random.default_rng(1))
+    box = ids == 1
+    assert box.any() and (lab[box] == LABELS["obstacle"]).all()
+    c = f.polar.shape[0] // 2
+    near = f.polar[c - 3:c + 3, (f.ranges > 36) & (f.ranges < 38)].mean()
+    on = f.polar[c - 3:c + 3, (f.ranges > 39.5) & (f.ranges < 41)].mean()
+    # the shadow: L = H r / (z - H) = 1 x 41.5 / 4 = 10.4 m behind the box's far face
+    behind = f.polar[c - 3:c + 3, (f.ranges > 43) & (f.ranges < 50)].mean()
+    assert on > 2 * near and behind < 0.8 * near
+    assert t["obstacles"][0]["size_m"] == 3.0 and t["obstacles"][0]["visible"]
+
+
+def test_lowest_mode_background_is_the_water_not_the_bed():
+    """A bearing whose pixels are 70 % bed: the median lands on the bed, the lowest mode on the water."""
+    rng = np.random.default_rng(2)
+    nb, nr = 64, 400
+    water = 20 + 2 * rng.standard_normal((nb, nr))
+    img = water.copy()
+    img[:, 120:] = 60 + 8 * rng.standard_normal((nb, nr - 120))
+    img = np.clip(img, 1, 255).astype(np.float32)
+    bearings = np.linspace(-0.8, 0.8, nb)
+    low = fit_background_robust([img], bearings=bearings, smoothed=True, params=BackgroundParams(robust_level="lowest_mode"))
+    med = fit_background_robust([img], bearings=bearings, smoothed=True, params=BackgroundParams(robust_level="median"))
+    assert np.median(low.mu) == pytest.approx(20, abs=1.0) and np.median(low.sigma) == pytest.approx(2, abs=0.6)
+    assert np.median(med.mu) > 40
+    with pytest.raises(ValueError):
+        BackgroundParams(robust_level="mode")
+
+
+def test_seabed_evaluation_small_seeded():
+    from sonarkit.eval.fls_seabed import evaluate_seabed
+
+    res = evaluate_seabed(12, seed=3)
+    d, m = res["variants"]["default"], res["variants"]["median_background"]
+    assert d["ground_frames"] == 12
+    # the lowest mode finds the ground the median swallowed
+    assert d["ground_good_or_excellent"] >= 0.6 and d["ground_good_or_excellent"] >= m["ground_good_or_excellent"] + 0.3
+    assert d["obstacle_recall"] >= m["obstacle_recall"]
+    assert d["background_explained"] > 0.9
+
+
+def test_random_seabeds_vary():
+    rng = np.random.default_rng(0)
+    scenes = [random_seabed(rng) for _ in range(30)]
+    assert {s.display for s in scenes} == {"linear", "log"} and {s.speckle for s in scenes} == {"rayleigh", "k"}
+    assert min(s.altitude_m for s in scenes) < 4 and max(s.altitude_m for s in scenes) > 9
+    assert any(len(s.obstacles) == 0 for s in scenes) and any(len(s.obstacles) >= 3 for s in scenes)
+
+
+def test_cli_eval_fls_seabed(capsys, tmp_path):
+    code, out, err = run(["eval", "fls-seabed", "--frames", "3", "--seed", "2", "--json", "--out", str(tmp_path / "o")],
+                         capsys)
+    assert code in (0, None)
+    doc = json.loads(out)
+    assert doc["variants"]["default"]["ground_frames"] == 3
+    assert json.loads((tmp_path / "o" / "eval_fls_seabed.json").read_text())["seed"] == 2
+    code, out, err = run(["eval", "fls-seabed", "--frames", "0"], capsys)
+    assert one_line_error(code, err)
+
+
+def test_lowest_mode_follows_the_waters_ring_down():
+    """The water brighter near the sonar (a ring-down: +60 % decaying over 25 bins), the bed over the
+    far 60 % of every bearing: with the water's range profile its pixels stay background, without it
+    the ring-down's are left out."""
+    from sonarkit.fls.background import background_inside
+
+    rng = np.random.default_rng(5)
+    nb, nr = 64, 400
+    ring = 1 + 0.6 * np.exp(-np.arange(nr) / 25.0)
+    water = (20 + 1.5 * rng.standard_normal((nb, nr))) * ring[None, :]
+    img = water.copy()
+    img[:, 160:] = 70 + 8 * rng.standard_normal((nb, nr - 160))
+    img = np.clip(img, 1, 255).astype(np.float32)
+    b = np.linspace(-0.8, 0.8, nb)
+    with_p = fit_background_robust([img], bearings=b, smoothed=True, params=BackgroundParams(robust_level="lowest_mode"))
+    without = fit_background_robust([img], bearings=b, smoothed=True,
+                                    params=BackgroundParams(robust_level="lowest_mode", range_profile=False))
+    assert with_p.profile is not None and without.profile is None
+    w_in = background_inside(img, with_p)[:, :160].mean()
+    wo_in = background_inside(img, without)[:, :160].mean()
+    assert w_in > 0.95 and w_in > wo_in + 0.1
+    assert background_inside(img, with_p)[:, 160:].mean() < 0.01          # the bed is not background
