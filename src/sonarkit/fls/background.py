@@ -397,39 +397,96 @@ def _positive_sorted(per, i, v):
 
 
 @njit(cache=True)
-def _lowest_mode_rows(per, min_sigma, n_hist=64, frac=0.2):
+def _cdf_count(cum, h, v0, bw, x):
+    """How many of a histogram's values lie below ``x`` (linear within a bin)."""
+    K = len(h)
+    t = (x - v0) / bw
+    if t <= 0:
+        return 0.0
+    if t >= K:
+        return cum[K]
+    k = int(t)
+    return cum[k] + h[k] * (t - k)
+
+
+@njit(cache=True)
+def _cdf_value(cum, h, v0, bw, rank):
+    """The value at ``rank`` (0..n) of a histogram's values (linear within a bin)."""
+    K = len(h)
+    if rank <= 0:
+        return v0
+    if rank >= cum[K]:
+        return v0 + K * bw
+    lo, hi = 0, K
+    while hi - lo > 1:                       # the last bin whose cumulative start is <= rank
+        mid = (lo + hi) // 2
+        if cum[mid] <= rank:
+            lo = mid
+        else:
+            hi = mid
+    k = lo
+    while k < K - 1 and h[k] == 0:
+        k += 1
+    return v0 + (k + (rank - cum[k]) / max(h[k], 1e-12)) * bw
+
+
+@njit(cache=True)
+def _lowest_mode_rows(per, min_sigma, n_hist=64, frac=0.2, n_fine=1024):
     """:func:`fit_background_robust`'s ``"lowest_mode"`` estimate per row of ``per`` (its positive
-    values): the histogram of the values between their 1st and 99th percentiles in ``n_hist``
-    bins, smoothed (1 2 3 2 1); its lowest local maximum reaching ``frac`` of the highest; sigma
-    1.4826 x the median distance below it of the values under it; then the median of the values
-    within 2 sigma of it and the sigma again about that. NaN for a row without values."""
+    values), from one fine histogram of each row (``n_fine`` bins over its span; quantiles and
+    medians read off it, linear within a bin): the histogram of the values between their 1st and
+    99th percentiles in ``n_hist`` bins, smoothed (1 2 3 2 1); its lowest local maximum reaching
+    ``frac`` of the highest; sigma 1.4826 x the median distance below it of the values under it;
+    then the median of the values within 2 sigma of it and the sigma again about that, and at least
+    1.4826 x the values' median distance from it within 3 of those sigmas (speckle's upper tail).
+    NaN for a row without values."""
     nb, n = per.shape
     mu = np.full(nb, np.nan)
     sigma = np.full(nb, np.nan)
-    v = np.empty(n)
-    h = np.zeros(n_hist)
+    h = np.zeros(n_fine)
+    cum = np.zeros(n_fine + 1)
+    hc = np.zeros(n_hist)
     hs = np.zeros(n_hist)
     for i in range(nb):
-        w = _positive_sorted(per, i, v)
-        m = len(w)
+        vmin = np.inf
+        vmax = -np.inf
+        m = 0
+        for j in range(n):
+            x = per[i, j]
+            if x > 0:
+                m += 1
+                if x < vmin:
+                    vmin = x
+                if x > vmax:
+                    vmax = x
         if m == 0:
             continue
-        lo = w[int(0.01 * (m - 1))]
-        hi = w[int(0.99 * (m - 1))]
+        if not vmax > vmin:
+            mu[i] = vmin
+            sigma[i] = min_sigma
+            continue
+        bw = (vmax - vmin) / n_fine * (1 + 1e-9)
+        h[:] = 0.0
+        for j in range(n):
+            x = per[i, j]
+            if x > 0:
+                h[min(int((x - vmin) / bw), n_fine - 1)] += 1.0
+        cum[0] = 0.0
+        for k in range(n_fine):
+            cum[k + 1] = cum[k] + h[k]
+        lo = _cdf_value(cum, h, vmin, bw, 0.01 * (m - 1))
+        hi = _cdf_value(cum, h, vmin, bw, 0.99 * (m - 1))
         if not hi > lo:
-            mu[i] = w[m // 2]
+            mu[i] = _cdf_value(cum, h, vmin, bw, 0.5 * m)
             sigma[i] = min_sigma
             continue
         width = (hi - lo) / n_hist
-        h[:] = 0.0
-        for t in range(m):
-            k = int((w[t] - lo) / width)
-            if 0 <= k < n_hist:
-                h[k] += 1.0
+        for k in range(n_hist):                  # the coarse histogram, from the fine one's CDF
+            hc[k] = _cdf_count(cum, h, vmin, bw, lo + (k + 1) * width) - _cdf_count(cum, h, vmin, bw, lo + k * width)
         for k in range(n_hist):
-            acc = 3.0 * h[k]
+            acc = 3.0 * hc[k]
             for d, wt in ((1, 2.0), (2, 1.0)):
-                acc += wt * (h[k - d] if k - d >= 0 else 0.0) + wt * (h[k + d] if k + d < n_hist else 0.0)
+                acc += wt * (hc[k - d] if k - d >= 0 else 0.0) + wt * (hc[k + d] if k + d < n_hist else 0.0)
             hs[k] = acc / 9.0
         top = hs.max()
         mode_k = int(np.argmax(hs))
@@ -440,25 +497,34 @@ def _lowest_mode_rows(per, min_sigma, n_hist=64, frac=0.2):
                 mode_k = k
                 break
         c = lo + (mode_k + 0.5) * width
-        for _ in range(2):
+        sg = width
+        for it in range(3):
             # sigma from the values below the level (the water's lower half: no bed, no object there)
-            b = np.searchsorted(w, c)
-            if b >= 3:
-                sg = 1.4826 * np.median(c - w[:b])
+            nb_below = _cdf_count(cum, h, vmin, bw, c)
+            if nb_below >= 3:
+                sg = 1.4826 * (c - _cdf_value(cum, h, vmin, bw, 0.5 * nb_below))
             else:
                 sg = width
             sg = max(sg, min_sigma)
-            a0 = np.searchsorted(w, c - 2 * sg)
-            a1 = np.searchsorted(w, c + 2 * sg)
-            if a1 - a0 >= 3:
-                c = np.median(w[a0:a1])
-        b = np.searchsorted(w, c)
-        sg = max(1.4826 * np.median(c - w[:b]) if b >= 3 else width, min_sigma)
+            if it == 2:
+                break
+            r0 = _cdf_count(cum, h, vmin, bw, c - 2 * sg)
+            r1 = _cdf_count(cum, h, vmin, bw, c + 2 * sg)
+            if r1 - r0 >= 3:
+                c = _cdf_value(cum, h, vmin, bw, 0.5 * (r0 + r1))
         # the upper side too (speckle's tail is longer above), within 3 of the lower sigmas
-        a0 = np.searchsorted(w, c - 3 * sg)
-        a1 = np.searchsorted(w, c + 3 * sg)
-        if a1 - a0 >= 3:
-            sg = max(sg, 1.4826 * np.median(np.abs(w[a0:a1] - c)))
+        r0 = _cdf_count(cum, h, vmin, bw, c - 3 * sg)
+        r1 = _cdf_count(cum, h, vmin, bw, c + 3 * sg)
+        half = 0.5 * (r1 - r0)
+        if half >= 1.5:
+            a_, b_ = 0.0, 3 * sg                  # the distance d holding half of them within c +- d
+            for _ in range(30):
+                d = 0.5 * (a_ + b_)
+                if _cdf_count(cum, h, vmin, bw, c + d) - _cdf_count(cum, h, vmin, bw, c - d) < half:
+                    a_ = d
+                else:
+                    b_ = d
+            sg = max(sg, 1.4826 * 0.5 * (a_ + b_))
         mu[i] = c
         sigma[i] = max(sg, min_sigma)
     return mu, sigma
