@@ -4,6 +4,7 @@ local ground model, or by a weaker peak with a shadow behind it on the fitted gr
 import math
 
 import numpy as np
+import pytest
 
 from sonarkit.core.fls import FLSFrame
 from sonarkit.fls.background import BackgroundModel, smooth
@@ -264,3 +265,36 @@ def test_coarse_level_needs_local_levels_own_answer():
     bare = LocalLevel(np.ones((4, 4), np.float32), np.ones((4, 4), np.float32), 2, 8, (8, 32))
     with _pytest.raises(ValueError, match="local_level"):
         coarse_level(bare, None, 3)
+
+
+def test_min_area_is_a_share_of_the_fan():
+    """The smallest obstacle is a share of the fan's area: 0.23 m2 on a 95 degree, 90 m sonar, a few
+    cm2 on a 30 degree, 5 m one; a blob goes when the share passes its area."""
+    from sonarkit.fls.obstacles import min_area_m2
+
+    def fan(fov_deg, r_max, nb=256, nr=400):
+        b = np.deg2rad(np.linspace(-fov_deg / 2, fov_deg / 2, nb))
+        r = (np.arange(nr) + 0.5) * r_max / nr
+        return FLSFrame(np.ones((nb, nr), np.float32), b, r)
+
+    big, small = fan(95, 90.0), fan(30, 5.0)
+    a_big = 0.5 * big.fov * (big.ranges.max() ** 2 - big.ranges.min() ** 2) * 3.5e-5
+    assert min_area_m2(big) == pytest.approx(a_big) and 0.2 < a_big < 0.26
+    assert min_area_m2(small) < 3e-4
+    assert min_area_m2(big, ObstacleParams(min_area_m2=1.0)) == 1.0
+    assert min_area_m2(big, ObstacleParams(min_area_fraction=0.0)) == 0.0
+    # a bright blob at 20 m on the 32 m test frame: kept at the default share; a share of the fan
+    # just above its own area drops it, one just under keeps it
+    g = _ground()
+    rows, cols = slice(128, 131), slice(180, 184)
+    g[rows, cols] += 400
+    obs, olab, _ = _run(g)
+    assert _hits(olab, rows, cols)
+    k = int(olab[129, 182]) - 1
+    f = _frame(g)
+    fan_area = 0.5 * f.fov * (f.ranges.max() ** 2 - f.ranges.min() ** 2)
+    area = obs[k]["area_m2"]
+    assert area > min_area_m2(f)
+    _, olab2, _ = _run(g, params=ObstacleParams(detector="evidence", min_area_fraction=1.05 * area / fan_area))
+    _, olab3, _ = _run(g, params=ObstacleParams(detector="evidence", min_area_fraction=0.95 * area / fan_area))
+    assert not _hits(olab2, rows, cols) and _hits(olab3, rows, cols)

@@ -40,6 +40,13 @@ class ObstacleParams:
     link_px: polar cells closer than this (along the range and across beams) join one obstacle
         (the proximity grouping; in cells, so that it holds for a 90 m BlueView and a 5 m ARIS alike).
     min_area_m2: smaller clusters are no hazard (0: the cell count decides).
+    min_area_fraction: (ours) nor are clusters smaller than this share of the fan's area (3.5e-5:
+        0.23 m2 of a 95 degree, 90 m fan, 2.3 cm2 of a 30 degree, 5 m one): a sonar's range is set
+        to the scale of what is sought. On the second simulator (:mod:`sonarkit.sim.seabed`, 40
+        frames) it raised the precision from 4.9 % to 17.4 % at the same recall of boxes of 1 m or
+        more (72.8 %); on our own seeds 40 / 41, 9.8 -> 11.7 % and 10.3 -> 11.2 % at 0.6 / 0.9 points
+        less recall (kelp fragments); the ARIS frames keep theirs (6/6 boxes, 2.00 outside a frame), the
+        Oculus and Gemini frames 73 of their 81.
     min_pixels: clusters of fewer polar cells than this are noise (the smoothed background's
         3-sigma tail leaves specks of a few to a dozen cells).
     min_contrast_sigma: with a background model given, a cluster whose cells are on average fewer
@@ -88,6 +95,7 @@ class ObstacleParams:
 
     link_px: int = 3
     min_area_m2: float = 0.0
+    min_area_fraction: float = 3.5e-5
     min_pixels: int = 30
     min_contrast_sigma: float = 0.0
     open_px: int = 1
@@ -713,6 +721,17 @@ def altitude_from_onset(onset_range_m: float, params: ObstacleParams = ObstacleP
     return float(onset_range_m * math.sin(math.radians(params.tilt_deg + params.vertical_beam_deg / 2)))
 
 
+def min_area_m2(frame, params: "ObstacleParams" = None) -> float:
+    """The smallest obstacle area (m2) on ``frame``: ``params.min_area_m2``, or
+    ``params.min_area_fraction`` of the fan's area (``fov (r_max^2 - r_min^2) / 2``) when larger."""
+    params = params or ObstacleParams()
+    fan = 0.0
+    if frame.units == "m" and len(frame.ranges) and frame.n_beams > 1:
+        r0, r1 = float(np.min(np.abs(frame.ranges))), float(np.max(np.abs(frame.ranges)))
+        fan = 0.5 * float(frame.fov) * max(r1 * r1 - r0 * r0, 0.0)
+    return max(float(params.min_area_m2), float(params.min_area_fraction) * fan)
+
+
 def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray] = None,
                    ground_mask: Optional[np.ndarray] = None, ground_onset_m: float = math.nan,
                    params: ObstacleParams = ObstacleParams(), ground_level: Optional[np.ndarray] = None,
@@ -769,7 +788,7 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
         count, area, zsum = _component_sums(m, lab, n, np.ascontiguousarray(cell_area, dtype=np.float64), mode, sm,
                                             np.ascontiguousarray(lv_a, dtype=np.float32),
                                             np.ascontiguousarray(sv_a, dtype=np.float32), bbi, bri, mu, sg)
-    keep = (count >= params.min_pixels) & ((area >= params.min_area_m2) if frame.units == "m" else True)
+    keep = (count >= params.min_pixels) & ((area >= min_area_m2(frame, params)) if frame.units == "m" else True)
     keep[0] = False
     contrast = np.full(n, math.nan)
     if mode:
