@@ -425,12 +425,16 @@ def test_wall_extension_rules_on_a_corner_whose_walls_stop_3m_short():
     assert len(walls) == 2
     # today's joining rule alone: the walls end 3 m from their meeting point, beyond 1.2 m + 10 cm/m
     assert wall_corners(walls, WallParams(extend=False), points=(x, y)) == []
-    # short walls, no echo: 3 m of extension on 1.2 m walls (more than twice their length) is not
-    # supported; on 2 m walls it is
+    # short walls, no echo: 4 m of extension on 1.2 m walls (more than three times their length)
+    # is not supported; 3 m on them (2.5 times) is, and so is 3 m on 2 m walls
     assert len(wall_corners(extract_walls(*_two_walls(stop_m=3.0, length_m=2.0)), WallParams())) == 1
+    assert len(wall_corners(walls, WallParams(), points=(x, y))) == 1
+    x4, y4 = _two_walls(stop_m=4.0, length_m=1.2)
     st_ = {}
-    assert wall_corners(walls, WallParams(), points=(x, y), stats=st_) == []
+    assert wall_corners(extract_walls(x4, y4), WallParams(), points=(x4, y4), stats=st_) == []
     assert st_["rejected_evidence"] == 1
+    # at the ratio of before (2), the 3 m on 1.2 m walls was not supported either
+    assert wall_corners(walls, WallParams(extend_ratio=2.0), points=(x, y)) == []
     # the corner's own echo near the meeting point supports it; the position is the corner's
     ex, ey = _corner_echo()
     px, py = np.concatenate([x, ex]), np.concatenate([y, ey])

@@ -167,3 +167,15 @@ def test_floor_echo_on_every_bearing_is_not_noise():
     assert on_wall(MsisParams(), everywhere) >= 0.9 * nb
     off = MsisParams(segment=SegmentParams(dering_rings=False))
     assert on_wall(MsisParams(), behind) >= on_wall(off, behind) + 5
+
+
+def test_bowed_wall_hand_computed():
+    """Wall 1 (x = 10) bowed 0.1 m out of the tank: the ray along +x from (5, 5) meets the arc's
+    middle at 5.1 m, at normal incidence; the corners stay where they were."""
+    sc = TankScene(length_m=10.0, width_m=10.0, sensor_xy=(5.0, 5.0), heading_rad=0.0, bows_m=(0.0, 0.1, 0.0, 0.0))
+    r, wall, inc, dc = _cast(sc, np.radians([0.0, 45.0, 20.0]))
+    assert r[0] == pytest.approx(5.1, abs=1e-9) and inc[0] == pytest.approx(0.0, abs=1e-6)
+    assert r[1] == pytest.approx(5 * math.sqrt(2), abs=1e-6)       # the corner itself
+    flat = TankScene(length_m=10.0, width_m=10.0, sensor_xy=(5.0, 5.0), heading_rad=0.0)
+    r0, _, inc0, _ = _cast(flat, np.radians([20.0]))
+    assert r[2] > r0[0] and abs(inc[2] - inc0[0]) > 1e-3

@@ -48,7 +48,7 @@ def _variants() -> dict:
 VARIANT_NOTES = {"walls": "default",
                  "walls_no_spread_cap": "noise spread over whole beams only (no range-segment cap)",
                  "walls_no_floor_rule": "no floor rule (an echo from one range on every bearing counted as noise)",
-                 "walls_before": "neither: the chain before this check",
+                 "walls_before": "neither level rule (the levels before this check)",
                  "window": "document A's sliding window, noise levels"}
 
 

@@ -95,10 +95,13 @@ class WallParams:
     sonar's range); ``merge_m`` merges duplicates; ``sigma_floor_m`` floors the covariance.
 
     The extension and echo defaults were chosen on simulated rough and smooth-walled tanks with and
-    without a corner echo at several gains (``sonarkit eval msis``). ``extend_ratio`` is 2: smooth
-    walls extended 3-4 m beside 2-4 m of wall met within 1-6 cm of the true corner in development
-    scans (seed 11), and ratios of 1.5, 2 and 3 gave the same false rate there; 2 is the middle
-    ground against walls that are not quite straight.
+    without a corner echo at several gains (``sonarkit eval msis``). ``extend_ratio`` is 3 (2
+    before 2026-12-24): smooth walls extended 3-4 m beside 2-4 m of wall met within 1-6 cm of the
+    true corner in development scans (seed 11), and ratios of 1.5, 2 and 3 gave the same false rate
+    there; 2 had been kept against walls that are not quite straight. The second simulator's tanks
+    (:mod:`sonarkit.sim.tank`) draw walls bowed by up to 0.4 % of their length, with a floor echo
+    and multipath ghosts: there 3 found 86.2 / 87.2 % of all corners against 2's 85.7 / 85.9 %
+    (seeds 1 / 2, 1440 corners each) at 0.56 / 0.63 % false against 0.56 / 0.48 %.
     """
 
     inlier_m: float = 0.12
@@ -113,7 +116,7 @@ class WallParams:
     echo_radius_m: float = 0.3
     echo_radius_per_m: float = 0.02
     echo_min_points: int = 4
-    extend_ratio: float = 2.0
+    extend_ratio: float = 3.0
     extend_min_length_m: float = 1.0
     max_extension_m: float = float("inf")
     extension_sigma: float = 0.02

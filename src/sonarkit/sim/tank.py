@@ -16,8 +16,9 @@ with :mod:`sonarkit.sim.msis`, and it draws its physics differently on purpose:
   centimetres (the pulse and the wall's roughness);
 * **corner**: the dihedral's retro-reflection, a Gaussian spot of ``corner_m`` around each corner
   whose strength is ``glint`` times the strongest wall echo (0: absent);
-* **tank**: the floor met by the vertical beam (an echo from one range on on every bearing, in
-  half the scenes) and a multipath ghost of every wall farther out (in half);
+* **tank**: walls bowed by up to 0.4 % of their length (a sagitta of 6 cm on 15 m), the floor met
+  by the vertical beam (an echo from one range on on every bearing, in half the scenes) and a
+  multipath ghost of every wall farther out (in half);
 * **receiver**: spherical spreading partly compensated by a range gain (``tvg`` share of the
   40 log r), the head's gain in dB, speckle as exponential power on echoes and noise, a transmit
   ring over the first decimetres, and the Ping360's uncalibrated 8-bit counts (``counts_per_db``
@@ -63,7 +64,8 @@ class TankScene:
     floor_decay_m: the tank's floor met by the vertical beam's lower edge at ``floor_m`` (0: never),
     its echo ``floor_db`` over the noise there on every bearing, fading over ``floor_decay_m``;
     ghost_factor, ghost_db: a multipath copy of each wall echo at ``ghost_factor`` times its range
-    (0: none), ``ghost_db`` relative to it.
+    (0: none), ``ghost_db`` relative to it; bows_m: per wall the sagitta of its bow (the arc through
+    its corners; positive: its middle out of the tank, negative: into it).
     """
 
     length_m: float
@@ -93,6 +95,7 @@ class TankScene:
     floor_decay_m: float = 1.5
     ghost_factor: float = 0.0
     ghost_db: float = -10.0
+    bows_m: tuple = (0.0, 0.0, 0.0, 0.0)
     extra: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
@@ -156,9 +159,27 @@ def _cast(sc: TankScene, ang: np.ndarray):
     wall = np.argmin(t, axis=0)
     r = np.take_along_axis(t, wall[None], 0)[0]
     normal_cos = np.where(wall % 2 == 0, np.abs(dy), np.abs(dx))
+    cw = _corners_world(sc)
+    for w, sag in enumerate(sc.bows_m):
+        # a bowed wall: the arc through its two corners whose middle stands sag out of the tank
+        sel = wall == w
+        if sag == 0 or not sel.any():
+            continue
+        a, b = cw[w], cw[(w + 1) % 4]
+        mid, h = (a + b) / 2, float(np.hypot(*(b - a))) / 2
+        out = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])[w]      # away from the inside
+        rs = (h * h + sag * sag) / (2 * sag)                                        # signed radius
+        c = mid + (sag - rs) * out
+        px, py = x0 - c[0], y0 - c[1]
+        bq = dx[sel] * px + dy[sel] * py
+        disc = np.maximum(bq * bq - (px * px + py * py - rs * rs), 0.0)
+        roots = np.stack([-bq - np.sqrt(disc), -bq + np.sqrt(disc)])
+        pick = np.take_along_axis(roots, np.argmin(np.abs(roots - r[sel][None]), axis=0)[None], 0)[0]
+        r[sel] = np.where(pick > 0, pick, r[sel])
+        nx, ny = x0 + r[sel] * dx[sel] - c[0], y0 + r[sel] * dy[sel] - c[1]
+        normal_cos[sel] = np.abs(dx[sel] * nx + dy[sel] * ny) / np.maximum(np.hypot(nx, ny), 1e-12)
     inc = np.arccos(np.clip(normal_cos, 0.0, 1.0))
     hx, hy = x0 + r * dx, y0 + r * dy
-    cw = _corners_world(sc)
     shp = (4,) + (1,) * ang.ndim
     dc = np.min(np.hypot(hx[None] - cw[:, 0].reshape(shp), hy[None] - cw[:, 1].reshape(shp)), axis=0)
     return r, wall, inc, dc
@@ -298,4 +319,5 @@ def random_tank(rng: np.random.Generator, material: str = "mixed", glint: str = 
                      floor_m=float(rng.uniform(1.5, 6.0)) if rng.random() < 0.5 else 0.0,
                      floor_db=float(rng.uniform(8, 20)), floor_decay_m=float(rng.uniform(0.5, 3.0)),
                      ghost_factor=float(rng.uniform(1.15, 1.6)) if rng.random() < 0.5 else 0.0,
-                     ghost_db=float(rng.uniform(-16, -6)))
+                     ghost_db=float(rng.uniform(-16, -6)),
+                     bows_m=tuple(float(v) for v in rng.uniform(-1, 1, 4) * rng.uniform(0, 0.004) * np.array([L, W, L, W])))
