@@ -116,3 +116,34 @@ def test_an_interrupt_inside_compiled_code_is_still_an_interrupt(signum, code, w
     assert capsys.readouterr().err.strip().splitlines() == [f"sonarkit: {word}"]
     with pytest.raises(SystemError, match="a real bug"):      # anything else keeps its traceback
         run_app(app, ["other"])
+
+
+def test_an_interrupt_something_swallowed_still_ends_the_run(tmp_path, capsys):
+    """The handler's exception swallowed on the way (numba compiling a kernel catches what is
+    raised inside it): the staged output keeps nothing and the run exits 143 with one line."""
+    import typer
+
+    from sonarkit.cli import common
+
+    out = tmp_path / "made" / "o"
+    app = typer.Typer()
+
+    @app.command()
+    def run():
+        with common.Staged(out) as stage:
+            (stage / "result.json").write_text("{}")
+            try:
+                common._on_signal(signal.SIGTERM, None)       # as the signal would, then swallowed
+            except BaseException:
+                pass
+
+    @app.callback()
+    def cb():
+        pass
+
+    with pytest.raises(SystemExit) as e:
+        common.run_app(app, ["run"])
+    assert e.value.code == 143
+    assert capsys.readouterr().err.strip().splitlines() == ["sonarkit: terminated"]
+    assert not (tmp_path / "made").exists()
+    assert common.pending_interrupt() is None

@@ -108,6 +108,11 @@ class Staged:
                 break
 
     def __exit__(self, exc_type, exc, tb):
+        if exc_type is None and pending_interrupt() is not None:
+            # an interrupt something swallowed: the run did not end as asked, keep nothing of it
+            shutil.rmtree(self.dir, ignore_errors=True)
+            self._remove_created()
+            raise Interrupted(pending_interrupt())
         try:
             if exc_type is None:
                 fresh = {f.name for f in self.dir.iterdir()}
@@ -203,8 +208,21 @@ class Interrupted(BaseException):
         self.signum = signum
 
 
+#: the last SIGINT / SIGTERM this process received under :func:`run_app` (None: none). The handler
+#: raises :class:`Interrupted`, but a library may swallow it (numba compiling a kernel catches
+#: what is raised inside it): the staged output and :func:`run_app` look here too.
+_PENDING: Optional[int] = None
+
+
 def _on_signal(signum, frame):
+    global _PENDING
+    _PENDING = signum
     raise Interrupted(signum)
+
+
+def pending_interrupt() -> Optional[int]:
+    """The signal received under :func:`run_app` and not yet reported (None: none)."""
+    return _PENDING
 
 
 def _interrupt_behind(exc: BaseException) -> Optional[BaseException]:
@@ -252,9 +270,11 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
     interrupted``); 143 SIGTERM (``sonarkit: terminated``). Anything else is a bug and keeps its
     traceback.
     """
+    global _PENDING
     old_showwarning = warnings.showwarning
     old_handlers = {}
     warnings.showwarning = _warning_line
+    _PENDING = None
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             old_handlers[sig] = signal.signal(sig, _on_signal)
@@ -267,7 +287,10 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
             # typer returns Exit's code in non-standalone mode (and 130 for a KeyboardInterrupt it
             # caught itself); a command returns None
             code = rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
-            if code == EXIT_SIGINT:
+            if _PENDING is not None and code != EXIT_SIGINT:
+                # the handler's exception was swallowed on the way (see _PENDING): report it now
+                code = _report_interrupt(Interrupted(_PENDING))
+            elif code == EXIT_SIGINT:
                 typer.echo("sonarkit: interrupted", err=True)
         except (Interrupted, KeyboardInterrupt) as exc:
             code = _report_interrupt(exc)
@@ -292,4 +315,5 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
         warnings.showwarning = old_showwarning
         for sig, h in old_handlers.items():
             signal.signal(sig, h)
+        _PENDING = None
     sys.exit(code)
