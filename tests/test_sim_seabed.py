@@ -115,3 +115,27 @@ def test_lowest_mode_follows_the_waters_ring_down():
     wo_in = background_inside(img, without)[:, :160].mean()
     assert w_in > 0.95 and w_in > wo_in + 0.1
     assert background_inside(img, with_p)[:, 160:].mean() < 0.01          # the bed is not background
+
+
+def test_lowest_mode_holds_with_a_few_saturated_16_bit_pixels():
+    """A 16-bit bearing of N(300, 50) with 20 pixels at 65535: the span is taken again up to the
+    99.5th percentile, so the water's mode is not squeezed into a few bins."""
+    from sonarkit.fls.background import _lowest_mode_rows
+
+    rng = np.random.default_rng(0)
+    for mu, sg in ((300.0, 50.0), (100.0, 10.0), (50.0, 5.0)):
+        x = rng.normal(mu, sg, (1, 4600))
+        x[0, :20] = 65535
+        m, s = _lowest_mode_rows(np.ascontiguousarray(x), 0.5)
+        assert abs(m[0] - mu) < 0.15 * sg and abs(s[0] - sg) < 0.15 * sg
+
+
+def test_lowest_mode_of_a_bearing_of_water_alone_is_not_biased_low():
+    """461 values of water alone (a frame's bearing with no bed): the estimate's median within
+    0.1 sigma of the truth and its 5th percentile within 0.4 sigma (noisy histogram flanks)."""
+    from sonarkit.fls.background import _lowest_mode_rows
+
+    rng = np.random.default_rng(1)
+    m, s = _lowest_mode_rows(np.ascontiguousarray(rng.normal(100.0, 10.0, (300, 461))), 0.5)
+    assert abs(np.median(m) - 100.0) < 1.0 and np.percentile(m, 5) > 96.0
+    assert abs(np.median(s) - 10.0) < 1.0

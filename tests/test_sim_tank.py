@@ -179,3 +179,28 @@ def test_bowed_wall_hand_computed():
     flat = TankScene(length_m=10.0, width_m=10.0, sensor_xy=(5.0, 5.0), heading_rad=0.0)
     r0, _, inc0, _ = _cast(flat, np.radians([20.0]))
     assert r[2] > r0[0] and abs(inc[2] - inc0[0]) > 1e-3
+
+
+@pytest.mark.parametrize("sector_deg, nb", [(360, 400), (20, 44), (30, 67)])
+def test_floor_rule_keeps_walls_at_one_range_on_every_beam(sector_deg, nb):
+    """A round tank around the head, or a narrow sector square on to a wall: a thin band at one
+    range on (nearly) every beam is a wall, not a floor echo; every beam keeps its return, and
+    without ringing blanking or dering the floor rule does not touch the levels."""
+    from sonarkit.core.model import PolarImage
+    from sonarkit.msis.pipeline import MsisParams, scan_points
+
+    rng = np.random.default_rng(1)
+    n = 600
+    ranges = (np.arange(n) + 0.5) * 10 / n
+    bear = np.radians(np.linspace(-sector_deg / 2, sector_deg / 2, nb, endpoint=sector_deg < 360))
+    img = np.clip(rng.normal(20, 4, (nb, n)), 0, 255)
+    for i, b in enumerate(bear):
+        j = int(round((5.0 / max(math.cos(b), 0.2) if sector_deg < 360 else 5.0) / (10 / n)))
+        img[i, j:j + 4] += rng.uniform(100, 180)
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    scan = PolarImage(img, bear, ranges, np.arange(nb) * 0.01)
+    ret, _, _, _ = scan_points(scan, MsisParams())
+    assert len(np.unique(ret.beam)) >= 0.95 * nb
+    f1, t1 = noise_levels(scan, SegmentParams(dering=False))
+    f2, t2 = noise_levels(scan, SegmentParams(dering=False, dering_rings=False))
+    assert np.array_equal(t1, t2)

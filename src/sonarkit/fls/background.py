@@ -431,11 +431,13 @@ def _cdf_value(cum, h, v0, bw, rank):
 
 
 @njit(cache=True)
-def _lowest_mode_rows(per, min_sigma, n_hist=64, frac=0.2, n_fine=1024):
+def _lowest_mode_rows(per, min_sigma, n_hist=32, frac=0.2, n_fine=1024):
     """:func:`fit_background_robust`'s ``"lowest_mode"`` estimate per row of ``per`` (its positive
-    values), from one fine histogram of each row (``n_fine`` bins over its span; quantiles and
-    medians read off it, linear within a bin): the histogram of the values between their 1st and
-    99th percentiles in ``n_hist`` bins, smoothed (1 2 3 2 1); its lowest local maximum reaching
+    values), from one fine histogram of each row (``n_fine`` bins over its span, or up to a tenth
+    over its 99.5th percentile when that is under half the span: a few saturated pixels of a 16-bit
+    frame; quantiles and medians read off it, linear within a bin): the histogram of the values between their 1st and
+    99th percentiles in ``n_hist`` bins (32: with 64, a bearing of water alone, 461 values, gave
+    noisy flanks whose first local maximum sat 0.5 sigma low), smoothed (1 2 3 2 1); its lowest local maximum reaching
     ``frac`` of the highest; sigma 1.4826 x the median distance below it of the values under it;
     then the median of the values within 2 sigma of it and the sigma again about that, and at least
     1.4826 x the values' median distance from it within 3 of those sigmas (speckle's upper tail).
@@ -466,14 +468,24 @@ def _lowest_mode_rows(per, min_sigma, n_hist=64, frac=0.2, n_fine=1024):
             sigma[i] = min_sigma
             continue
         bw = (vmax - vmin) / n_fine * (1 + 1e-9)
-        h[:] = 0.0
-        for j in range(n):
-            x = per[i, j]
-            if x > 0:
-                h[min(int((x - vmin) / bw), n_fine - 1)] += 1.0
-        cum[0] = 0.0
-        for k in range(n_fine):
-            cum[k + 1] = cum[k] + h[k]
+        for rep in range(2):
+            h[:] = 0.0
+            for j in range(n):
+                x = per[i, j]
+                if x > 0:
+                    t = (x - vmin) / bw
+                    h[n_fine - 1 if t >= n_fine else int(t)] += 1.0      # above the span: the last bin
+            cum[0] = 0.0
+            for k in range(n_fine):
+                cum[k + 1] = cum[k] + h[k]
+            if rep == 1:
+                break
+            # a few very bright pixels (16-bit or float frames) would squeeze the rest into a few
+            # bins: the span again up to the 99.5th percentile (and a tenth more)
+            top = _cdf_value(cum, h, vmin, bw, 0.995 * m)
+            if not (0.0 < top - vmin < 0.5 * (vmax - vmin)):
+                break
+            bw = 1.1 * (top - vmin) / n_fine
         lo = _cdf_value(cum, h, vmin, bw, 0.01 * (m - 1))
         hi = _cdf_value(cum, h, vmin, bw, 0.99 * (m - 1))
         if not hi > lo:

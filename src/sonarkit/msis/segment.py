@@ -108,7 +108,11 @@ class SegmentParams:
         beam, so the beams' noise floors and spread are measured without those bins
         (:func:`noise_levels`) and the bins are re-expressed against their range's median over
         beams (:func:`dering`). On the second simulator's scenes with such a floor it raised the
-        corners found from 76.5 % (9.1 % false) to 88.8 % (0 % false).
+        corners found from 76.5 % (9.1 % false) to 88.8 % (0 % false). Only on scans of at least
+        ``dering_min_beams`` beams covering ``ring_min_coverage_deg`` of bearing, and only on runs
+        of at least ``floor_min_m`` (0.3 m, at most 5 % of the range): a wall is a thin band even
+        where it lies at one range on every beam (a round tank, a narrow sector square on to a
+        wall), a floor echo lasts.
     cfar_train, cfar_guard, cfar_pfa: CA-CFAR training and guard cells (each side) and the false
         alarm probability (exponential power model: alpha = N (Pfa^(-1/N) - 1)). 48 / 12 cells
         (0.8 / 0.2 m at 600 bins over 10 m) were chosen on simulated scans: an oblique wall
@@ -143,6 +147,7 @@ class SegmentParams:
     dering_k: float = 3.0
     dering_min_beams: int = 32
     dering_rings: bool = True
+    floor_min_m: float = 0.3
 
 
 @dataclass
@@ -452,17 +457,41 @@ def _dering_zone(img: np.ndarray, lo: int, hi: int, floor: np.ndarray, spread: f
     img[:, lo:hi] = new
 
 
-def _ring_zones(img: np.ndarray, start: int, floor: np.ndarray, spread: float, pad: int = 2) -> list:
-    """Runs of range bins from ``start`` on where the median over beams (every ``n // 32``-th) of
-    value less the beam's floor exceeds one noise ``spread``: an echo from one range on every
-    bearing (the floor or the surface met by the vertical beam, a ring), widened by ``pad`` bins."""
+def _ring_zones(img: np.ndarray, start: int, floor: np.ndarray, spread: float, min_bins: int, pad: int = 2) -> list:
+    """Runs of at least ``min_bins`` range bins from ``start`` on where the median over beams
+    (every ``n // 32``-th) of value less the beam's floor exceeds one noise ``spread``: an echo
+    from one range on every bearing that lasts (the floor met by the vertical beam), widened by
+    ``pad`` bins (see :func:`_profile_zones`)."""
     n, m = img.shape
     if m - start < 2 or n < 8:
         return []
     step = max(1, n // 32)
     sub = img[::step, start:].astype(np.float32) - np.asarray(floor, dtype=np.float32)[::step, None]
     on = np.median(sub, axis=0) > spread
-    return _runs(on, start, m, pad) if on.any() else []
+    return _runs(on, start, m, pad, min_bins) if on.any() else []
+
+
+def floor_rule_applies(scan: PolarImage, params: SegmentParams) -> bool:
+    """Whether :class:`SegmentParams` ``dering_rings`` acts on ``scan``: with ``dering`` (noise
+    levels, ringing blanking), at least ``dering_min_beams`` beams over at least
+    ``ring_min_coverage_deg`` of bearing."""
+    if not (params.dering_rings and params.dering and params.level == "noise" and params.auto_blanking):
+        return False
+    if scan.n_beams < params.dering_min_beams:
+        return False
+    b = np.unwrap(np.asarray(scan.bearings, dtype=float))
+    cover = float(np.ptp(b)) + (float(np.median(np.abs(np.diff(b)))) if len(b) > 1 else 0.0)
+    return math.degrees(cover) >= params.ring_min_coverage_deg
+
+
+def floor_min_bins(scan: PolarImage, params: SegmentParams) -> int:
+    """The fewest range bins of a floor echo's zone: ``floor_min_m`` (at most 5 % of the range)."""
+    r = np.asarray(scan.ranges, dtype=float)
+    if len(r) < 2:
+        return 1
+    dr = float(r[1] - r[0]) or 1.0
+    length = min(params.floor_min_m, 0.05 * float(r[-1] + dr / 2))
+    return max(2, int(math.ceil(length / abs(dr))))
 
 
 def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), noise=None) -> tuple[PolarImage, tuple]:
@@ -492,15 +521,15 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
     lo_m = min(params.min_blanking_m, blank)
     lo, hi = first_bin(scan.ranges, lo_m), first_bin(scan.ranges, blank)
     ringing = hi - lo >= 2
-    if not (ringing or params.dering_rings):
+    if not (ringing or floor_rule_applies(scan, params)):
         return scan, levels
     floor, thr_n = noise if noise is not None else noise_levels(scan, params)
     spread = float(np.median(thr_n - floor)) / max(params.noise_k, 1e-9)
     if not spread > 0:
         return scan, levels
     zones = [(lo, hi)] if ringing else []
-    if params.dering_rings:
-        zones += _ring_zones(scan.intensities, max(lo, hi), floor, spread)
+    if floor_rule_applies(scan, params):
+        zones += _ring_zones(scan.intensities, max(lo, hi), floor, spread, floor_min_bins(scan, params))
     if not zones:
         return scan, levels
     img = np.array(scan.intensities, copy=True)
@@ -692,11 +721,13 @@ def _segment_median_spread(data, fb: int, scale: float, params: SegmentParams):
     return float(np.median(_segment_spreads(data, fb, float(scale), k, 0.5, 0.9)))
 
 
-def _profile_zones(data, fb: int, scale: float, spread: float, pad: int = 2, q: float = 0.2) -> list:
-    """Runs of range bins (beyond ``fb``) where the median over beams (every ``n // 32``-th) stands
-    more than one ``spread`` (histogram units) over the ``q`` quantile of that median along range:
-    an echo from one range on every bearing (the floor or the surface met by the vertical beam, a
-    ring) rather than the noise. Each run widened by ``pad`` bins; ``[(a, b), ...]``."""
+def _profile_zones(data, fb: int, scale: float, spread: float, min_bins: int, pad: int = 2, q: float = 0.2) -> list:
+    """Runs of at least ``min_bins`` range bins (beyond ``fb``) where the median over beams (every
+    ``n // 32``-th) stands more than one ``spread`` (histogram units) over the ``q`` quantile of that
+    median along range: an echo from one range on every bearing that lasts (the floor met by the
+    vertical beam) rather than the noise, or a wall (a thin band, even when it is at one range on
+    every beam: a round tank, a sector square on to a wall). Each run widened by ``pad`` bins;
+    ``[(a, b), ...]``."""
     n, m = data.shape
     if m - fb < 8 or n < 8:
         return []
@@ -705,15 +736,25 @@ def _profile_zones(data, fb: int, scale: float, spread: float, pad: int = 2, q: 
     on = prof > np.quantile(prof, q) + spread
     if not on.any():
         return []
-    return _runs(on, fb, m, pad)
+    return _runs(on, fb, m, pad, min_bins)
 
 
-def _runs(on: np.ndarray, start: int, m: int, pad: int) -> list:
-    """The runs of ``on`` (indices from ``start``), each widened by ``pad`` within ``start..m``,
-    overlapping ones merged."""
+def _runs(on: np.ndarray, start: int, m: int, pad: int, min_bins: int = 1) -> list:
+    """The runs of ``on`` (indices from ``start``), those less than ``min_bins // 2`` apart joined
+    (an echo fading along range crosses the level on and off at its tail), those of at least
+    ``min_bins`` kept, each widened by ``pad`` within ``start..m``, overlapping ones merged."""
     edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))
-    out = []
+    joined = []
+    gap = max(0, min_bins // 2)
     for a, b in zip(edges[::2], edges[1::2]):
+        if joined and a - joined[-1][1] <= gap:
+            joined[-1] = (joined[-1][0], b)
+        else:
+            joined.append((a, b))
+    out = []
+    for a, b in joined:
+        if b - a < min_bins:
+            continue
         a, b = max(start, start + int(a) - pad), min(m, start + int(b) + pad)
         if out and a <= out[-1][1]:
             out[-1] = (out[-1][0], b)
@@ -753,10 +794,10 @@ def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> t
         data = np.nan_to_num(data, nan=0.0) if data.dtype.kind == "f" else data
         q50, q90 = _row_quantiles(data, fb, scale, 0.5, 0.9)
     seg = _segment_median_spread(data, fb, scale, params)
-    if params.dering_rings and seg is not None and len(q50) >= params.dering_min_beams:
+    if seg is not None and len(q50) and floor_rule_applies(scan, params):
         # an echo from one range on every bearing (the tank's floor) is no noise: the floor and
         # spread from the other bins, as long as it leaves a fifth of the beam
-        zones = _profile_zones(data, fb, scale, max(seg, params.min_spread * 255.0))
+        zones = _profile_zones(data, fb, scale, max(seg, params.min_spread * 255.0), floor_min_bins(scan, params))
         if zones:
             cols = np.zeros(data.shape[1], np.bool_)
             cols[fb:] = True
