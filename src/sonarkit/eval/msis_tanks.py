@@ -16,7 +16,6 @@ walls' noise-free echo 10 dB over the noise floor along at least 0.5 m of wall
 
 from __future__ import annotations
 
-import math
 import os
 import tempfile
 from typing import Callable, Optional
@@ -53,17 +52,11 @@ VARIANT_NOTES = {"walls": "default",
 
 
 def _match(found, truth, tol):
-    pairs = sorted((math.hypot(c.x - t["x"], c.y - t["y"]), i, j)
-                   for i, c in enumerate(found) for j, t in enumerate(truth))
-    uf, ut = set(), set()
-    for d, i, j in pairs:
-        if d > tol:
-            break
-        if i in uf or j in ut:
-            continue
-        uf.add(i)
-        ut.add(j)
-    return len(ut), len(found) - len(uf)
+    """``(hits, false)``: :func:`sonarkit.eval.msis.match_corners`, every true corner eligible."""
+    from .msis import match_corners
+
+    m = match_corners(found, [dict(t, eligible=True) for t in truth], tol=tol)
+    return m["n_hit"], m["n_false"]
 
 
 def _one(job) -> dict:

@@ -246,13 +246,11 @@ def _final_labels(m1, m2, m3, m4, c, valid, olab, obstacle, none):
     return out
 
 
-def frame_background(frames, params: BackgroundParams = BackgroundParams(), robust_level: Optional[str] = None):
+def frame_background(frames, params: BackgroundParams = BackgroundParams()):
     """A background model from the frames to be classified themselves (robust: objects do not bias
-    it; one frame is enough): :func:`~sonarkit.fls.background.fit_background_robust`, at
-    ``robust_level`` (default ``params.robust_level``; see :func:`background_params_for`)."""
+    it; one frame is enough): :func:`~sonarkit.fls.background.fit_background_robust` (``params``:
+    see :func:`background_params_for`)."""
     frames = list(frames)
-    if robust_level is not None and robust_level != params.robust_level:
-        params = replace(params, robust_level=robust_level)
     return fit_background_robust([smooth(f.polar) for f in frames], bearings=frames[0].bearings,
                                  params=params, smoothed=True)
 

@@ -521,14 +521,15 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
     lo_m = min(params.min_blanking_m, blank)
     lo, hi = first_bin(scan.ranges, lo_m), first_bin(scan.ranges, blank)
     ringing = hi - lo >= 2
-    if not (ringing or floor_rule_applies(scan, params)):
+    floors = floor_rule_applies(scan, params)
+    if not (ringing or floors):
         return scan, levels
     floor, thr_n = noise if noise is not None else noise_levels(scan, params)
     spread = float(np.median(thr_n - floor)) / max(params.noise_k, 1e-9)
     if not spread > 0:
         return scan, levels
     zones = [(lo, hi)] if ringing else []
-    if floor_rule_applies(scan, params):
+    if floors:
         zones += _ring_zones(scan.intensities, max(lo, hi), floor, spread, floor_min_bins(scan, params))
     if not zones:
         return scan, levels
@@ -725,7 +726,7 @@ def _profile_zones(data, fb: int, scale: float, spread: float, min_bins: int, pa
     """Runs of at least ``min_bins`` range bins (beyond ``fb``) where the median over beams (every
     ``n // 32``-th) stands more than one ``spread`` (histogram units) over the ``q`` quantile of that
     median along range: an echo from one range on every bearing that lasts (the floor met by the
-    vertical beam) rather than the noise, or a wall (a thin band, even when it is at one range on
+    vertical beam), not the noise, nor a wall (a thin band, even where it lies at one range on
     every beam: a round tank, a sector square on to a wall). Each run widened by ``pad`` bins;
     ``[(a, b), ...]``."""
     n, m = data.shape

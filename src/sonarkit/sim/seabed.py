@@ -27,7 +27,7 @@ the shipped model applies; the range is drawn from 40 to 90 m.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -59,7 +59,6 @@ class SeabedScene:
     display: str = "linear"            # or "log"
     background_counts: float = 30.0
     obstacles: tuple = ()              # ((range, bearing, size, height, db), ...)
-    extra: dict = field(default_factory=dict, compare=False)
 
 
 def random_seabed(rng: np.random.Generator) -> SeabedScene:
@@ -127,7 +126,7 @@ def render_seabed(sc: SeabedScene, rng: np.random.Generator, index: int = 0):
         sel = (np.abs(Rr - ro) <= half) & (np.abs((B - bo) * Rr) <= half)
         if not sel.any():
             continue
-        local = float(np.median(bed[sel])) if bed[sel].size else 1.0
+        local = float(np.median(bed[sel]))
         obj[sel] = np.maximum(obj[sel], max(local, 1.0) * 10 ** (odb / 10))
         ids[sel] = k
         # the shadow on the bed behind it: L = H r / (z - H)

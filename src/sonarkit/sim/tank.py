@@ -31,18 +31,17 @@ the truth is in the sensor frame (x ahead, y starboard, metres), as the chain re
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["TankScene", "backscatter", "random_tank", "render_tank", "tank_bytes", "tank_corners"]
 
-SOUND_SPEED = 1500.0
+SOUND_SPEED = 1500.0             # m/s, the Ping360 reader's default
 #: a wall is seen where its noise-free echo stands this far over the noise floor (dB)
 SEEN_DB = 10.0
 #: a corner is detectable when both its walls are seen over at least this length (m)
 SEEN_MIN_M = 0.5
-SAMPLE_PERIOD_S = 25e-9          # the Ping360's sample-period tick
 
 
 @dataclass(frozen=True)
@@ -96,7 +95,6 @@ class TankScene:
     ghost_factor: float = 0.0
     ghost_db: float = -10.0
     bows_m: tuple = (0.0, 0.0, 0.0, 0.0)
-    extra: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
         if not (self.length_m > 0 and self.width_m > 0):
@@ -118,17 +116,27 @@ def tank_corners(sc: TankScene, seen_m=None) -> list[dict]:
     given ``seen_m`` (per wall, from :func:`render_tank`'s info), whether they are ``detectable``:
     in range and both their walls seen over at least ``SEEN_MIN_M``. Corner ``k`` joins walls
     ``k - 1`` and ``k`` (walls 0..3: y = 0, x = length, y = width, x = 0)."""
-    c, s = math.cos(sc.heading_rad), math.sin(sc.heading_rad)
+    from ..core.geometry import world_to_sensor
+
     out = []
     for k, (wx, wy) in enumerate(_corners_world(sc)):
-        dx, dy = wx - sc.sensor_xy[0], wy - sc.sensor_xy[1]
-        x, y = c * dx + s * dy, -s * dx + c * dy
+        x, y = (float(v) for v in world_to_sensor(wx, wy, sc.sensor_xy[0], sc.sensor_xy[1], sc.heading_rad))
         r = math.hypot(x, y)
         d = {"id": k, "x": x, "y": y, "range_m": r, "in_range": r <= 0.95 * sc.range_m}
         if seen_m is not None:
             d["detectable"] = bool(d["in_range"] and min(seen_m[(k - 1) % 4], seen_m[k]) >= SEEN_MIN_M)
         out.append(d)
     return out
+
+
+def _floor_echo(sc: TankScene, r):
+    """The floor's echo over the noise (linear power ratio) at ranges ``r``: ``floor_db`` at
+    ``floor_m``, fading over ``floor_decay_m``; 0 nearer, or with no floor."""
+    r = np.asarray(r, dtype=float)
+    if not sc.floor_m > 0:
+        return np.zeros_like(r)
+    return np.where(r >= sc.floor_m, 10 ** (sc.floor_db / 10)
+                    * np.exp(-(r - sc.floor_m) / max(sc.floor_decay_m, 1e-3)), 0.0)
 
 
 def backscatter(material, incidence, exponent=10.0):
@@ -217,12 +225,7 @@ def render_tank(sc: TankScene, rng: np.random.Generator, info: bool = False):
     for w in range(4):
         face_snr[:, w] = np.sum(np.where(wall == w, p_face * spread_all, 0.0), axis=1)
     # over the background the wall is seen against: the noise, and the floor's echo at its range
-    r_mid = r[:, len(offs) // 2]
-    floor_echo = np.zeros_like(r_mid)
-    if sc.floor_m > 0:
-        floor_echo = np.where(r_mid >= sc.floor_m, 10 ** (sc.floor_db / 10)
-                              * np.exp(-(r_mid - sc.floor_m) / max(sc.floor_decay_m, 1e-3)), 0.0)
-    bg = 10 ** (-sc.snr_db / 10) * (1 + floor_echo)
+    bg = 10 ** (-sc.snr_db / 10) * (1 + _floor_echo(sc, r[:, len(offs) // 2]))
     face_db = 10 * np.log10((face_snr + 1e-30) / bg[:, None])
     for k in range(len(offs)):
         rk = r[:, k]
@@ -230,8 +233,7 @@ def render_tank(sc: TankScene, rng: np.random.Generator, info: bool = False):
         ok = (j0 >= 0) & (j0 < n)
         if not ok.any():
             continue
-        spread = 10 ** (-(1 - sc.tvg) * 40 * np.log10(np.maximum(rk, 0.3)) / 10)
-        amp = (p_face[:, k] + p_glint[:, k]) * spread
+        amp = (p_face[:, k] + p_glint[:, k]) * spread_all[:, k]
         # the echo from the face out over the trail (a pulse and a rough face), exponential
         for d in range(0, int(math.ceil(4 * trail / res)) + 1):
             jj = j0 + d
@@ -241,10 +243,8 @@ def render_tank(sc: TankScene, rng: np.random.Generator, info: bool = False):
         # a multipath ghost of every wall echo, farther by the factor, weaker by ghost_db
         rs = np.clip(np.floor(np.arange(n) / sc.ghost_factor).astype(int), 0, n - 1)
         P += 10 ** (sc.ghost_db / 10) * np.where(np.arange(n) / sc.ghost_factor < n, P[:, rs], 0.0)
-    if sc.floor_m > 0:
-        # the floor met by the vertical beam: from floor_m on every bearing, fading with range
-        fl = np.where(rb >= sc.floor_m, np.exp(-(rb - sc.floor_m) / max(sc.floor_decay_m, 1e-3)), 0.0)
-        P += 10 ** ((sc.floor_db - sc.snr_db) / 10) * fl[None, :]
+    # the floor met by the vertical beam: from floor_m on every bearing, fading with range
+    P += 10 ** (-sc.snr_db / 10) * _floor_echo(sc, rb)[None, :]
     # receiver: speckle, the noise floor, a transmit ring, the head's gain, 8-bit counts
     P *= rng.exponential(1.0, P.shape)
     noise = 10 ** (-sc.snr_db / 10) * rng.exponential(1.0, P.shape)
@@ -270,7 +270,7 @@ def render_tank(sc: TankScene, rng: np.random.Generator, info: bool = False):
 def tank_bytes(sc: TankScene, rng: np.random.Generator, info: bool = False):
     """The scene's one full turn as a Ping360 byte stream (``device_data`` messages); with
     ``info``, ``(bytes, info)`` (:func:`render_tank`'s info)."""
-    from ..io.ping360 import encode_device_data
+    from ..io.ping360 import SAMPLE_PERIOD_S, encode_device_data
 
     angles, counts, inf = render_tank(sc, rng, info=True)
     n = counts.shape[1]
