@@ -477,6 +477,30 @@ def test_extended_corner_needs_the_sonar_inside_its_wedge_and_a_clear_sight_line
     assert st_["rejected_sight"] >= 1
 
 
+def test_a_short_face_beside_the_sight_line_does_not_hide_the_corner():
+    """A pillar's 0.7 m face near the sonar blocks sight only along its own length: extended by its
+    length (as a wall that goes on), it would cross the sight line to the corner and hide it."""
+    xl, yl = _two_walls(stop_m=3.0, length_m=6.0)
+    t = np.arange(0.0, 0.72, 0.04)
+    fx, fy = np.full_like(t, 2.0), 1.0 + t          # x = 2, y 1.0 .. 1.68; the sight line crosses x = 2 at y 0.67
+    px, py = np.concatenate([xl, fx]), np.concatenate([yl, fy])
+    walls = extract_walls(px, py)
+    assert len(walls) == 3 and min(w.length for w in walls) < 1.0
+
+    def at_corner(params):
+        return [c for c in wall_corners(walls, params, points=(px, py)) if math.hypot(c.x - 6.0, c.y - 2.0) < 0.1]
+
+    assert len(at_corner(WallParams())) == 1
+    assert not at_corner(WallParams(sight_min_length_m=0.0))
+    # a face as long as the limit is a wall that goes on, and hides the corner again
+    t2 = np.arange(0.0, 1.2, 0.04)
+    gx, gy = np.full_like(t2, 2.0), 0.8 + t2         # 1.16 m: y 0.8 .. 1.96, extended: crosses y 0.67
+    qx, qy = np.concatenate([xl, gx]), np.concatenate([yl, gy])
+    w2 = extract_walls(qx, qy)
+    assert len(w2) == 3
+    assert not [c for c in wall_corners(w2, WallParams(), points=(qx, qy)) if math.hypot(c.x - 6.0, c.y - 2.0) < 0.1]
+
+
 def test_noise_levels_keep_the_same_returns_at_minus_and_plus_6_db():
     """The default (noise) levels follow the data: a head gain of -6 or +6 dB (an offset in dB,
     i.e. in SeaNet counts) or an uncalibrated scale keeps the returns; the fixed 22 dB does not."""

@@ -87,7 +87,14 @@ class WallParams:
     in the navigation-noise cells, where those returns are the local evidence the drifted lines
     lack); ``extension_sigma`` metres of offset error per metre of extension; ``wedge_check`` (the sonar
     must lie inside the corner); ``sight_extend_ratio`` (walls extended by this fraction of their
-    length block sight lines, and hide walls behind them: multipath ghosts).
+    length block sight lines, and hide walls behind them: multipath ghosts); ``sight_min_length_m``
+    (ours, issue 5: a segment shorter than this blocks sight only along its own length, unextended
+    -- a pillar's face, a bright target smeared across the beam, a ring's fragment is no wall that
+    goes on; extended, a 1 m face 3 m from the sonar hid a 60 degree sector and the tank walls in
+    it; 0: every wall extended. On ``sonarkit eval msis --scans 100``, all 23 cells, seed 1 / 2:
+    94.8 / 95.0 -> 95.5 / 95.5 % detected at 3.9 / 4.4 -> 3.9 / 4.4 % false with 1.0 m (seed 1:
+    95.6 % / 3.9 % with 1.5 m, 95.6 % / 4.0 % with 2 m); the tank scenes of :mod:`sonarkit.sim.tank`
+    unchanged, 86.2 / 87.2 % of 1440 corners).
     Rings: a "wall" whose points keep a constant range better than a line fits them
     (``ring_ratio``, ``ring_min_rms_m``) is the surface or bottom ring and is dropped.
     Band: ``angle_min_deg``..``angle_max_deg`` (document A's 70-120 degrees) with
@@ -123,6 +130,7 @@ class WallParams:
     wedge_check: bool = True
     min_range_m: float = 0.0
     sight_extend_ratio: float = 1.0
+    sight_min_length_m: float = 1.0
     echo_sigma_m: float = 0.15
     echo_fuse: bool = False
     echo_off_walls: bool = False
@@ -391,12 +399,21 @@ def _extended(W: Wall, by: float) -> tuple:
     return W.x0 - ux * by, W.y0 - uy * by, W.x1 + ux * by, W.y1 + uy * by
 
 
+def sight_segments(walls: list[Wall], params: WallParams = WallParams()) -> list[tuple]:
+    """The segments that block sight lines: each wall extended by ``sight_extend_ratio`` of its
+    length at both ends (a smooth wall is seen only where it faces the sonar, but it goes on),
+    except walls shorter than ``sight_min_length_m``, which block only along their own length."""
+    return [_extended(W, params.sight_extend_ratio * W.length if W.length >= params.sight_min_length_m else 0.0)
+            for W in walls]
+
+
 def first_surface_walls(walls: list[Wall], params: WallParams = WallParams()) -> list[bool]:
     """Which walls are seen directly, not behind another wall (multipath ghosts, echoes through a
     gap): a wall is hidden when the sight lines from the sonar to its two ends and its middle all
     cross another wall, each wall extended by ``sight_extend_ratio`` of its length at both ends
-    (a smooth wall is detected only where it faces the sonar, but it goes on)."""
-    ext = [_extended(W, params.sight_extend_ratio * W.length) for W in walls]
+    (a smooth wall is detected only where it faces the sonar, but it goes on); walls shorter than
+    ``sight_min_length_m`` are not extended (:func:`sight_segments`)."""
+    ext = sight_segments(walls, params)
     out = []
     for a, W in enumerate(walls):
         targets = ((W.x0, W.y0), (W.x1, W.y1), (0.5 * (W.x0 + W.x1), 0.5 * (W.y0 + W.y1)))
@@ -571,7 +588,7 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
         st.setdefault(key, 0)
     frames = [_wall_frame(W) for W in walls]
     usable = first_surface_walls(walls, params) if params.extend else [True] * len(walls)
-    ext_segs = [_extended(W, params.sight_extend_ratio * W.length) for W in walls]
+    ext_segs = sight_segments(walls, params)
     # which points lie on which wall: a corner's own echo may lie on the ends of its two walls
     # (RANSAC takes it in), never on a third wall
     on = np.zeros((len(walls), len(pxs)), bool)
