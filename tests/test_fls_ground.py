@@ -395,6 +395,55 @@ def test_a_ring_on_some_bearings_moves_only_those():
     assert np.nanmedian(np.abs(rf.edge_m[far] - r_on[far])) < 0.5
 
 
+def _refine_with(fr, **kw):
+    from dataclasses import replace as _rep
+    from sonarkit.fls.background import fit_background, smooth
+
+    s = smooth(fr.polar)
+    bg = fit_background([smooth(_arc_frame(ground=False, seed=99)[0].polar)], bearings=fr.bearings, smoothed=True)
+    cart = fan_to_cartesian(fr, s, 333)
+    fit = GroundFit(**{**_stub_fit(cart.image.shape).__dict__, "resolution": cart.resolution, "x_max": cart.x_max,
+                       "y_min": cart.y_min})
+    return refine_ground_edge(fit, fr, s, _BG(bg.mu, bg.sigma), _rep(EdgeParams(), **kw))
+
+
+def test_a_nadir_ring_seen_on_blocks_of_bearings_starts_the_ground_on_all():
+    # the bed below the sonar lies under every bearing; its side-lobe echo, seen on 40 % of them
+    # (blocks), starts the ground on all (the old all-bearings rule, one bin's share, switched off)
+    fr, r_on = _arc_frame()
+    rr = fr.ranges[None, :] * np.ones((fr.n_beams, 1))
+    blocks = ((np.arange(fr.n_beams) // 32) % 5 < 2)[:, None]            # 2 of every 5 blocks
+    ring = (rr > 8.0) & (rr < 8.6) & blocks
+    fr = fr.with_polar(np.where(ring, np.clip(fr.polar * 5.0, 1, 255), fr.polar).astype(np.float32))
+    on = _refine_with(fr, nadir_all_share=1.0)
+    assert np.nanmax(np.abs(on.edge_m - 8.0)) < 0.6
+    off = _refine_with(fr, nadir_all_share=1.0, nadir_seen_all=0.0)
+    dark = ~blocks[:, 0]
+    dark[:40] = False
+    assert np.nanmedian(off.edge_m[dark]) > 15.0                          # before: those bearings' main beam
+
+
+def test_a_nadir_band_wider_than_3_m_far_out_is_still_the_nadir_echo():
+    # at a higher altitude the side lobes light the bed over a wider band of ranges (here 8-11.3 m,
+    # 3.3 m): thinner than half its range, it is the nadir echo, not the bed proper
+    from dataclasses import replace as _rep
+
+    from sonarkit.fls.ground import _nadir_ring
+
+    dr = 0.2
+    r = np.arange(400) * dr
+    above = np.zeros((256, 400), bool)
+    above[:, (r >= 8.0) & (r < 11.3)] = True
+    above[:, r >= 20.0] = True                                           # the bed proper
+    valid = np.ones_like(above)
+    nad = _nadir_ring(above, valid, dr, EdgeParams())
+    assert nad is not None and r[nad[0]] == pytest.approx(8.0, abs=dr) and nad[2].all()
+    assert _nadir_ring(above, valid, dr, _rep(EdgeParams(), nadir_max_frac=0.0)) is None
+    wide = np.zeros_like(above)
+    wide[:, (r >= 8.0) & (r < 13.0)] = True                              # 5 m: more than half its range
+    assert _nadir_ring(wide, valid, dr, EdgeParams()) is None
+
+
 # ------------------------------------------------------------------ the compiled kernels
 def test_warp_ncc_matches_cv2_warp_affine():
     """The compiled NCC samples the image exactly as cv2.warpAffine's inverse bilinear warp."""

@@ -867,6 +867,24 @@ class EdgeParams:
         ``ring_share`` of the bearings are above the level, shorter than ``ring_max_m``, with dark
         water after it: two runs are one band unless the share falls below ``ring_merge`` x
         ``ring_share`` between them (a patchy bed lit from the first bins is not a train of rings).
+    nadir, nadir_share, nadir_beams, nadir_frac, nadir_all_share, nadir_max_m, nadir_max_frac,
+        nadir_seen_all: the seabed's nadir echo (:func:`_nadir_ring`): the vertical beam's side lobes
+        meet the bed straight below the sonar at the range of its altitude on every bearing, a band
+        before the bed proper; where it is seen, the ground starts there. The band: the first run of
+        bins where ``nadir_share`` of the bearings rise above the level, thinner than
+        ``max(nadir_max_m, nadir_max_frac x its range from the first bin)`` (ours, issue 9: the band
+        spans the ranges from the altitude out to where the side lobes fade, so it widens with the
+        altitude: at 7.6 m a 3.1 m band was taken for the bed and its ground lost); seen on a bearing
+        when ``nadir_frac`` of its cells rise, averaged over ``nadir_beams`` bearings, or on every
+        bearing when ``nadir_all_share`` of the bearings rise in one of its bins, or (ours, issue 9)
+        when ``nadir_seen_all`` of the bearings see it: the bed below the sonar lies under every
+        bearing, the side lobes' echo only varies in strength with the bearing (seen on blocks of
+        bearings, the ground's edge jumped between the band and the bed proper, which no annotator
+        draws; 0.3, not less: a band on a fifth of the bearings stays theirs). Both on the simulated
+        seeds 40-43 (the visible ground's outline): ground good or excellent 90.6 / 98.9 / 89.3 /
+        97.3 -> 91.2 / 98.9 / 91.6 / 97.9 % (the per-pixel labels' outline 90.1 / 98.9 / 86.3 / 93.6
+        -> 90.6 / 98.9 / 86.3 / 93.0 %); the second simulator's (:mod:`sonarkit.sim.seabed`) 81 %
+        unchanged.
     """
 
     k_sigma: float = 3.0
@@ -899,6 +917,8 @@ class EdgeParams:
     nadir_frac: float = 0.15
     nadir_all_share: float = 0.25
     nadir_max_m: float = 3.0
+    nadir_max_frac: float = 0.5
+    nadir_seen_all: float = 0.3
 
 
 def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
@@ -1232,13 +1252,15 @@ def _rings(opened, dr, p: EdgeParams):
 
 
 def _nadir_ring(above, valid, dr, p: EdgeParams):
-    """The seabed's nadir echo: the first thin band of ranges (shorter than ``ring_max_m``) where at
-    least ``nadir_share`` of the bearings rise above the level (the water before it is dark on every
-    bearing, so a share far above the level's false-alarm rate is an echo), and per bearing whether
-    the band is seen there: the share of its cells above the level, averaged over ``nadir_beams``
-    neighbouring bearings (the ring's strength varies slowly with bearing, speckle does not), at
-    least ``nadir_frac``. Returns (bin0, bin1, seen per bearing) or None (no band, or the band runs
-    on into the bed: the onset finds it)."""
+    """The seabed's nadir echo: the first thin band of ranges (shorter than ``max(nadir_max_m,
+    nadir_max_frac x`` its distance from the first bin``)``) where at least ``nadir_share`` of the
+    bearings rise above the level (the water before it is dark on every bearing, so a share far
+    above the level's false-alarm rate is an echo), and per bearing whether the band is seen there:
+    the share of its cells above the level, averaged over ``nadir_beams`` neighbouring bearings (the
+    ring's strength varies slowly with bearing, speckle does not), at least ``nadir_frac``; on every
+    bearing when ``nadir_seen_all`` of them see it (or ``nadir_all_share`` rise in one bin). Returns
+    (bin0, bin1, seen per bearing) or None (no band, or the band runs on into the bed: the onset
+    finds it)."""
     import cv2
 
     na, nv = _col_counts_nb(np.ascontiguousarray(above, dtype=bool), np.ascontiguousarray(valid, dtype=bool))
@@ -1263,13 +1285,16 @@ def _nadir_ring(above, valid, dr, p: EdgeParams):
     while j1 < nr and share[j1] >= max(0.5 * p.nadir_share, 0.5 * peak):
         peak = max(peak, float(share[j1]))
         j1 += 1
-    if (j1 - j0) * dr > p.nadir_max_m:      # no thin band: the bed itself (the onset finds it)
-        return None
+    if (j1 - j0) * dr > max(p.nadir_max_m, p.nadir_max_frac * j0 * dr):
+        return None                         # no thin band: the bed itself (the onset finds it)
     band = (_row_counts_nb(np.ascontiguousarray(above, dtype=bool), j0, j1) / float(j1 - j0)).astype(np.float32)
     sm = cv2.blur(band[:, None], (1, max(1, int(p.nadir_beams))), borderType=cv2.BORDER_REFLECT)[:, 0]
     if float(share[j0:j1].max()) >= p.nadir_all_share:          # a ring across the swath
         return j0, j1, np.ones(len(sm), bool)
-    return j0, j1, sm >= p.nadir_frac
+    seen = sm >= p.nadir_frac
+    if p.nadir_seen_all > 0 and float(seen.mean()) >= p.nadir_seen_all:
+        return j0, j1, np.ones(len(sm), bool)                   # the bed below is under every bearing
+    return j0, j1, seen
 
 
 def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, background,
