@@ -1,6 +1,7 @@
 """Document E's chain: the mixture rule, training with ROC-calibrated detectors, the model file, the
 whole-frame classification on a small seeded simulated set, and the command line."""
 
+import csv
 import json
 import math
 
@@ -174,6 +175,13 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     # the ground against the outline of the ground visible on the smoothed frame, beside the others
     gv = s["details"]["ground_good_or_excellent_visible"]
     assert gv is not None and 0 <= gv <= 1
+    # the headline is the visible ground's outline (the set carries it), the labels' beside it
+    assert s["details"]["ground_outline"] == "visible" and s["ground_good_or_excellent"] == gv
+    assert 0 <= s["details"]["ground_good_or_excellent_labels"] <= 1
+    rows = list(csv.DictReader(open(tmp_path / "ev" / "frames.csv")))
+    ge = [r for r in rows if r["ground_class"] in ("excellent", "good")]
+    assert len(ge) == round(gv * s["details"]["ground_frames"])
+    assert all(float(r["ground_e"]) == float(r["ground_e_visible"]) for r in rows if r["ground_e"] not in ("", "nan"))
     assert "standing out" in (tmp_path / "ev" / "summary.md").read_text()
 
 

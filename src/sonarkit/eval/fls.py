@@ -14,10 +14,15 @@ mission; without that folder, the model file's, else each frame's own robust est
   sigma of the background model used (BgFit), and its ROC over the number of sigmas;
 * **ground** (Sec. IV.B, Tables VI-IX): per frame with a true ground of at least 300 Cartesian
   pixels, the document's fit score ``e`` of the fitted ground against what an annotator outlines
-  (per bearing, everything from the first true ground cell out: a patchy bed is one ground) in the
-  333-row Cartesian image, and its class; the share good or excellent per site. Beside it the
-  strict figure, against the per-column silhouette of the per-pixel truth (every patch and gap of
-  a patchy bed moves its top);
+  (per bearing, everything from the first ground cell out: a patchy bed is one ground) in the
+  333-row Cartesian image, and its class; the share good or excellent per site. The annotator's
+  ground is the ground as it shows on the display (the simulator's ``ground_visible``: its echo 3
+  sigma of the *smoothed* frame's speckle over the background; the document's annotators outlined
+  what they saw), where the set carries it, else the per-pixel labels' ground. Beside it the
+  outline of the per-pixel labels (a cell is ground when its echo rises 3 sigma of the *raw*
+  speckle: a dim patch of bed over 15-25 bearings is then background from the near range on, and
+  its outline has radial slits no annotator draws), and the strict figure, against the per-column
+  silhouette of the per-pixel truth (every patch and gap of a patchy bed moves its top);
 * **obstacles**: a true obstacle is found when a detected obstacle's pixels touch its labelled
   pixels. The headline is obstacles of 1 m or more with labelled pixels (an obstacle that echoes
   nothing above the noise cannot be seen); the unfiltered figure (every true obstacle) is reported
@@ -140,6 +145,10 @@ def _rate(num, den):
     return (num / den) if den else float("nan")
 
 
+_OUTLINE = {"visible": "the ground as it shows on the smoothed frame",
+            "labels": "the per-pixel labels' ground"}
+
+
 def _outline(frame, ground_polar: np.ndarray, height_px: int) -> np.ndarray:
     """What an annotator outlines as the ground (document E annotated "the silhouette of all
     objects" with LabelMe): per bearing, everything from its first true ground cell to the far
@@ -227,21 +236,24 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             bg_models.append(bgm)
         # ground
         g_true = lab == LABELS["ground"]
-        e = e_strict = e_vis = math.nan
-        cls = strict_cls = vis_cls = "no ground"
+        e = e_strict = e_vis = e_lab = math.nan
+        cls = strict_cls = vis_cls = lab_cls = "no ground"
         if res.fit is not None:
             cart_true = fan_to_cartesian(f, g_true.astype(np.uint8), params.cart_height_px, "nearest").image > 0
             if cart_true.sum() >= params.ground.min_cluster_px:
                 fit_mask = np.asarray(res.fit.mask, bool) if res.fit.accepted else np.zeros(cart_true.shape, bool)
-                outline = _outline(f, g_true, params.cart_height_px)
-                e = ground_fit_score(fit_mask, outline, water_side=params.ground.water_side)
-                cls = fit_class(e)
+                e_lab = ground_fit_score(fit_mask, _outline(f, g_true, params.cart_height_px),
+                                         water_side=params.ground.water_side)
+                lab_cls = fit_class(e_lab)
                 e_strict = ground_fit_score(fit_mask, silhouette(cart_true), water_side=params.ground.water_side)
                 strict_cls = fit_class(e_strict)
                 if ss.ground_visible is not None:
                     e_vis = ground_fit_score(fit_mask, _outline(f, ss.ground_visible[i] > 0, params.cart_height_px),
                                              water_side=params.ground.water_side)
                     vis_cls = fit_class(e_vis)
+                # the headline: the annotator's outline of the ground as it shows on the display
+                # (the smoothed frame), else of the per-pixel labels
+                e, cls = (e_vis, vis_cls) if ss.ground_visible is not None else (e_lab, lab_cls)
         # obstacles
         ids = ss.ids[i] if ss.ids is not None else None
         masks_all, masks_kept, det_flags, kinds = [], [], [], []
@@ -292,9 +304,10 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             st["good_or_excellent"] += cls in ("excellent", "good")
             st["strict_good_or_excellent"] = st.get("strict_good_or_excellent", 0) + (strict_cls in ("excellent", "good"))
             st["visible_good_or_excellent"] = st.get("visible_good_or_excellent", 0) + (vis_cls in ("excellent", "good"))
+            st["labels_good_or_excellent"] = st.get("labels_good_or_excellent", 0) + (lab_cls in ("excellent", "good"))
         rows.append({"index": i, "site": site, "modem": bool(t["modem"]), "modem_found": res.modem,
                      "pulse": bool(t["pulse"]), "pulse_found": res.pulse, "ground_e": e, "ground_class": cls,
-                     "ground_e_strict": e_strict, "ground_e_visible": e_vis,
+                     "ground_e_strict": e_strict, "ground_e_visible": e_vis, "ground_e_labels": e_lab,
                      "obstacles_true": len(masks_all), "obstacles_true_1m": len(masks_kept),
                      "obstacles_found_1m": int(fk.sum()), "obstacles_detected": len(correct),
                      "obstacles_detected_correct": int(correct.sum()), "ms": 1000 * times[-1]})
@@ -328,6 +341,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         s["strict_share"] = _rate(s.get("strict_good_or_excellent", 0), s["ground_frames"])
     ge_strict = sum(s.get("strict_good_or_excellent", 0) for s in by_site.values())
     ge_vis = sum(s.get("visible_good_or_excellent", 0) for s in by_site.values())
+    ge_lab = sum(s.get("labels_good_or_excellent", 0) for s in by_site.values())
     summary = {
         "n_frames": len(rows),
         "modem": det("modem"),
@@ -341,6 +355,8 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             "ground_frames": gf, "ground_by_site": by_site,
             "ground_good_or_excellent_strict": _rate(ge_strict, gf),
             "ground_good_or_excellent_visible": _rate(ge_vis, gf) if ss.ground_visible is not None else None,
+            "ground_good_or_excellent_labels": _rate(ge_lab, gf),
+            "ground_outline": "visible" if ss.ground_visible is not None else "labels",
             "obstacles": {"true_1m_labelled": obs_kept, "found": found_kept, "true_all": obs_all,
                           "found_all": found_all, "recall_all": _rate(found_all, obs_all),
                           "removed_by_filter": removed, "detected": n_pred, "detected_correct": n_pred_ok,
@@ -464,11 +480,12 @@ def write_outputs(result: dict, out: Path) -> None:
         f"| background pixels explained, the document's per-bearing model | {_pct(_doc_bg(d))} | - | - |",
         f"| background pixels of the scenes within 3 sigma (each frame's own model) | "
         f"{_pct(d['background_in_scenes'])} of {d['background_pixels']:,} | - | - |",
-        f"| ground good or excellent (annotator's outline) | {_pct(s['ground_good_or_excellent'])} of "
-        f"{d['ground_frames']} frames | >= 95 % | {DOCUMENT['ground_good_or_excellent']} |",
-        *([f"| ground good or excellent (outline of the ground visible on the smoothed frame) | "
-           f"{_pct(d['ground_good_or_excellent_visible'])} of {d['ground_frames']} frames | - | - |"]
-          if d.get("ground_good_or_excellent_visible") is not None else []),
+        f"| ground good or excellent (annotator's outline: {_OUTLINE[d.get('ground_outline', 'labels')]}) | "
+        f"{_pct(s['ground_good_or_excellent'])} of {d['ground_frames']} frames | >= 95 % | "
+        f"{DOCUMENT['ground_good_or_excellent']} |",
+        *([f"| ground good or excellent (outline of the per-pixel labels' ground) | "
+           f"{_pct(d['ground_good_or_excellent_labels'])} of {d['ground_frames']} frames | - | - |"]
+          if d.get("ground_outline") == "visible" and d.get("ground_good_or_excellent_labels") is not None else []),
         f"| ground good or excellent (strict: per-pixel truth's silhouette) | "
         f"{_pct(d['ground_good_or_excellent_strict'])} of {d['ground_frames']} frames | - | - |",
         f"| obstacles >= {o['min_size_m']:g} m found | {_pct(s['obstacle_recall'])} of {o['true_1m_labelled']} "
