@@ -501,6 +501,38 @@ def test_a_short_face_beside_the_sight_line_does_not_hide_the_corner():
     assert not [c for c in wall_corners(w2, WallParams(), points=(qx, qy)) if math.hypot(c.x - 6.0, c.y - 2.0) < 0.1]
 
 
+def _overshoot_corner(tilt_deg, noise=0.01, seed=1):
+    """Wall A on y = 2 from x = 2 to 8.5, running 2.5 m (38 % of its length) past the corner at
+    (6, 2) behind wall B (its mirror image in B); wall B from 1 to 4 m off the corner, tilted by
+    ``tilt_deg`` from the perpendicular."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 6.5, 0.1)
+    ax, ay = 2.0 + t, np.full_like(t, 2.0)
+    u = np.arange(1.0, 4.0, 0.1)
+    th = math.radians(tilt_deg)
+    bx, by = 6.0 + u * math.sin(th), 2.0 - u * math.cos(th)
+    x = np.concatenate([ax, bx]) + rng.normal(0, noise, len(t) + len(u))
+    y = np.concatenate([ay, by]) + rng.normal(0, noise, len(t) + len(u))
+    return x, y
+
+
+def test_a_mirror_image_past_a_right_angle_corner_is_no_crossing():
+    x, y = _overshoot_corner(0.0)
+    walls = extract_walls(x, y)
+    assert len(walls) == 2
+    cs = wall_corners(walls, WallParams(), points=(x, y))
+    assert len(cs) == 1 and math.hypot(cs[0].x - 6.0, cs[0].y - 2.0) < 0.1
+    st_ = {}
+    assert wall_corners(walls, WallParams(overshoot_perp_deg=0.0), points=(x, y), stats=st_) == []
+    assert st_["rejected_crossing"] == 1
+    # 10 degrees off the perpendicular the mirror image would leave the wall's line: walls that cross
+    x2, y2 = _overshoot_corner(10.0)
+    w2 = extract_walls(x2, y2)
+    assert len(w2) == 2
+    st_ = {}
+    assert wall_corners(w2, WallParams(), points=(x2, y2), stats=st_) == [] and st_["rejected_crossing"] == 1
+
+
 def test_noise_levels_keep_the_same_returns_at_minus_and_plus_6_db():
     """The default (noise) levels follow the data: a head gain of -6 or +6 dB (an offset in dB,
     i.e. in SeaNet counts) or an uncalibrated scale keeps the returns; the fixed 22 dB does not."""

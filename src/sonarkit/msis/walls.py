@@ -94,7 +94,15 @@ class WallParams:
     it; 0: every wall extended. On ``sonarkit eval msis --scans 100``, all 23 cells, seed 1 / 2:
     94.8 / 95.0 -> 95.5 / 95.5 % detected at 3.9 / 4.4 -> 3.9 / 4.4 % false with 1.0 m (seed 1:
     95.6 % / 3.9 % with 1.5 m, 95.6 % / 4.0 % with 2 m); the tank scenes of :mod:`sonarkit.sim.tank`
-    unchanged, 86.2 / 87.2 % of 1440 corners).
+    unchanged, 86.2 / 87.2 % of 1440 corners). ``cross_fraction``, ``overshoot_fraction``,
+    ``overshoot_perp_deg``: walls that cross are no corner, except a wall's overshoot past it
+    behind the other wall (see :func:`wall_corners`); ``overshoot_perp_deg`` (ours, issue 5: 4
+    degrees; 0: off) lets the overshoot run to half the wall when the walls are perpendicular: a
+    smooth wall's mirror image in a wall seen only near normal incidence ran 31-48 % of its length
+    past their corner and the corner was rejected as a crossing; with it, all 23 cells, seeds 1 /
+    2: 95.5 / 95.5 -> 96.5 / 96.6 % detected at 3.9 / 4.4 -> 4.0 / 4.5 % false (without the angle
+    condition, 96.5 % at 4.6 % on seed 1: an object's face whose line meets a wall mid-way); the
+    tank scenes unchanged.
     Rings: a "wall" whose points keep a constant range better than a line fits them
     (``ring_ratio``, ``ring_min_rms_m``) is the surface or bottom ring and is dropped.
     Band: ``angle_min_deg``..``angle_max_deg`` (document A's 70-120 degrees) with
@@ -140,6 +148,7 @@ class WallParams:
     ring_min_rms_m: float = 0.015
     cross_fraction: float = 0.25
     overshoot_fraction: float = 0.3
+    overshoot_perp_deg: float = 4.0
     adjacent: bool = False
     adjacent_max_gap_deg: float = 90.0
     adjacent_max_range_fraction: float = 0.85
@@ -568,7 +577,9 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
     ``min(join, cross_fraction L)`` from both ends of a wall of length ``L``, except where one
     wall overshoots the corner by at most ``overshoot_fraction`` of its length and that part lies
     behind the other wall as seen from the sonar (a wall's multipath image in its perpendicular
-    neighbour continues it past their corner). The
+    neighbour continues it past their corner), or by more (up to half its length: the shorter
+    part is the overshoot) when the two walls are perpendicular within ``overshoot_perp_deg``
+    (only then does the mirror image lie on the wall's own line). The
     covariance follows from the two lines' offset variances at the meeting point (it grows with
     the distance from each wall's points) plus ``extension_sigma`` per metre of extension in
     each wall's offset (walls are not perfectly straight). ``stats`` (a dict) counts the
@@ -589,6 +600,7 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
     frames = [_wall_frame(W) for W in walls]
     usable = first_surface_walls(walls, params) if params.extend else [True] * len(walls)
     ext_segs = sight_segments(walls, params)
+    perp_cos = math.sin(math.radians(params.overshoot_perp_deg))     # |cos| of the walls' angle
     # which points lie on which wall: a corner's own echo may lie on the ends of its two walls
     # (RANSAC takes it in), never on a third wall
     on = np.zeros((len(walls), len(pxs)), bool)
@@ -623,8 +635,11 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
                     qx, qy = (W.x0, W.y0) if tp < 0.5 * L else (W.x1, W.y1)
                     (vnx, vny), voff = V.normal, V.offset
                     behind = (vnx * qx + vny * qy - voff) * (-voff) < 0
-                    if overshoots or not behind or short > params.overshoot_fraction * L:
+                    if overshoots or not behind:
                         break                      # the walls cross: not a corner
+                    if short > params.overshoot_fraction * L and not (
+                            params.overshoot_perp_deg > 0 and abs(n1x * n2x + n1y * n2y) <= perp_cos):
+                        break                      # longer: only on the wall's own line (a right angle)
                     overshoots += 1
                 ext = max(0.0, -tp, tp - L)
                 fx, fy = (W.x1, W.y1) if tp < 0.5 * L else (W.x0, W.y0)
