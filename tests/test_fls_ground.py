@@ -442,6 +442,16 @@ def test_a_nadir_band_wider_than_3_m_far_out_is_still_the_nadir_echo():
     wide = np.zeros_like(above)
     wide[:, (r >= 8.0) & (r < 13.0)] = True                              # 5 m: more than half its range
     assert _nadir_ring(wide, valid, dr, EdgeParams()) is None
+    # the bed itself, starting far out and running to the last bin, is no band (no dark water after)
+    far = np.zeros_like(above)
+    far[:, r >= 66.0] = True                                             # 66-80 m: thinner than 33 m
+    assert _nadir_ring(far, valid, dr, EdgeParams()) is None
+    # the fraction is of the band's range: 3.3 m at 5 m from the first bin, 2 m beyond a 1 m first range
+    near = np.zeros_like(above)
+    near[:, (r >= 5.0) & (r < 8.3)] = True
+    near[:, r >= 20.0] = True
+    assert _nadir_ring(near, valid, dr, EdgeParams()) is None            # 3.3 m > 0.5 x 5 m
+    assert _nadir_ring(near, valid, dr, EdgeParams(), r0=2.0) is not None   # 3.3 m < 0.5 x 7 m
 
 
 # ------------------------------------------------------------------ the compiled kernels

@@ -499,6 +499,16 @@ def test_a_short_face_beside_the_sight_line_does_not_hide_the_corner():
     w2 = extract_walls(qx, qy)
     assert len(w2) == 3
     assert not [c for c in wall_corners(w2, WallParams(), points=(qx, qy)) if math.hypot(c.x - 6.0, c.y - 2.0) < 0.1]
+    # a near wall seen square on is short but goes on: still extended as an occluder
+    from dataclasses import replace as _rep
+
+    from sonarkit.msis.walls import sight_segments
+
+    face = [w for w in walls if w.length < 1.0][0]
+    (sx0, sy0, sx1, sy1), = sight_segments([face])
+    assert math.hypot(sx1 - sx0, sy1 - sy0) == pytest.approx(face.length)
+    (qx0, qy0, qx1, qy1), = sight_segments([_rep(face, square_on=True)])
+    assert math.hypot(qx1 - qx0, qy1 - qy0) == pytest.approx(3 * face.length)
 
 
 def _overshoot_corner(tilt_deg, noise=0.01, seed=1):

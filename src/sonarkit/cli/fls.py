@@ -281,7 +281,8 @@ def run_evaluate(data: Path, out: Path, model_path: Optional[Path] = None, say=e
     s = res["summary"]
     say(f"{s['n_frames']} frames: modem {s['modem']['detection']:.3f} at {s['modem']['false_positive']:.3f} FP, "
         f"pulse {s['pulse']['detection']:.3f} at {s['pulse']['false_positive']:.3f} FP, background "
-        f"{s['background_explained']:.3f}, ground good/excellent {s['ground_good_or_excellent']:.3f}, obstacles "
+        f"{s['background_explained']:.3f}, ground good/excellent {s['ground_good_or_excellent']:.3f} "
+        f"({s['details'].get('ground_outline', 'labels')} outline), obstacles "
         f"recall {s['obstacle_recall']:.3f} precision {s['obstacle_precision']:.3f} -> {Path(out)}/summary.json, summary.md")
     return s
 

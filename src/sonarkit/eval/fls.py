@@ -12,8 +12,8 @@ mission; without that folder, the model file's, else each frame's own robust est
   it), and a ROC curve per score (every detector of :func:`sonarkit.fls.train.frame_scores`);
 * **background** (Sec. IV.A, Fig. 17-18): the share of the truth's background pixels within 3
   sigma of the background model used (BgFit), and its ROC over the number of sigmas;
-* **ground** (Sec. IV.B, Tables VI-IX): per frame with a true ground of at least 300 Cartesian
-  pixels, the document's fit score ``e`` of the fitted ground against what an annotator outlines
+* **ground** (Sec. IV.B, Tables VI-IX): per frame with a true ground (the visible one where the set
+  carries it, else the labels') of at least 300 Cartesian pixels, the document's fit score ``e`` of the fitted ground against what an annotator outlines
   (per bearing, everything from the first ground cell out: a patchy bed is one ground) in the
   333-row Cartesian image, and its class; the share good or excellent per site. The annotator's
   ground is the ground as it shows on the display (the simulator's ``ground_visible``: its echo 3
@@ -240,7 +240,11 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         cls = strict_cls = vis_cls = lab_cls = "no ground"
         if res.fit is not None:
             cart_true = fan_to_cartesian(f, g_true.astype(np.uint8), params.cart_height_px, "nearest").image > 0
-            if cart_true.sum() >= params.ground.min_cluster_px:
+            # a frame has ground when the headline's ground (the visible one where the set carries
+            # it, else the labels') covers at least min_cluster_px Cartesian pixels
+            cart_sel = cart_true if ss.ground_visible is None else fan_to_cartesian(
+                f, (ss.ground_visible[i] > 0).astype(np.uint8), params.cart_height_px, "nearest").image > 0
+            if cart_sel.sum() >= params.ground.min_cluster_px:
                 fit_mask = np.asarray(res.fit.mask, bool) if res.fit.accepted else np.zeros(cart_true.shape, bool)
                 e_lab = ground_fit_score(fit_mask, _outline(f, g_true, params.cart_height_px),
                                          water_side=params.ground.water_side)
@@ -338,6 +342,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     ge = sum(s["good_or_excellent"] for s in by_site.values())
     for s in by_site.values():
         s["share"] = _rate(s["good_or_excellent"], s["ground_frames"])
+        s["labels_share"] = _rate(s.get("labels_good_or_excellent", 0), s["ground_frames"])
         s["strict_share"] = _rate(s.get("strict_good_or_excellent", 0), s["ground_frames"])
     ge_strict = sum(s.get("strict_good_or_excellent", 0) for s in by_site.values())
     ge_vis = sum(s.get("visible_good_or_excellent", 0) for s in by_site.values())
@@ -527,13 +532,16 @@ def write_outputs(result: dict, out: Path) -> None:
                 lines.append(f"| {names[k]} | {v['frames']} | {v['found']} / {v['n']} ({_pct(v['recall'])}) |")
         lines.append("")
     lines += [
-        "| site | frames with ground | excellent | good | poor | unacceptable | good or excellent | strict |",
-        "|---|---|---|---|---|---|---|---|",
+        f"Ground classes per site against the annotator's outline ({_OUTLINE[d.get('ground_outline', 'labels')]}):",
+        "",
+        "| site | frames with ground | excellent | good | poor | unacceptable | good or excellent | labels' outline | strict |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for site, st in sorted(d["ground_by_site"].items()):
         c = st["classes"]
         lines.append(f"| {site} | {st['ground_frames']} | {c['excellent']} | {c['good']} | {c['poor']} | "
-                     f"{c['unacceptable']} | {_pct(st['share'])} | {_pct(st['strict_share'])} |")
+                     f"{c['unacceptable']} | {_pct(st['share'])} | {_pct(st.get('labels_share'))} | "
+                     f"{_pct(st['strict_share'])} |")
     be = d.get("background_experiment")
     if be:
         lines += ["", f"Background model from k object-free frames of a site, tested on its last {be['n_test_per_site']} "

@@ -872,7 +872,7 @@ class EdgeParams:
         meet the bed straight below the sonar at the range of its altitude on every bearing, a band
         before the bed proper; where it is seen, the ground starts there. The band: the first run of
         bins where ``nadir_share`` of the bearings rise above the level, thinner than
-        ``max(nadir_max_m, nadir_max_frac x its range from the first bin)`` (ours, issue 9: the band
+        ``max(nadir_max_m, nadir_max_frac x its range)`` and ending before the last bin (ours, issue 9: the band
         spans the ranges from the altitude out to where the side lobes fade, so it widens with the
         altitude: at 7.6 m a 3.1 m band was taken for the bed and its ground lost); seen on a bearing
         when ``nadir_frac`` of its cells rise, averaged over ``nadir_beams`` bearings, or on every
@@ -881,10 +881,11 @@ class EdgeParams:
         bearing, the side lobes' echo only varies in strength with the bearing (seen on blocks of
         bearings, the ground's edge jumped between the band and the bed proper, which no annotator
         draws; 0.3, not less: a band on a fifth of the bearings stays theirs). Both on the simulated
-        seeds 40-43 (the visible ground's outline): ground good or excellent 90.6 / 98.9 / 89.3 /
-        97.3 -> 91.2 / 98.9 / 91.6 / 97.9 % (the per-pixel labels' outline 90.1 / 98.9 / 86.3 / 93.6
-        -> 90.6 / 98.9 / 86.3 / 93.0 %); the second simulator's (:mod:`sonarkit.sim.seabed`) 81 %
-        unchanged.
+        seeds 40-43 (``sonarkit fls evaluate``: frames whose visible ground covers 300 Cartesian
+        pixels, against its outline): ground good or excellent 91.1 / 98.5 / 88.2 / 96.0 -> 91.7 /
+        99.0 / 91.8 / 97.0 % of 192 / 198 / 195 / 199 frames (against the per-pixel labels' outline,
+        same frames, 90.6 / 98.5 / 76.9 / 91.0 -> 91.1 / 99.0 / 76.4 / 90.5 %); the second
+        simulator's (:mod:`sonarkit.sim.seabed`) 81 / 87 % unchanged.
     """
 
     k_sigma: float = 3.0
@@ -1251,9 +1252,10 @@ def _rings(opened, dr, p: EdgeParams):
     return out
 
 
-def _nadir_ring(above, valid, dr, p: EdgeParams):
+def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0):
     """The seabed's nadir echo: the first thin band of ranges (shorter than ``max(nadir_max_m,
-    nadir_max_frac x`` its distance from the first bin``)``) where at least ``nadir_share`` of the
+    nadir_max_frac x`` its range``)``, ``r0`` the near edge of the first bin, and ending before the
+    last bin: dark water after it) where at least ``nadir_share`` of the
     bearings rise above the level (the water before it is dark on every bearing, so a share far
     above the level's false-alarm rate is an echo), and per bearing whether the band is seen there:
     the share of its cells above the level, averaged over ``nadir_beams`` neighbouring bearings (the
@@ -1285,7 +1287,7 @@ def _nadir_ring(above, valid, dr, p: EdgeParams):
     while j1 < nr and share[j1] >= max(0.5 * p.nadir_share, 0.5 * peak):
         peak = max(peak, float(share[j1]))
         j1 += 1
-    if (j1 - j0) * dr > max(p.nadir_max_m, p.nadir_max_frac * j0 * dr):
+    if j1 >= nr or (j1 - j0) * dr > max(p.nadir_max_m, p.nadir_max_frac * (r0 + j0 * dr)):
         return None                         # no thin band: the bed itself (the onset finds it)
     band = (_row_counts_nb(np.ascontiguousarray(above, dtype=bool), j0, j1) / float(j1 - j0)).astype(np.float32)
     sm = cv2.blur(band[:, None], (1, max(1, int(p.nadir_beams))), borderType=cv2.BORDER_REFLECT)[:, 0]
@@ -1360,7 +1362,7 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
     start = rings[-1][1] + max(1, int(round(params.ring_gap_m / dr))) if rings else None
     first = _first_run(opened if params.open_main else above, dr, params, lo, hi, start)
     if params.nadir:
-        nad = _nadir_ring(above, valid, dr, params)
+        nad = _nadir_ring(above, valid, dr, params, float(ranges[0]) - dr / 2)
         if nad is not None:
             j0, _, seen = nad
             first = np.where(seen, np.where(first >= 0, np.minimum(first, j0), j0), first)

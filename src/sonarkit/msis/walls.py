@@ -90,11 +90,12 @@ class WallParams:
     length block sight lines, and hide walls behind them: multipath ghosts); ``sight_min_length_m``
     (ours, issue 5: a segment shorter than this blocks sight only along its own length, unextended
     -- a pillar's face, a bright target smeared across the beam, a ring's fragment is no wall that
-    goes on; extended, a 1 m face 3 m from the sonar hid a 60 degree sector and the tank walls in
-    it; 0: every wall extended. On ``sonarkit eval msis --scans 100``, all 23 cells, seed 1 / 2:
+    goes on; extended, a 0.9 m face 3 m from the sonar hid a 50 degree sector and the tank walls in
+    it; near walls seen square on are still extended; 0: every wall extended. On ``sonarkit eval msis --scans 100``, all 23 cells, seed 1 / 2:
     94.8 / 95.0 -> 95.5 / 95.5 % detected at 3.9 / 4.4 -> 3.9 / 4.4 % false with 1.0 m (seed 1:
     95.6 % / 3.9 % with 1.5 m, 95.6 % / 4.0 % with 2 m); the tank scenes of :mod:`sonarkit.sim.tank`
-    unchanged, 86.2 / 87.2 % of 1440 corners). ``cross_fraction``, ``overshoot_fraction``,
+    unchanged, 86.2 / 87.2 % of 1440 corners; with ``overshoot_perp_deg`` and near walls seen square
+    on still extended, the final code: 96.4 / 96.5 % at 4.0 / 4.5 %). ``cross_fraction``, ``overshoot_fraction``,
     ``overshoot_perp_deg``: walls that cross are no corner, except a wall's overshoot past it
     behind the other wall (see :func:`wall_corners`); ``overshoot_perp_deg`` (ours, issue 5: 4
     degrees; 0: off) lets the overshoot run to half the wall when the walls are perpendicular: a
@@ -411,9 +412,10 @@ def _extended(W: Wall, by: float) -> tuple:
 def sight_segments(walls: list[Wall], params: WallParams = WallParams()) -> list[tuple]:
     """The segments that block sight lines: each wall extended by ``sight_extend_ratio`` of its
     length at both ends (a smooth wall is seen only where it faces the sonar, but it goes on),
-    except walls shorter than ``sight_min_length_m``, which block only along their own length."""
-    return [_extended(W, params.sight_extend_ratio * W.length if W.length >= params.sight_min_length_m else 0.0)
-            for W in walls]
+    except walls shorter than ``sight_min_length_m``, which block only along their own length
+    (a near wall seen square on, :func:`square_on_walls`, is a wall that goes on: extended)."""
+    return [_extended(W, params.sight_extend_ratio * W.length
+                      if (W.length >= params.sight_min_length_m or W.square_on) else 0.0) for W in walls]
 
 
 def first_surface_walls(walls: list[Wall], params: WallParams = WallParams()) -> list[bool]:
