@@ -454,6 +454,32 @@ def test_a_nadir_band_wider_than_3_m_far_out_is_still_the_nadir_echo():
     assert _nadir_ring(near, valid, dr, EdgeParams(), r0=2.0) is not None   # 3.3 m < 0.5 x 7 m
 
 
+def test_a_nadir_echo_rising_in_the_first_bins_is_no_ring_down():
+    # a sonar 1.3 m over the bed with a 1.1 m first range: the nadir echo starts in the first bins,
+    # where a ring-down would be; a ring-down is strongest at the first bin and decays, an echo rises
+    from dataclasses import replace as _rep
+
+    from sonarkit.fls.ground import _nadir_ring
+
+    dr = 0.2
+    r = np.arange(400) * dr
+    valid = np.ones((256, 400), bool)
+
+    def band(shares):
+        a = np.zeros((256, 400), bool)
+        for j, f in enumerate(shares):
+            a[:int(f * 256), j] = True
+        a[:, r >= 20.0] = True                                           # the bed proper
+        return a
+
+    echo = band([0.05, 0.2, 0.3, 0.32, 0.25, 0.15, 0.05])
+    nad = _nadir_ring(echo, valid, dr, EdgeParams(), r0=1.1)
+    assert nad is not None and nad[0] == 1 and nad[2].all()
+    assert _nadir_ring(echo, valid, dr, _rep(EdgeParams(), nadir_rise_bins=0), r0=1.1) is None
+    ring_down = band([0.6, 0.4, 0.25, 0.12, 0.05])                      # decays from the first bin
+    assert _nadir_ring(ring_down, valid, dr, EdgeParams(), r0=1.1) is None
+
+
 # ------------------------------------------------------------------ the compiled kernels
 def test_warp_ncc_matches_cv2_warp_affine():
     """The compiled NCC samples the image exactly as cv2.warpAffine's inverse bilinear warp."""

@@ -868,7 +868,7 @@ class EdgeParams:
         water after it: two runs are one band unless the share falls below ``ring_merge`` x
         ``ring_share`` between them (a patchy bed lit from the first bins is not a train of rings).
     nadir, nadir_share, nadir_beams, nadir_frac, nadir_all_share, nadir_max_m, nadir_max_frac,
-        nadir_seen_all: the seabed's nadir echo (:func:`_nadir_ring`): the vertical beam's side lobes
+        nadir_seen_all, nadir_rise_bins: the seabed's nadir echo (:func:`_nadir_ring`): the vertical beam's side lobes
         meet the bed straight below the sonar at the range of its altitude on every bearing, a band
         before the bed proper; where it is seen, the ground starts there. The band: the first run of
         bins where ``nadir_share`` of the bearings rise above the level, thinner than
@@ -885,7 +885,14 @@ class EdgeParams:
         pixels, against its outline): ground good or excellent 91.1 / 98.5 / 88.2 / 96.0 -> 91.7 /
         99.0 / 91.8 / 97.0 % of 192 / 198 / 195 / 199 frames (against the per-pixel labels' outline,
         same frames, 90.6 / 98.5 / 76.9 / 91.0 -> 91.1 / 99.0 / 76.4 / 90.5 %); the second
-        simulator's (:mod:`sonarkit.sim.seabed`) 81 / 87 % unchanged.
+        simulator's (:mod:`sonarkit.sim.seabed`) 81 / 87 % unchanged. A band in the first bins is
+        the transducer's ring-down and skipped, unless (ours, issue 9) the share of bearings above
+        the level rises over its first ``nadir_rise_bins`` bins from under half its peak: a
+        ring-down is strongest at the first bin and decays, an echo rises (a sonar flying 1.3 m
+        over the bed with a 1.1 m first range sees its nadir echo there); on the same seeds 91.7 /
+        99.0 / 91.8 / 97.0 -> 92.7 / 99.0 / 93.3 / 99.0 % (labels' outline 91.1 / 99.0 / 76.4 /
+        90.5 -> 91.7 / 99.0 / 77.9 / 91.5 %; 1 bin the same, 3 bins 98.0 % on seed 43), the second
+        simulator unchanged.
     """
 
     k_sigma: float = 3.0
@@ -920,6 +927,7 @@ class EdgeParams:
     nadir_max_m: float = 3.0
     nadir_max_frac: float = 0.5
     nadir_seen_all: float = 0.3
+    nadir_rise_bins: int = 2
 
 
 def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
@@ -1252,6 +1260,18 @@ def _rings(opened, dr, p: EdgeParams):
     return out
 
 
+def _rising_edge(share: np.ndarray, n: int) -> bool:
+    """Does the share of bearings above the level rise from the first bin over at least ``n`` bins,
+    from under half its peak (an echo's rising edge), rather than start at its highest and decay (a
+    transducer's ring-down)? ``n`` 0: never."""
+    if n <= 0 or len(share) < 2:
+        return False
+    k = 0
+    while k + 1 < len(share) and share[k + 1] >= share[k]:
+        k += 1
+    return k >= n and share[0] < 0.5 * share[k]
+
+
 def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0):
     """The seabed's nadir echo: the first thin band of ranges (shorter than ``max(nadir_max_m,
     nadir_max_frac x`` its range``)``, ``r0`` the near edge of the first bin, and ending before the
@@ -1271,7 +1291,7 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0):
     if len(on) == 0:
         return None
     j0 = int(on[0])
-    if j0 < max(2, int(round(p.ring_gap_m / dr))):
+    if j0 < max(2, int(round(p.ring_gap_m / dr))) and not _rising_edge(share, p.nadir_rise_bins):
         # a band from the first bins: the transducer's ring-down, not the bed; the nadir echo is
         # the next band (before, the search stopped here and the nadir ring was never adopted)
         k = j0
