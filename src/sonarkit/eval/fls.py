@@ -43,6 +43,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.fls import LABELS
 from .fls_metrics import auc, match_obstacles
+from .harness import pct as _pct
 
 __all__ = ["load_sim_set", "evaluate_set", "write_outputs", "DOCUMENT"]
 
@@ -422,10 +423,6 @@ def _plot_roc(path: Path, curves: dict, title: str, budget: Optional[float] = No
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def _pct(v):
-    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.1f} %"
 
 
 def _doc_bg(details: dict):

@@ -13,6 +13,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from .harness import pct as _pct
+
 __all__ = ["make_seabed_set", "evaluate_seabed", "seabed_table", "VARIANTS"]
 
 #: name: (what, ClassifyParams changes)
@@ -63,10 +65,6 @@ def evaluate_seabed(n_frames: int = 100, seed: int = 1, progress: Optional[Calla
             "modem_false_positive": s["modem"]["false_positive"], "pulse_false_positive": s["pulse"]["false_positive"],
             "ms_per_frame_median": s["details"].get("ms_per_frame_median")}
     return out
-
-
-def _pct(v):
-    return "n/a" if v is None or v != v else f"{100 * v:.1f} %"
 
 
 def seabed_table(res: dict) -> str:

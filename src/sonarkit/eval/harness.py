@@ -78,6 +78,11 @@ def _r(v, nd=3):
     return None if v is None else round(float(v), nd)
 
 
+def pct(v) -> str:
+    """A share (0 to 1) as the evaluation tables print it: ``"12.3 %"``, ``"n/a"`` for None or NaN."""
+    return "n/a" if v is None or v != v else f"{100 * v:.1f} %"
+
+
 def to_json(results: list[BenchResult]) -> str:
     """``{"benchmarks": [row, ...]}``, times and ratios rounded to 4 decimals."""
     rows = []

@@ -22,6 +22,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from .harness import pct as _pct
+
 __all__ = ["evaluate_tanks", "tank_cells", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
 
 TOL_M = 0.3
@@ -130,10 +132,6 @@ def evaluate_tanks(n_per_cell: int = 30, seed: int = 1, progress: Optional[Calla
     return {"simulator": "sonarkit.sim.tank", "n_per_cell": n_per_cell, "seed": seed, "tolerance_m": TOL_M,
             "tight_tolerance_m": TOL_TIGHT_M, "cells": out_cells, "totals": totals,
             "variant_notes": VARIANT_NOTES}
-
-
-def _pct(v):
-    return "n/a" if v is None else f"{100 * v:.1f} %"
 
 
 def tanks_table(res: dict) -> str:

@@ -1280,7 +1280,9 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0):
     above the level's false-alarm rate is an echo), and per bearing whether the band is seen there:
     the share of its cells above the level, averaged over ``nadir_beams`` neighbouring bearings (the
     ring's strength varies slowly with bearing, speckle does not), at least ``nadir_frac``; on every
-    bearing when ``nadir_seen_all`` of them see it (or ``nadir_all_share`` rise in one bin). Returns
+    bearing when ``nadir_seen_all`` of them see it (or ``nadir_all_share`` rise in one bin). A band
+    in the first bins is the transducer's ring-down and skipped, unless it rises
+    (:func:`_rising_edge`, ``nadir_rise_bins``). Returns
     (bin0, bin1, seen per bearing) or None (no band, or the band runs on into the bed: the onset
     finds it)."""
     import cv2
