@@ -423,9 +423,9 @@ def test_a_nadir_ring_seen_on_blocks_of_bearings_starts_the_ground_on_all():
     assert np.nanmedian(off.edge_m[dark]) > 15.0                          # before: those bearings' main beam
 
 
-def test_a_nadir_band_wider_than_3_m_far_out_is_still_the_nadir_echo():
-    # at a higher altitude the side lobes light the bed over a wider band of ranges (here 8-11.3 m,
-    # 3.3 m): thinner than half its range, it is the nadir echo, not the bed proper
+def test_a_nadir_band_wider_than_5_m_far_out_is_still_the_nadir_echo():
+    # at a higher altitude the side lobes light the bed over a wider band of ranges (here 14-19.6 m,
+    # 5.6 m): thinner than half its range, it is the nadir echo, not the bed proper
     from dataclasses import replace as _rep
 
     from sonarkit.fls.ground import _nadir_ring
@@ -433,25 +433,45 @@ def test_a_nadir_band_wider_than_3_m_far_out_is_still_the_nadir_echo():
     dr = 0.2
     r = np.arange(400) * dr
     above = np.zeros((256, 400), bool)
-    above[:, (r >= 8.0) & (r < 11.3)] = True
-    above[:, r >= 20.0] = True                                           # the bed proper
+    above[:, (r >= 14.0) & (r < 19.6)] = True
+    above[:, r >= 30.0] = True                                           # the bed proper
     valid = np.ones_like(above)
     nad = _nadir_ring(above, valid, dr, EdgeParams())
-    assert nad is not None and r[nad[0]] == pytest.approx(8.0, abs=dr) and nad[2].all()
+    assert nad is not None and r[nad[0]] == pytest.approx(14.0, abs=dr) and nad[2].all()
     assert _nadir_ring(above, valid, dr, _rep(EdgeParams(), nadir_max_frac=0.0)) is None
     wide = np.zeros_like(above)
-    wide[:, (r >= 8.0) & (r < 13.0)] = True                              # 5 m: more than half its range
+    wide[:, (r >= 8.0) & (r < 14.0)] = True                              # 6 m: over 5 m and half its range
     assert _nadir_ring(wide, valid, dr, EdgeParams()) is None
     # the bed itself, starting far out and running to the last bin, is no band (no dark water after)
     far = np.zeros_like(above)
     far[:, r >= 66.0] = True                                             # 66-80 m: thinner than 33 m
     assert _nadir_ring(far, valid, dr, EdgeParams()) is None
-    # the fraction is of the band's range: 3.3 m at 5 m from the first bin, 2 m beyond a 1 m first range
+    # the fraction is of the band's range: 5.5 m at 5 m from the first bin, 12 m beyond a 7 m first range
     near = np.zeros_like(above)
-    near[:, (r >= 5.0) & (r < 8.3)] = True
+    near[:, (r >= 5.0) & (r < 10.5)] = True
     near[:, r >= 20.0] = True
-    assert _nadir_ring(near, valid, dr, EdgeParams()) is None            # 3.3 m > 0.5 x 5 m
-    assert _nadir_ring(near, valid, dr, EdgeParams(), r0=2.0) is not None   # 3.3 m < 0.5 x 7 m
+    assert _nadir_ring(near, valid, dr, EdgeParams()) is None            # 5.5 m > max(5 m, 0.5 x 5 m)
+    assert _nadir_ring(near, valid, dr, EdgeParams(), r0=7.0) is not None   # 5.5 m < 0.5 x 12 m
+
+
+def test_a_low_sonars_nadir_band_of_3_5_m_is_the_nadir_echo():
+    # 2 m over the bed the side lobes light it from the altitude out towards the main beam's onset:
+    # a 3.5 m band from 1.6 m on, dark water, then the patchy bed proper; the 3 m limit of before
+    # took the band for the bed
+    from dataclasses import replace as _rep
+
+    from sonarkit.fls.ground import _nadir_ring
+
+    dr = 0.2
+    r = np.arange(400) * dr
+    above = np.zeros((256, 400), bool)
+    above[:, (r >= 1.6) & (r < 5.1)] = True
+    above[::3, r >= 9.0] = True                                          # the bed proper, patchy
+    valid = np.ones_like(above)
+    nad = _nadir_ring(above, valid, dr, EdgeParams())
+    assert nad is not None and r[nad[0]] == pytest.approx(1.6, abs=dr) and r[nad[1]] == pytest.approx(5.1, abs=dr)
+    assert nad[2].all()
+    assert _nadir_ring(above, valid, dr, _rep(EdgeParams(), nadir_max_m=3.0)) is None
 
 
 def test_a_nadir_echo_rising_in_the_first_bins_is_no_ring_down():

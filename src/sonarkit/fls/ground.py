@@ -892,7 +892,14 @@ class EdgeParams:
         over the bed with a 1.1 m first range sees its nadir echo there); on the same seeds 91.7 /
         99.0 / 91.8 / 97.0 -> 92.7 / 99.0 / 93.3 / 99.0 % (labels' outline 91.1 / 99.0 / 76.4 /
         90.5 -> 91.7 / 99.0 / 77.9 / 91.5 %; 1 bin the same, 3 bins 98.0 % on seed 43), the second
-        simulator unchanged.
+        simulator unchanged. ``nadir_max_m`` 5 m (ours, issue 9; 3 m before): low over the bed the
+        side lobes light it from the altitude out to the main beam's onset (about 4.3 times the
+        altitude at a 6 degree tilt), so a sonar 2 m up saw a 3.5 m band from 1.6 m on, which the 3 m
+        limit took for the bed proper, and the patchy bed behind it gave the ground's edge a jump on
+        every block of bearings; seeds 40-43 92.7 / 99.0 / 93.3 / 99.0 -> 95.8 / 99.5 / 93.3 / 100.0 %
+        (labels' outline 91.7 / 99.0 / 77.9 / 91.5 -> 94.8 / 99.5 / 77.9 / 92.5 %; 4 m: 95.3 % on
+        seed 40, the rest as 5 m; 6 m as 5 m; 8 m: 92.3 % on seed 42), the second simulator unchanged
+        (81 / 87 %).
     """
 
     k_sigma: float = 3.0
@@ -924,7 +931,7 @@ class EdgeParams:
     nadir_beams: int = 31
     nadir_frac: float = 0.15
     nadir_all_share: float = 0.25
-    nadir_max_m: float = 3.0
+    nadir_max_m: float = 5.0
     nadir_max_frac: float = 0.5
     nadir_seen_all: float = 0.3
     nadir_rise_bins: int = 2
