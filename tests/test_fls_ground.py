@@ -474,6 +474,53 @@ def test_a_low_sonars_nadir_band_of_3_5_m_is_the_nadir_echo():
     assert _nadir_ring(above, valid, dr, _rep(EdgeParams(), nadir_max_m=3.0)) is None
 
 
+def test_a_faint_nadir_ring_is_found_on_blocks_of_bearings():
+    # a ring 1.8 times the water's level lifts few single cells over the raw speckle's 3 sigma, but
+    # the mean of 31 bearings stands far over the smoothed background's spread: the ground starts
+    # at the ring; without the block test it starts at the main beam's onset (25.6 m)
+    fr, r_on = _arc_frame()
+    rr = fr.ranges[None, :] * np.ones((fr.n_beams, 1))
+    ring = (rr > 8.0) & (rr < 8.6)
+    faint = fr.with_polar(np.where(ring, np.clip(fr.polar * 1.8, 1, 255), fr.polar).astype(np.float32))
+    assert np.nanmedian(_refine_with(faint).edge_m) == pytest.approx(8.0, abs=0.5)
+    assert np.nanmedian(_refine_with(faint, nadir_block_k=0.0).edge_m) == pytest.approx(float(np.median(r_on)), abs=1.0)
+    # no ring: the block test adds nothing (the water's blocks stay under the level)
+    assert np.nanmedian(_refine_with(fr).edge_m) == pytest.approx(float(np.median(r_on)), abs=1.0)
+
+
+def test_nadir_blocks_on_linear_and_log_displays():
+    from sonarkit.fls.ground import _nadir_blocks
+
+    rng = np.random.default_rng(5)
+    nb, nr = 310, 120
+    mu = np.full(nb, 20.0, np.float32)
+    sg = np.full(nb, 2.0, np.float32)                                    # the smoothed frames' spread
+    prof = np.ones(nr, np.float32)
+    s = (20.0 + 2.0 * rng.standard_normal((nb, nr))).astype(np.float32)
+    s[:, 50:53] += 10.0                                                  # 5 sigma on every bearing
+    s[:155, 80:82] += 10.0                                               # on half of them
+    valid = np.ones((nb, nr), bool)
+    p = EdgeParams()                                                     # k 4, blocks of 31
+    got = _nadir_blocks(s, valid, mu, sg, prof, False, p)
+    assert got[:, 50:53].all() and got[:150, 80:82].all() and not got[160:, 80:82].any()
+    rest = np.ones(nr, bool)
+    rest[[50, 51, 52, 80, 81]] = False
+    assert not got[:, rest].any()                                        # speckle: no block over 4 sigma
+    assert not _nadir_blocks(s, valid, mu, sg, prof, False, _rep_k(p, 6.0))[:, 50:53].any()
+    # a log display: the block's mean excess over k sigma
+    assert (_nadir_blocks(s, valid, mu, sg, prof, True, p) == got).all()
+    # blocks with fewer than half their cells valid say nothing
+    v = valid.copy()
+    v[:, 50:53] = False
+    assert not _nadir_blocks(s, v, mu, sg, prof, False, p)[:, 50:53].any()
+
+
+def _rep_k(p, k):
+    from dataclasses import replace as _rep
+
+    return _rep(p, nadir_block_k=k)
+
+
 def test_a_nadir_echo_rising_in_the_first_bins_is_no_ring_down():
     # a sonar 1.3 m over the bed with a 1.1 m first range: the nadir echo starts in the first bins,
     # where a ring-down would be; a ring-down is strongest at the first bin and decays, an echo rises

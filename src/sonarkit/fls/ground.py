@@ -900,6 +900,18 @@ class EdgeParams:
         (labels' outline 91.7 / 99.0 / 77.9 / 91.5 -> 94.8 / 99.5 / 77.9 / 92.5 %; 4 m: 95.3 % on
         seed 40, the rest as 5 m; 6 m as 5 m; 8 m: 92.3 % on seed 42), the second simulator unchanged
         (81 / 87 %).
+    nadir_block_k: (ours, issue 9; 0: off) the nadir echo is also sought on blocks of
+        ``nadir_beams`` bearings (:func:`_nadir_blocks`): a block's mean over the background's level
+        by more than this many of the background's smoothed sigmas. The echo lies at one range on
+        every bearing, so the mean over 31 bearings shows a faint one that single cells (tested
+        against ``k_sigma`` of the raw speckle) show on 4-14 % of the bearings, under
+        ``nadir_share``: the ground an annotator draws from that ring started at the bed proper,
+        or on a few blocks of bearings at the ring. Seeds 40-43, ground good or excellent against
+        the visible ground: 95.8 / 99.5 / 93.3 / 100.0 -> 95.8 / 99.5 / 97.4 / 100.0 % (each frame's
+        own background 89.1 / 94.4 / 90.3 / 92.5 -> 89.1 / 94.4 / 94.4 / 94.0 %); k 3: 95.3 / 95.4 % on
+        seeds 40 / 42, 5: s43 99.5 %, 6: 96.4 / 97.4 / 99.0 %, 8: s42 94.9 %; 1.5 finds the side
+        lobes' faint bed behind the ring too (93.8 / 85.6 % on seeds 40 / 42). The second simulator
+        (no side-lobe floor) unchanged, 81 / 87 %.
     """
 
     k_sigma: float = 3.0
@@ -935,6 +947,7 @@ class EdgeParams:
     nadir_max_frac: float = 0.5
     nadir_seen_all: float = 0.3
     nadir_rise_bins: int = 2
+    nadir_block_k: float = 4.0
 
 
 def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
@@ -1169,9 +1182,15 @@ def _onsets(s, raw, valid, mu, sg, ranges, p: EdgeParams, lo_bin=None, hi_bin=No
     return _first_run(above, dr, p, lo_bin, hi_bin, start_bin), f
 
 
-def _above(s, raw, valid, mu, sg, p):
+def _above(s, raw, valid, mu, sg, p, info=None):
+    """The cells above the onset level (see :class:`EdgeParams`) and the level's spread factor;
+    ``info`` (a dict, optional) receives the range profile (``"prof"``) and whether the display is
+    logarithmic (``"log"``)."""
     nb, nr = s.shape
     prof = _range_profile(s, mu, valid, sg, open_bins=p.profile_open_bins) if p.range_profile else np.ones(nr, np.float32)
+    if info is not None:
+        info["prof"] = prof
+        info["log"] = False
     # the local level mu[:, None] * prof[None, :] is only read on every 8th bearing by the spread
     # estimates (_local_sd, _local_cv subsample by 8): only those rows are formed, the full level is
     # compared on the fly (compiled, the same float32 products and sums)
@@ -1182,6 +1201,8 @@ def _above(s, raw, valid, mu, sg, p):
     s32 = np.ascontiguousarray(s, dtype=np.float32)
     v8 = np.ascontiguousarray(valid, dtype=bool)
     if p.level == "auto" and _display_is_log(raw, s):
+        if info is not None:
+            info["log"] = True
         sd = _local_sd(raw, s, mu_sub, step, subsampled=True)
         c = p.k_log * sd
         if p.background_floor:
@@ -1279,7 +1300,58 @@ def _rising_edge(share: np.ndarray, n: int) -> bool:
     return k >= n and share[0] < 0.5 * share[k]
 
 
-def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0):
+def _nadir_blocks(s, valid, mu, sg, prof, log: bool, p: EdgeParams) -> np.ndarray:
+    """The nadir echo's cells seen on blocks of bearings (ours, issue 9): per block of
+    ``nadir_beams`` neighbouring bearings and range bin, the block's mean smoothed intensity over
+    the background's level (``mu`` times the range profile ``prof``) by more than ``nadir_block_k``
+    of the background's own (smoothed) spread, ``sigma``: in a linear display the block's mean
+    ratio over ``1 + k median(sigma / mu)``, in a log one its mean excess over ``k median(sigma)``.
+    The nadir echo lies at one range on every bearing, so averaging across bearings shows an echo
+    a single cell's test (``k_sigma`` of the *raw* speckle) misses; a block's mean of the smoothed
+    frame has about a third of a cell's spread over 31 bearings. A block counts where at least half
+    its cells are valid. Every bearing of a block gets its block's answer (a bool array of ``s``'s
+    shape)."""
+    nb, nr = s.shape
+    B = max(1, int(p.nadir_beams))
+    nblk = max(1, nb // B)
+    edges = np.linspace(0, nb, nblk + 1).astype(np.int64)
+    mu32 = np.maximum(np.asarray(mu, dtype=np.float32), np.float32(1e-3))
+    sg64 = np.asarray(sg, dtype=np.float64)
+    k = float(p.nadir_block_k)
+    thr = k * float(np.median(sg64)) if log else 1.0 + k * float(np.median(sg64 / mu32))
+    return _nadir_blocks_nb(np.ascontiguousarray(s, dtype=np.float32), np.ascontiguousarray(valid, dtype=bool),
+                            mu32, np.ascontiguousarray(prof, dtype=np.float32), edges, bool(log),
+                            float(thr)).view(bool)
+
+
+@njit(cache=True)
+def _nadir_blocks_nb(s, valid, mu, prof, edges, log, thr):
+    """:func:`_nadir_blocks`' kernel: per block ``edges[b]:edges[b + 1]`` of rows and per column
+    the mean of ``s / (mu prof)`` (``s - mu prof`` when ``log``) over the valid cells over ``thr``,
+    with at least half the block's cells valid; the answer on every valid cell of the block."""
+    nb, nr = s.shape
+    out = np.zeros((nb, nr), np.bool_)
+    acc = np.empty(nr, np.float64)
+    cnt = np.empty(nr, np.int64)
+    for b in range(edges.shape[0] - 1):
+        i0, i1 = edges[b], edges[b + 1]
+        acc[:] = 0.0
+        cnt[:] = 0
+        for i in range(i0, i1):
+            m = mu[i]
+            for j in range(nr):
+                if valid[i, j]:
+                    lv = m * prof[j]
+                    acc[j] += (s[i, j] - lv) if log else s[i, j] / lv
+                    cnt[j] += 1
+        for j in range(nr):
+            if 2 * cnt[j] >= i1 - i0 and acc[j] / cnt[j] > thr:
+                for i in range(i0, i1):
+                    out[i, j] = valid[i, j]
+    return out
+
+
+def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0, blocks=None):
     """The seabed's nadir echo: the first thin band of ranges (shorter than ``max(nadir_max_m,
     nadir_max_frac x`` its range``)``, ``r0`` the near edge of the first bin, and ending before the
     last bin: dark water after it) where at least ``nadir_share`` of the
@@ -1289,13 +1361,23 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0):
     ring's strength varies slowly with bearing, speckle does not), at least ``nadir_frac``; on every
     bearing when ``nadir_seen_all`` of them see it (or ``nadir_all_share`` rise in one bin). A band
     in the first bins is the transducer's ring-down and skipped, unless it rises
-    (:func:`_rising_edge`, ``nadir_rise_bins``). Returns
+    (:func:`_rising_edge`, ``nadir_rise_bins``). ``blocks`` (optional, :func:`_nadir_blocks`): cells
+    seen on their block of bearings, which count as above for the band and where it is seen, not
+    for the one-bin rule (``nadir_all_share``: single cells' evidence; a block half over a ring on a
+    fifth of the bearings would carry it over). Returns
     (bin0, bin1, seen per bearing) or None (no band, or the band runs on into the bed: the onset
     finds it)."""
     import cv2
 
+    cells = above
+    if blocks is not None:
+        above = above | blocks
+        nc, nv = _col_counts_nb(np.ascontiguousarray(cells, dtype=bool), np.ascontiguousarray(valid, dtype=bool))
+        share_cells = nc / np.maximum(nv, 1)
     na, nv = _col_counts_nb(np.ascontiguousarray(above, dtype=bool), np.ascontiguousarray(valid, dtype=bool))
     share = na / np.maximum(nv, 1)
+    if blocks is None:
+        share_cells = share
     on = np.flatnonzero(share >= p.nadir_share)
     if len(on) == 0:
         return None
@@ -1320,7 +1402,7 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0):
         return None                         # no thin band: the bed itself (the onset finds it)
     band = (_row_counts_nb(np.ascontiguousarray(above, dtype=bool), j0, j1) / float(j1 - j0)).astype(np.float32)
     sm = cv2.blur(band[:, None], (1, max(1, int(p.nadir_beams))), borderType=cv2.BORDER_REFLECT)[:, 0]
-    if float(share[j0:j1].max()) >= p.nadir_all_share:          # a ring across the swath
+    if float(share_cells[j0:j1].max()) >= p.nadir_all_share:    # a ring across the swath
         return j0, j1, np.ones(len(sm), bool)
     seen = sm >= p.nadir_frac
     if p.nadir_seen_all > 0 and float(seen.mean()) >= p.nadir_seen_all:
@@ -1385,13 +1467,15 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
         return _pixel_ground(fit, frame, s, raw, valid, mu, sg, params)
     if params.mask != "edge":
         raise ValueError(f"EdgeParams.mask must be 'edge' or 'pixels', not {params.mask!r}")
-    above, _ = _above(s, raw, valid, mu, sg, params)
+    info = {}
+    above, _ = _above(s, raw, valid, mu, sg, params, info)
     opened = _open_bearings(above, params.open_bearings)
     rings = _rings(opened, dr, params) if params.ring_share < 1 else []
     start = rings[-1][1] + max(1, int(round(params.ring_gap_m / dr))) if rings else None
     first = _first_run(opened if params.open_main else above, dr, params, lo, hi, start)
     if params.nadir:
-        nad = _nadir_ring(above, valid, dr, params, float(ranges[0]) - dr / 2)
+        blocks = _nadir_blocks(s, valid, mu, sg, info["prof"], info["log"], params) if params.nadir_block_k > 0 else None
+        nad = _nadir_ring(above, valid, dr, params, float(ranges[0]) - dr / 2, blocks)
         if nad is not None:
             j0, _, seen = nad
             first = np.where(seen, np.where(first >= 0, np.minimum(first, j0), j0), first)
