@@ -446,18 +446,18 @@ def test_a_nadir_band_wider_than_5_m_far_out_is_still_the_nadir_echo():
     far = np.zeros_like(above)
     far[:, r >= 66.0] = True                                             # 66-80 m: thinner than 33 m
     assert _nadir_ring(far, valid, dr, EdgeParams()) is None
-    # the fraction is of the band's range: 5.5 m at 5 m from the first bin, 12 m beyond a 7 m first range
+    # the fraction is of the band's range: 5.6 m at 5 m from the first bin, 12 m beyond a 7 m first range
     near = np.zeros_like(above)
     near[:, (r >= 5.0) & (r < 10.5)] = True
     near[:, r >= 20.0] = True
-    assert _nadir_ring(near, valid, dr, EdgeParams()) is None            # 5.5 m > max(5 m, 0.5 x 5 m)
-    assert _nadir_ring(near, valid, dr, EdgeParams(), r0=7.0) is not None   # 5.5 m < 0.5 x 12 m
+    assert _nadir_ring(near, valid, dr, EdgeParams()) is None            # 5.6 m > max(5 m, 0.5 x 5 m)
+    assert _nadir_ring(near, valid, dr, EdgeParams(), r0=7.0) is not None   # 5.6 m < 0.5 x 12 m
 
 
 def test_a_low_sonars_nadir_band_of_3_5_m_is_the_nadir_echo():
-    # 2 m over the bed the side lobes light it from the altitude out towards the main beam's onset:
-    # a 3.5 m band from 1.6 m on, dark water, then the patchy bed proper; the 3 m limit of before
-    # took the band for the bed
+    # 2 m over the bed the side lobes light it from about the altitude outwards, fading before the
+    # main beam's onset: a 3.6 m band (bins 8-25) from 1.6 m on, dark water, then the bed proper; the
+    # 3 m limit of before took the band for the bed
     from dataclasses import replace as _rep
 
     from sonarkit.fls.ground import _nadir_ring
@@ -466,7 +466,7 @@ def test_a_low_sonars_nadir_band_of_3_5_m_is_the_nadir_echo():
     r = np.arange(400) * dr
     above = np.zeros((256, 400), bool)
     above[:, (r >= 1.6) & (r < 5.1)] = True
-    above[::3, r >= 9.0] = True                                          # the bed proper, patchy
+    above[:, r >= 9.0] = True                                            # the bed proper
     valid = np.ones_like(above)
     nad = _nadir_ring(above, valid, dr, EdgeParams())
     assert nad is not None and r[nad[0]] == pytest.approx(1.6, abs=dr) and r[nad[1]] == pytest.approx(5.1, abs=dr)
@@ -519,6 +519,25 @@ def _rep_k(p, k):
     from dataclasses import replace as _rep
 
     return _rep(p, nadir_block_k=k)
+
+
+def test_a_ring_down_after_blanked_first_bins_is_still_a_ring_down():
+    # a sonar that blanks its first bins (raw 0): the ring-down starts at the first valid bin,
+    # not at bin 0, and is skipped as it is without the blanking
+    from sonarkit.fls.ground import _nadir_ring
+
+    dr = 0.2
+    r = np.arange(400) * dr
+    above = np.zeros((256, 400), bool)
+    above[:, 3:23] = True                                                # 4 m of ring-down
+    above[:, r >= 20.0] = True
+    valid = np.ones_like(above)
+    valid[:, :3] = False
+    above &= valid
+    assert _nadir_ring(above, valid, dr, EdgeParams()) is None
+    unblanked = above.copy()
+    unblanked[:, :3] = True
+    assert _nadir_ring(unblanked, np.ones_like(above), dr, EdgeParams()) is None
 
 
 def test_a_nadir_echo_rising_in_the_first_bins_is_no_ring_down():

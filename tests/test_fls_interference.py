@@ -383,6 +383,49 @@ def test_the_pulse_code_detector_sees_a_faint_code_repeated_on_the_edge_bearings
     assert score_info("code_top") == ("band", True) and score_info("code_top_rows") == (None, None)
 
 
+def test_the_nadir_line_leaves_the_code_score_and_a_code_beside_it_stays():
+    # the seabed's nadir echo: a thin line at one range on every bearing, the same fine range
+    # structure on every row, which the code score takes for a code; left out (exclude_bins), the
+    # line scores as speckle, and a real code elsewhere in the frame keeps its score
+    from sonarkit.fls.ground import nadir_line
+    from sonarkit.fls.interference import pulse_code_scores
+
+    rng = np.random.default_rng(8)
+    nb, nr = 512, 461
+    ranges = (np.arange(nr) + 0.5) * 0.195
+    clean = 30.0 * rng.gamma(4.0, 0.25, (nb, nr))
+    line = clean.copy()
+    j = np.arange(40, 62)
+    line[:, 40:62] *= 4.0 + 2.0 * np.sin(1.3 * j)                      # 7.8-12.1 m, every bearing, ringing
+    sm = lambda a: __import__("cv2").GaussianBlur(a.astype(np.float32), (5, 5), 1.0)
+
+    class _BG:
+        mu = np.full(nb, 30.0, np.float32)
+        sigma = np.full(nb, 30.0 * 0.5 / 2.5, np.float32)             # the smoothed frames' spread
+    sl, s0 = sm(line), sm(clean)
+    ex = nadir_line(sl, line, _BG, ranges)
+    assert ex is not None and ex[0] <= 40 and ex[1] >= 62 and ex[1] - ex[0] <= 30
+    assert nadir_line(s0, clean, _BG, ranges) is None                # speckle: no line
+    half = clean.copy()
+    half[: nb // 2, 40:62] *= 4.0                                      # on half the bearings: not the bed below
+    assert nadir_line(sm(half), half, _BG, ranges) is None
+    wide = clean.copy()
+    wide[:, 40:75] *= 4.0                                              # 6.8 m: no line (nadir_max_m 5 m)
+    wide[:, 75:] *= 2.0                                                # and the bed after it
+    assert nadir_line(sm(wide), wide, _BG, ranges) is None
+    with_line = pulse_code_scores(sl)["code_top"].score
+    left_out = pulse_code_scores(sl, exclude_bins=ex)["code_top"].score
+    speckle = pulse_code_scores(s0)["code_top"].score
+    assert with_line > speckle + 0.3 and left_out < speckle + 0.05
+    bits = np.repeat((rng.random(20) < 0.5) * 0.7 + 0.3, 4)[:75]
+    coded = line.copy()
+    coded[:100, 200:275] += 40.0 * bits
+    sc = sm(coded)
+    a, b = pulse_code_scores(sc), pulse_code_scores(sc, exclude_bins=nadir_line(sc, coded, _BG, ranges))
+    assert b["code_top"].score > speckle + 0.3 and abs(b["code_top"].col - 200) <= 6
+    assert abs(b["code_top"].score - a["code_top"].score) < 0.05 or a["code_top"].col < 100
+
+
 def _code_coherence_reference(part, hp, depths):
     """The numpy definition of :func:`I._code_coherence` (before its numba kernel)."""
     a = np.ascontiguousarray(part[::2], dtype=np.float64)

@@ -222,7 +222,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         t0 = _t.perf_counter()
         res = classify_frame(f, model, params, background=bgm)
         times.append(_t.perf_counter() - t0)
-        sc = frame_scores(s, model.interference)
+        sc = frame_scores(s, model.interference, exclude_bins=res.pulse_exclude)
         for kind in ("modem", "pulse"):
             for k, v in sc[kind].items():
                 score_cols[kind].setdefault(k, []).append(v)

@@ -62,7 +62,7 @@ from ..core.jit import njit
 from ..core.model import CartesianImage
 from .background import order_stats, smooth
 
-__all__ = ["GroundParams", "GroundTemplate", "GroundFit", "learn_ground_template", "ground_seeds",
+__all__ = ["GroundParams", "GroundTemplate", "GroundFit", "learn_ground_template", "ground_seeds", "nadir_line",
            "fit_ground", "ground_mask_polar", "ground_top_edge", "ground_fit_terms", "ground_fit_score",
            "fit_class", "FIT_CLASSES", "silhouette", "fitted_mask", "EdgeParams",
            "refine_ground_edge"]
@@ -893,13 +893,22 @@ class EdgeParams:
         99.0 / 91.8 / 97.0 -> 92.7 / 99.0 / 93.3 / 99.0 % (labels' outline 91.1 / 99.0 / 76.4 /
         90.5 -> 91.7 / 99.0 / 77.9 / 91.5 %; 1 bin the same, 3 bins 98.0 % on seed 43), the second
         simulator unchanged. ``nadir_max_m`` 5 m (ours, issue 9; 3 m before): low over the bed the
-        side lobes light it from the altitude out to the main beam's onset (about 4.3 times the
-        altitude at a 6 degree tilt), so a sonar 2 m up saw a 3.5 m band from 1.6 m on, which the 3 m
-        limit took for the bed proper, and the patchy bed behind it gave the ground's edge a jump on
+        side lobes light it from about the altitude outwards, fading before the main beam's onset
+        (``h / sin(tilt + 7.5 deg)``, about 4.3 h at a 6 degree tilt): a sonar 2 m up saw a 3.5 m
+        band from 1.6 m on (nearer than the altitude: the 5 x 5 smoothing), which the 3 m limit
+        took for the bed proper, and the patchy bed behind it gave the ground's edge a jump on
         every block of bearings; seeds 40-43 92.7 / 99.0 / 93.3 / 99.0 -> 95.8 / 99.5 / 93.3 / 100.0 %
         (labels' outline 91.7 / 99.0 / 77.9 / 91.5 -> 94.8 / 99.5 / 77.9 / 92.5 %; 4 m: 95.3 % on
-        seed 40, the rest as 5 m; 6 m as 5 m; 8 m: 92.3 % on seed 42), the second simulator unchanged
-        (81 / 87 %).
+        seed 40, the rest as 5 m; 6 m as 5 m; 8 m: 92.3 % on seed 42, the rest as 5 m), the second
+        simulator unchanged (81 / 87 %). With the 5 m floor the fraction rule matters only for
+        bands over 5 m starting beyond 10 m (seeds 40-43 score the same without it). The limit is
+        not scaled with the sonar's range (the band's width follows the altitude and the side
+        lobes, not the range setting); a steeply tilted short-range sonar whose main beam lights
+        the bed over less than 5 m before it fades can have that bed taken for the band (its edge
+        then starts at the nearest onset on every bearing): set ``nadir_max_m`` lower there. The
+        transducer's ring-down is counted from the first bin with valid cells (a sonar that blanks
+        its first bins). ``ring_max_m`` stays 3 m: a 3-5 m nadir band counts as ground, not as a
+        ring (no change measured in the obstacles).
     nadir_block_k: (ours, issue 9; 0: off) the nadir echo is also sought on blocks of
         ``nadir_beams`` bearings (:func:`_nadir_blocks`): a block's mean over the background's level
         by more than this many of the background's smoothed sigmas. The echo lies at one range on
@@ -1351,6 +1360,51 @@ def _nadir_blocks_nb(s, valid, mu, prof, edges, log, thr):
     return out
 
 
+def nadir_line(smoothed: np.ndarray, raw: np.ndarray, background, ranges, params: EdgeParams = EdgeParams(),
+               share: float = 0.9, dark: float = 0.2, margin: int = 3) -> Optional[tuple]:
+    """The seabed's nadir line as an interference detector must know it (ours, issue 9): the first
+    run of range bins where at least ``share`` of the bearings' blocks (:func:`_nadir_blocks`, with
+    ``params.nadir_block_k`` and ``nadir_beams``) stand over the background, thinner than
+    ``params.nadir_max_m``, with the water dark (a share under ``dark``) within 3 bins before it (or
+    at the first bin). The side lobes' echo of the bed below the sonar is one range on every
+    bearing, a fine range structure every row shares, which the pulse's code score
+    (:func:`~sonarkit.fls.interference.pulse_code_scores`) would take for a digital pattern.
+
+    smoothed, raw: the frame's smoothed and raw polar images (n_beams, n_bins); background: ``mu``
+    and ``sigma`` per bearing (carried to the frame's bearings); ranges: the bins' centres.
+    Returns ``(bin0, bin1)`` widened by ``margin`` bins each side (the smoothing's reach), or None
+    (no such line, ``share`` 0 or ``nadir_block_k`` 0)."""
+    if share <= 0 or params.nadir_block_k <= 0:
+        return None
+    s = np.asarray(smoothed, dtype=np.float32)
+    raw = np.asarray(raw)
+    nb, nr = s.shape
+    valid = raw > 0
+    mu = np.asarray(background.mu, dtype=np.float32)
+    sg = np.maximum(np.asarray(background.sigma, dtype=np.float32), 1e-3)
+    if mu.shape[0] != nb or nr < 2:
+        return None
+    prof = _range_profile(s, mu, valid, sg, open_bins=params.profile_open_bins) if params.range_profile \
+        else np.ones(nr, np.float32)
+    blk = _nadir_blocks(s, valid, mu, sg, prof, _display_is_log(raw, s), params)
+    frac = _col_count_nb(np.ascontiguousarray(blk, dtype=bool)).astype(np.float64) / nb
+    dr = float(ranges[1] - ranges[0])
+    width = max(1, int(math.floor(params.nadir_max_m / dr)))
+    on = frac >= share
+    j = 0
+    while j < nr:
+        if not on[j]:
+            j += 1
+            continue
+        k = j
+        while k < nr and on[k]:
+            k += 1
+        if k - j <= width and (j == 0 or float(frac[max(0, j - 3):j].min()) < dark):
+            return max(0, j - int(margin)), min(nr, k + int(margin))
+        j = k
+    return None
+
+
 def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0, blocks=None):
     """The seabed's nadir echo: the first thin band of ranges (shorter than ``max(nadir_max_m,
     nadir_max_frac x`` its range``)``, ``r0`` the near edge of the first bin, and ending before the
@@ -1382,7 +1436,8 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0, blocks=None):
     if len(on) == 0:
         return None
     j0 = int(on[0])
-    if j0 < max(2, int(round(p.ring_gap_m / dr))) and not _rising_edge(share, p.nadir_rise_bins):
+    first = int(np.argmax(nv > 0)) if (nv > 0).any() else 0       # the first bin with valid cells
+    if j0 - first < max(2, int(round(p.ring_gap_m / dr))) and not _rising_edge(share[first:], p.nadir_rise_bins):
         # a band from the first bins: the transducer's ring-down, not the bed; the nadir echo is
         # the next band (before, the search stopped here and the nadir ring was never adopted)
         k = j0

@@ -1045,7 +1045,7 @@ def _code_coherence(part: np.ndarray, hp: int, depths) -> list:
     return list(_code_coherence_nb(a, int(hp), np.asarray(k2s, np.int64)))
 
 
-def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6) -> dict:
+def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6, exclude_bins: Optional[tuple] = None) -> dict:
     """Ours: the pulse as a *digital code* (Sec. II.B.1: "a digital pattern confined to a small band
     ... at a certain distance"): the same stepwise, bit-scale pattern along range on every bearing
     it covers, from the top (bottom) edge of the frame, within a band of 55-95 bins (scaled), and
@@ -1054,8 +1054,11 @@ def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6) -> 
     the top (bottom) third of the rows, per band width, the median coherence inside the band minus
     the higher median of its two 20-bin flanks (a ground onset or a lone object edge is one step,
     not a band of them); the highest over range, depth and width. A coherence, so the gain and an
-    affine display do not matter. Returns ``{"code_top", "code_bottom"}`` as :class:`Match` and
-    ``code_*_rows`` / ``code_*_width`` for marking."""
+    affine display do not matter. ``exclude_bins`` (``(bin0, bin1)``, optional; ours, issue 9): range
+    bins that hold no evidence of a code, their coherence set to 0 (the seabed's nadir line,
+    :func:`~sonarkit.fls.ground.nadir_line`: one range on every bearing, the same fine structure on
+    every row). Returns ``{"code_top", "code_bottom"}`` as :class:`Match` and ``code_*_rows`` /
+    ``code_*_width`` for marking."""
     params = params or PulseParams()
     pyr = image if isinstance(image, Pyramid) else Pyramid(image)
     img = pyr.image
@@ -1069,6 +1072,8 @@ def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6) -> 
         a = img[:third] if part == "top" else img[nb - third:][::-1]
         best, where, rows, width = -math.inf, 0, depths[0], widths[0]
         for k, C in zip(depths, _code_coherence(a, hp_bins, depths)):
+            if exclude_bins is not None:
+                C[max(0, int(exclude_bins[0])):max(0, int(exclude_bins[1]))] = 0.0
             C = 0.5 * (C[0:nr - 1:2] + C[1:nr:2])              # pairs of bins (for speed)
             n2 = C.shape[0]
             f2 = max(1, fl // 2)
@@ -1126,14 +1131,15 @@ def _match_both(pyr: "Pyramid", f: int, r0: int, r1: int, t: np.ndarray, coarse:
 
 
 def pulse_scores(image, templates: PulseTemplates, params: PulseParams = PulseParams(),
-                 methods=("ncc", "sad", "stats", "band")) -> dict:
+                 methods=("ncc", "sad", "stats", "band"), exclude_bins: Optional[tuple] = None) -> dict:
     """The pulse detectors of one smoothed frame (document E, Sec. III.A.1): ``ncc_top``,
     ``ncc_bottom``, ``sad_top``, ``sad_bottom`` (:class:`Match`; None without that template) and
     the four statistics of :func:`pulse_stat_scores` (floats), those of ``methods``.
 
     image: the smoothed frame or its :class:`Pyramid` (shared with the modem detectors). The
     templates are matched over the first / last ``part_rows`` rows (at least the template's
-    height), all range bins, at the scale reduced ``params.downsample`` times."""
+    height), all range bins, at the scale reduced ``params.downsample`` times. ``exclude_bins``:
+    passed to :func:`pulse_code_scores`."""
     pyr = image if isinstance(image, Pyramid) else Pyramid(image)
     nb = pyr.image.shape[0]
     out = {}
@@ -1153,7 +1159,7 @@ def pulse_scores(image, templates: PulseTemplates, params: PulseParams = PulsePa
         out.update(pulse_stat_scores(pyr, params))
     if "band" in methods:
         out.update(pulse_band_scores(pyr, params))
-        out.update(pulse_code_scores(pyr, params))
+        out.update(pulse_code_scores(pyr, params, exclude_bins=exclude_bins))
     return out
 
 
@@ -1209,11 +1215,13 @@ def score_info(name: str):
 
 
 def interference_scores(image, model: "InterferenceModel", pulse_methods=("ncc", "sad", "stats", "band"),
-                        modem_methods=("ncc", "sad", "stats", "spectral", "peak", "tile")) -> dict:
+                        modem_methods=("ncc", "sad", "stats", "spectral", "peak", "tile"),
+                        exclude_bins: Optional[tuple] = None) -> dict:
     """Every pulse and modem score of one smoothed frame, one :class:`Pyramid` shared:
-    ``{"pulse": pulse_scores(...), "modem": modem_scores(...)}``."""
+    ``{"pulse": pulse_scores(...), "modem": modem_scores(...)}`` (``exclude_bins``: see
+    :func:`pulse_code_scores`)."""
     pyr = image if isinstance(image, Pyramid) else Pyramid(image)
-    out = {"pulse": pulse_scores(pyr, model.pulse, model.pulse_params, pulse_methods),
+    out = {"pulse": pulse_scores(pyr, model.pulse, model.pulse_params, pulse_methods, exclude_bins),
            "modem": modem_scores(pyr, model.modem, model.modem_params, modem_methods)}
     if model.modem_spectrum is not None and "spectral" in modem_methods:
         out["modem"]["spectral"] = modem_spectral_score(pyr, model.modem_spectrum, model.modem_params)

@@ -67,6 +67,15 @@ class ClassifyParams:
         bearing is then not taken for the water (on the second simulator, :mod:`sonarkit.sim.seabed`,
         the ground was good or excellent in 12.5 % of the frames with the median, see the README);
         elsewhere ``background.robust_level`` (the median) stands.
+    pulse_nadir_share: the seabed's nadir line (:func:`~sonarkit.fls.ground.nadir_line`: lit on
+        this share of the bearings' blocks, thinner than ``edge.nadir_max_m``, dark water before it)
+        is left out of the pulse's code score (ours, issue 9; 0: off). Its side-lobe echo is one
+        range on every bearing, the same fine range structure on every row, as a digital code's;
+        the natural-rate seeds' false pulses were mostly such lines (with the ripples behind them).
+        Measured on the coherence profiles of the six training sets and seeds 40-43 with the
+        shipped thresholds: false pulses 20 -> 14 of 843 training frames, 32 -> 13 of 682 on the
+        seeds, detection unchanged (327 of 357, 112 of 118); share 0.8: 15 and 17 false at the same
+        detection, 0.95: one seed-42 pulse lost. The shipped detectors were calibrated without it.
     """
 
     background: BackgroundParams = field(default_factory=BackgroundParams)
@@ -82,6 +91,7 @@ class ClassifyParams:
     ground_bright_k: float = 4.0
     min_score: float = 0.5
     ground_background: str = "lowest_mode"
+    pulse_nadir_share: float = 0.9
 
 
 @dataclass
@@ -108,6 +118,7 @@ class FrameResult:
     obstacle_labels: np.ndarray
     timings: dict
     fit: object = None
+    pulse_exclude: Optional[tuple] = None
 
 
 def mixture(scores: dict) -> tuple:
@@ -333,13 +344,19 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     scores = {}
     modem = pulse = False
     m_modem = m_pulse = None                                    # boolean masks, None: empty
+    pulse_exclude = None
     applies = model_applies(model, frame, params)
     if it is not None and applies:
         want_m = tuple({score_info(det["modem"]["score"])[0]} - {None}) if "modem" in det else ()
         want_p = tuple({score_info(det[k]["score"])[0] for k in ("pulse_top", "pulse_bottom") if k in det} - {None})
         if want_p and it.pulse is not None and not {"ncc", "sad", "band"} & set(want_p):
             want_p = want_p + ("ncc",)        # the statistics' band is marked where a template matches best
-        sc = interference_scores(s, it, want_p, want_m) if (want_m or want_p) else {"modem": {}, "pulse": {}}
+        if want_p and params.pulse_nadir_share > 0:
+            from .ground import nadir_line
+
+            pulse_exclude = nadir_line(s, frame.polar, bg, frame.ranges, params.edge, share=params.pulse_nadir_share)
+        sc = interference_scores(s, it, want_p, want_m, exclude_bins=pulse_exclude) if (want_m or want_p) \
+            else {"modem": {}, "pulse": {}}
         ms, ps = sc["modem"], sc["pulse"]
         scores = {"modem": {k: _score_value(v) for k, v in ms.items() if score_info(k)[0]},
                   "pulse": {k: _score_value(v) for k, v in ps.items() if score_info(k)[0]}}
@@ -411,4 +428,4 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     t["obstacles"] = time.perf_counter() - t0
     return FrameResult(labels=labels, modem=bool(modem), pulse=bool(pulse), scores=scores, ground=gdict,
                        ground_mask=gmask, ground_fit_score=float(e_self), ground_class=g_class,
-                       obstacles=obstacles, obstacle_labels=olab, timings=t, fit=fit)
+                       obstacles=obstacles, obstacle_labels=olab, timings=t, fit=fit, pulse_exclude=pulse_exclude)

@@ -56,15 +56,17 @@ class TrainParams:
     background: BackgroundParams = BackgroundParams()
 
 
-def frame_scores(smoothed: np.ndarray, interference) -> dict:
+def frame_scores(smoothed: np.ndarray, interference, exclude_bins: Optional[tuple] = None) -> dict:
     """Every modem and pulse score of one smoothed frame, as floats: ``{"modem": {...}, "pulse":
-    {...}}`` (the keys of :func:`~sonarkit.fls.interference.interference_scores`)."""
+    {...}}`` (the keys of :func:`~sonarkit.fls.interference.interference_scores`; ``exclude_bins``:
+    the range bins the pulse's code score leaves out, as
+    :func:`~sonarkit.fls.pipeline.classify_frame` finds them, ``FrameResult.pulse_exclude``)."""
     from .interference import interference_scores, score_info
 
     out = {"modem": {}, "pulse": {}}
     if interference is None:
         return out
-    sc = interference_scores(smoothed, interference)
+    sc = interference_scores(smoothed, interference, exclude_bins=exclude_bins)
     for kind in ("modem", "pulse"):
         for k, v in sc[kind].items():
             if score_info(k)[0] is not None:
@@ -211,9 +213,14 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
     if progress:
         progress(2 * n, 3 * n)
 
+    from .ground import nadir_line
+
     cols = {"modem": {}, "pulse": {}}
     for i, s in enumerate(sm):
-        sc = frame_scores(s, inter)
+        # the pulse's code score leaves out the seabed's nadir line, as classify_frame does
+        # (ClassifyParams.pulse_nadir_share, the default 0.9), so that the thresholds fit its scores
+        excl = nadir_line(s, frames[i].polar, bgm, frames[i].ranges) if frames[i].units == "m" else None
+        sc = frame_scores(s, inter, exclude_bins=excl)
         for kind in ("modem", "pulse"):
             for k, v in sc[kind].items():
                 cols[kind].setdefault(k, []).append(v)
