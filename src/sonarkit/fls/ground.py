@@ -1390,18 +1390,10 @@ def nadir_line(smoothed: np.ndarray, raw: np.ndarray, background, ranges, params
     frac = _col_count_nb(np.ascontiguousarray(blk, dtype=bool)).astype(np.float64) / nb
     dr = float(ranges[1] - ranges[0])
     width = max(1, int(math.floor(params.nadir_max_m / dr)))
-    on = frac >= share
-    j = 0
-    while j < nr:
-        if not on[j]:
-            j += 1
-            continue
-        k = j
-        while k < nr and on[k]:
-            k += 1
+    step = np.diff(np.concatenate([[0], (frac >= share).astype(np.int8), [0]]))
+    for j, k in zip(np.flatnonzero(step == 1), np.flatnonzero(step == -1)):     # runs [j, k) lit
         if k - j <= width and (j == 0 or float(frac[max(0, j - 3):j].min()) < dark):
-            return max(0, j - int(margin)), min(nr, k + int(margin))
-        j = k
+            return max(0, int(j) - int(margin)), min(nr, int(k) + int(margin))
     return None
 
 
