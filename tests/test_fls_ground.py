@@ -540,6 +540,39 @@ def test_a_ring_down_after_blanked_first_bins_is_still_a_ring_down():
     assert _nadir_ring(unblanked, np.ones_like(above), dr, EdgeParams()) is None
 
 
+def test_the_background_models_range_profile_keeps_a_bed_under_every_bearing():
+    # a strong ring-down decaying into a bed that lies under every bearing from 3 m on: the frame's
+    # own low-quantile profile follows the bed and calls it background (no ground at all); the
+    # background model's profile, learned on a frame of water alone, knows the ring-down only
+    from dataclasses import replace as _rep
+
+    from sonarkit.fls.background import fit_background, smooth
+
+    fr = make_frame(n_beams=256, n_bins=461, r_max=90.0)
+    r = fr.ranges
+    ring = 1.0 + 2.0 * np.exp(-(r - r[0]) / 4.0)
+    rng = np.random.default_rng(3)
+
+    def speckle():
+        return rng.rayleigh(1.0, fr.polar.shape) / math.sqrt(math.pi / 2)
+    bed = fr.with_polar(np.clip(30.0 * np.maximum(ring, np.where(r >= 3.0, 2.2, 0.0))[None, :] * speckle(), 1, 255)
+                        .astype(np.float32))
+    water = np.clip(30.0 * ring[None, :] * speckle(), 1, 255).astype(np.float32)
+    bg = fit_background([smooth(water)], bearings=fr.bearings, smoothed=True, ranges=fr.ranges)
+    assert bg.profile is not None
+    s = smooth(bed.polar)
+    cart = fan_to_cartesian(bed, s, 333)
+    fit = GroundFit(**{**_stub_fit(cart.image.shape).__dict__, "resolution": cart.resolution, "x_max": cart.x_max,
+                       "y_min": cart.y_min})
+    on = refine_ground_edge(fit, bed, s, bg, EdgeParams())
+    assert on.accepted and 3.0 <= np.nanmedian(on.edge_m) <= 7.0
+    off = refine_ground_edge(fit, bed, s, bg, _rep(EdgeParams(), model_profile=False))
+    assert not off.accepted
+    # a model without a profile changes nothing
+    plain = _BG(bg.mu, bg.sigma)
+    assert not refine_ground_edge(fit, bed, s, plain, EdgeParams()).accepted
+
+
 def test_a_nadir_echo_rising_in_the_first_bins_is_no_ring_down():
     # a sonar 1.3 m over the bed with a 1.1 m first range: the nadir echo starts in the first bins,
     # where a ring-down would be; a ring-down is strongest at the first bin and decays, an echo rises

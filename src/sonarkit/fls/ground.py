@@ -844,6 +844,15 @@ class EdgeParams:
         None (or a template fit that was not accepted): the whole range.
     range_profile: correct the background's level along range (a near-range ring, a time-varied
         gain): per range bin a low quantile over bearings of the smoothed intensity over ``mu``.
+    model_profile: (ours, issue 9) where the background model carries its own range profile
+        (learned on object-free frames, :class:`~sonarkit.fls.background.BackgroundModel`
+        ``profile``), the level's profile is the lower of the frame's and the model's: a bed that
+        lies under every bearing from the near range on (a low sonar over a rocky bed) lifts the
+        frame's low quantile with it, and the bed was taken for the ring-down; the model knows the
+        ring-down from frames without a bed. Seeds 40-47, ground good or excellent against the
+        visible ground, off -> on: 95.8 / 99.5 / 97.4 / 100.0 / 93.9 / 99.5 / 97.4 / 88.7 -> 96.4 /
+        99.5 / 97.9 / 99.5 / 97.0 / 99.5 / 96.9 / 95.9 %; each frame's own background (seeds 40, 44,
+        47) 89.1 / 83.2 / 81.0 -> 88.5 / 85.3 / 87.7 %; the second simulator 81 / 87 -> 80 / 87 %.
     model: "flatbed": a robust fit of the flat bed's onset ``1 / r_on(b) = c1 cos b + c2 sin b +
         c3`` (a tilted, rolled sonar over a flat bed; ``h / sin(d0 + roll sin b)`` to first order),
         plus the measured residual's running median over ``median_bearings`` bearings, kept within
@@ -957,6 +966,7 @@ class EdgeParams:
     nadir_seen_all: float = 0.3
     nadir_rise_bins: int = 2
     nadir_block_k: float = 4.0
+    model_profile: bool = True
 
 
 def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
@@ -1191,12 +1201,14 @@ def _onsets(s, raw, valid, mu, sg, ranges, p: EdgeParams, lo_bin=None, hi_bin=No
     return _first_run(above, dr, p, lo_bin, hi_bin, start_bin), f
 
 
-def _above(s, raw, valid, mu, sg, p, info=None):
+def _above(s, raw, valid, mu, sg, p, info=None, model_prof=None):
     """The cells above the onset level (see :class:`EdgeParams`) and the level's spread factor;
     ``info`` (a dict, optional) receives the range profile (``"prof"``) and whether the display is
     logarithmic (``"log"``)."""
     nb, nr = s.shape
     prof = _range_profile(s, mu, valid, sg, open_bins=p.profile_open_bins) if p.range_profile else np.ones(nr, np.float32)
+    if model_prof is not None and p.range_profile:
+        prof = np.minimum(prof, np.asarray(model_prof, dtype=np.float32))
     if info is not None:
         info["prof"] = prof
         info["log"] = False
@@ -1457,6 +1469,17 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0, blocks=None):
     return j0, j1, seen
 
 
+def _model_profile(background, nr: int):
+    """The background model's own range profile relative to its per-bearing ``mu`` (``profile``
+    times the median of ``mu_p / mu``), when it has one of ``nr`` bins; else None."""
+    prof = getattr(background, "profile", None)
+    mu_p = getattr(background, "mu_p", None)
+    if prof is None or mu_p is None or len(prof) != nr:
+        return None
+    c = float(np.median(np.asarray(mu_p, float) / np.maximum(np.asarray(background.mu, float), 1e-3)))
+    return (c * np.asarray(prof, float)).astype(np.float32)
+
+
 def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, background,
                        params: EdgeParams = EdgeParams(), cart_valid: Optional[np.ndarray] = None) -> "GroundFit":
     """Beyond the document: the ground's top edge found per bearing in the polar frame and
@@ -1515,7 +1538,7 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
     if params.mask != "edge":
         raise ValueError(f"EdgeParams.mask must be 'edge' or 'pixels', not {params.mask!r}")
     info = {}
-    above, _ = _above(s, raw, valid, mu, sg, params, info)
+    above, _ = _above(s, raw, valid, mu, sg, params, info, _model_profile(background, nr) if params.model_profile else None)
     opened = _open_bearings(above, params.open_bearings)
     rings = _rings(opened, dr, params) if params.ring_share < 1 else []
     start = rings[-1][1] + max(1, int(round(params.ring_gap_m / dr))) if rings else None
