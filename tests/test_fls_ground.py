@@ -762,3 +762,82 @@ def test_onset_level_holds_under_correlated_speckle(psf):
     s_l = smooth(raw_l)
     above_l, _ = _above(s_l, raw_l, raw_l > 0, np.asarray(bg_l.mu, np.float32), np.asarray(bg_l.sigma, np.float32), p)
     assert above_l[:, 20:230].mean() < 0.02 and above_l[:, 260:].mean() > 0.95
+
+
+# ------------------------------------------------------------------ review findings (issue 9)
+def test_a_frame_narrower_than_one_block_gets_no_block_test():
+    # 10 bearings: one block over all of them, one noisy bin would be "every bearing"
+    from sonarkit.fls.ground import _nadir_blocks, nadir_line
+
+    rng = np.random.default_rng(2)
+    s = (20.0 * rng.rayleigh(1.0, (10, 461)) / math.sqrt(math.pi / 2)).astype(np.float32)
+    mu, sg = np.full(10, 20.0, np.float32), np.full(10, 2.0, np.float32)
+    assert not _nadir_blocks(s, s > 0, mu, sg, np.ones(461, np.float32), False, EdgeParams()).any()
+    assert nadir_line(s, s, _BG(mu, sg), (np.arange(461) + 0.5) * 0.195) is None
+
+
+def test_the_model_profile_only_from_trained_backgrounds_with_a_positive_level():
+    from dataclasses import replace as _rep
+
+    from sonarkit.fls.background import fit_background, smooth
+    from sonarkit.fls.ground import _model_profile
+
+    fr, _ = _arc_frame(ground=False, seed=4)
+    bg = fit_background([smooth(fr.polar)], bearings=fr.bearings, smoothed=True, ranges=fr.ranges)
+    assert bg.method == "histogram" and _model_profile(bg, fr.n_bins) is not None
+    assert _model_profile(_rep(bg, method="robust"), fr.n_bins) is None      # a frame's own estimate
+    assert _model_profile(_rep(bg, mu_p=0 * bg.mu_p), fr.n_bins) is None      # no level: no profile
+    assert _model_profile(bg, fr.n_bins + 1) is None
+
+
+def test_a_frame_brighter_than_the_background_model_keeps_its_onset():
+    # the model's profile is anchored to the frame's gain in its first bins: a frame at twice the
+    # model's level keeps its bed's onset (25.6 m); the model's profile as it is pulled it to 19 m
+    from sonarkit.fls.background import fit_background, smooth
+
+    fr, r_on = _arc_frame(ground=True, seed=5)
+    bg = fit_background([smooth(_arc_frame(ground=False, seed=6)[0].polar)], bearings=fr.bearings, smoothed=True,
+                        ranges=fr.ranges)
+    bright = fr.with_polar(np.clip(fr.polar * 2.0, 1, 255).astype(np.float32))
+    s = smooth(bright.polar)
+    cart = fan_to_cartesian(bright, s, 333)
+    fit = GroundFit(**{**_stub_fit(cart.image.shape).__dict__, "resolution": cart.resolution, "x_max": cart.x_max,
+                       "y_min": cart.y_min})
+    got = refine_ground_edge(fit, bright, s, bg, EdgeParams())
+    assert np.nanmedian(got.edge_m) == pytest.approx(float(np.median(r_on)), abs=1.0)
+
+
+def test_the_nadir_line_is_found_with_the_fans_edge_bearings_blanked():
+    from sonarkit.fls.background import smooth
+    from sonarkit.fls.ground import nadir_line
+
+    rng = np.random.default_rng(8)
+    nb, nr = 512, 461
+    ranges = (np.arange(nr) + 0.5) * 0.195
+    img = 30.0 * rng.gamma(4.0, 0.25, (nb, nr))
+    img[:, 40:62] *= 4.0
+    img[: nb // 10] = 0.0                                                # 10 % of the bearings blanked
+    mu, sg = np.full(nb, 30.0, np.float32), np.full(nb, 6.0, np.float32)
+    got = nadir_line(smooth(img.astype(np.float32)), img.astype(np.float32), _BG(mu, sg), ranges)
+    assert got is not None and got[0] <= 40 and got[1] >= 62
+
+
+def test_classify_frame_leaves_the_nadir_line_out_of_the_pulse_score():
+    # the wiring: classify_frame finds the line on a BlueView-sized frame and reports what it left
+    # out; with the rule off nothing is left out
+    from dataclasses import replace as _rep
+
+    from sonarkit.fls.model import default_model
+    from sonarkit.fls.pipeline import ClassifyParams, classify_frame
+
+    fr = make_frame(n_beams=1024, n_bins=461, fov_deg=95.0, r_max=90.0)
+    rng = np.random.default_rng(9)
+    img = 30.0 * rng.gamma(4.0, 0.25, fr.polar.shape)
+    j = np.arange(40, 62)
+    img[:, 40:62] *= 4.0 + 2.0 * np.sin(1.3 * j)
+    fr = fr.with_polar(np.clip(img, 1, 255).astype(np.float32))
+    res = classify_frame(fr, default_model(), ClassifyParams())
+    assert res.pulse_exclude is not None and res.pulse_exclude[0] <= 40 <= 62 <= res.pulse_exclude[1]
+    off = classify_frame(fr, default_model(), _rep(ClassifyParams(), pulse_nadir_share=0.0))
+    assert off.pulse_exclude is None
+    assert res.scores["pulse"]["code_top"] < off.scores["pulse"]["code_top"]

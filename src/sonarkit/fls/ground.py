@@ -1208,7 +1208,14 @@ def _above(s, raw, valid, mu, sg, p, info=None, model_prof=None):
     nb, nr = s.shape
     prof = _range_profile(s, mu, valid, sg, open_bins=p.profile_open_bins) if p.range_profile else np.ones(nr, np.float32)
     if model_prof is not None and p.range_profile:
-        prof = np.minimum(prof, np.asarray(model_prof, dtype=np.float32))
+        # the model's shape at the frame's gain when the frame is brighter: scaled up by the frame's
+        # profile over the model's in the first 2 % of the bins (the ring-down, before most beds;
+        # a frame brighter than the model's frames is not all ground); never scaled down (a darker
+        # frame's own profile is the lower one anyway)
+        mp = np.asarray(model_prof, dtype=np.float32)
+        n0 = max(3, int(round(0.02 * nr)))
+        g = float(np.median(prof[:n0] / mp[:n0]))
+        prof = np.minimum(prof, (max(1.0, g) * mp if np.isfinite(g) else mp).astype(np.float32))
     if info is not None:
         info["prof"] = prof
         info["log"] = False
@@ -1331,9 +1338,12 @@ def _nadir_blocks(s, valid, mu, sg, prof, log: bool, p: EdgeParams) -> np.ndarra
     a single cell's test (``k_sigma`` of the *raw* speckle) misses; a block's mean of the smoothed
     frame has about a third of a cell's spread over 31 bearings. A block counts where at least half
     its cells are valid. Every bearing of a block gets its block's answer (a bool array of ``s``'s
-    shape)."""
+    shape); a frame of fewer bearings than one block gets none (its one block's mean is no test of
+    "every bearing")."""
     nb, nr = s.shape
     B = max(1, int(p.nadir_beams))
+    if nb < B:                  # one block over every bearing: one noisy bin would be "every bearing"
+        return np.zeros((nb, nr), bool)
     nblk = max(1, nb // B)
     edges = np.linspace(0, nb, nblk + 1).astype(np.int64)
     mu32 = np.maximum(np.asarray(mu, dtype=np.float32), np.float32(1e-3))
@@ -1394,13 +1404,16 @@ def nadir_line(smoothed: np.ndarray, raw: np.ndarray, background, ranges, params
     valid = raw > 0
     mu = np.asarray(background.mu, dtype=np.float32)
     sg = np.maximum(np.asarray(background.sigma, dtype=np.float32), 1e-3)
-    if mu.shape[0] != nb or nr < 2:
+    if mu.shape[0] != nb or nr < 2 or nb < int(params.nadir_beams):
+        return None
+    dr = float(ranges[1] - ranges[0])
+    if not dr > 0:
         return None
     prof = _range_profile(s, mu, valid, sg, open_bins=params.profile_open_bins) if params.range_profile \
         else np.ones(nr, np.float32)
     blk = _nadir_blocks(s, valid, mu, sg, prof, _display_is_log(raw, s), params)
-    frac = _col_count_nb(np.ascontiguousarray(blk, dtype=bool)).astype(np.float64) / nb
-    dr = float(ranges[1] - ranges[0])
+    n_lit, n_valid = _col_counts_nb(np.ascontiguousarray(blk, dtype=bool), np.ascontiguousarray(valid, dtype=bool))
+    frac = n_lit / np.maximum(n_valid, 1)                   # of the valid bearings (a blanked fan edge)
     width = max(1, int(math.floor(params.nadir_max_m / dr)))
     step = np.diff(np.concatenate([[0], (frac >= share).astype(np.int8), [0]]))
     for j, k in zip(np.flatnonzero(step == 1), np.flatnonzero(step == -1)):     # runs [j, k) lit
@@ -1471,13 +1484,18 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0, blocks=None):
 
 def _model_profile(background, nr: int):
     """The background model's own range profile relative to its per-bearing ``mu`` (``profile``
-    times the median of ``mu_p / mu``), when it has one of ``nr`` bins; else None."""
+    times the median of ``mu_p / mu``), when it has one of ``nr`` bins and was learned on
+    object-free frames (``method`` "histogram": a frame's own robust estimate cuts a strong
+    ring-down off at its mode's 6 sigma and would call it ground); else None."""
     prof = getattr(background, "profile", None)
     mu_p = getattr(background, "mu_p", None)
-    if prof is None or mu_p is None or len(prof) != nr:
+    if prof is None or mu_p is None or len(prof) != nr or getattr(background, "method", "histogram") != "histogram":
         return None
     c = float(np.median(np.asarray(mu_p, float) / np.maximum(np.asarray(background.mu, float), 1e-3)))
-    return (c * np.asarray(prof, float)).astype(np.float32)
+    p = c * np.asarray(prof, float)
+    if not (np.isfinite(c) and c > 0 and np.isfinite(p).all() and (p > 0).all()):
+        return None
+    return p.astype(np.float32)
 
 
 def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, background,
@@ -1517,7 +1535,7 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
     raw = np.asarray(frame.polar)
     nb, nr = s.shape
     valid = raw > 0
-    bgm = background.for_bearings(frame.bearings) if hasattr(background, "for_bearings") else background
+    bgm = background.for_bearings(frame.bearings, frame.ranges) if hasattr(background, "for_bearings") else background
     mu = np.asarray(bgm.mu, dtype=np.float32)
     sg = np.maximum(np.asarray(bgm.sigma, dtype=np.float32), 1e-3)
     ranges = np.asarray(frame.ranges, dtype=float)
@@ -1538,7 +1556,7 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
     if params.mask != "edge":
         raise ValueError(f"EdgeParams.mask must be 'edge' or 'pixels', not {params.mask!r}")
     info = {}
-    above, _ = _above(s, raw, valid, mu, sg, params, info, _model_profile(background, nr) if params.model_profile else None)
+    above, _ = _above(s, raw, valid, mu, sg, params, info, _model_profile(bgm, nr) if params.model_profile else None)
     opened = _open_bearings(above, params.open_bearings)
     rings = _rings(opened, dr, params) if params.ring_share < 1 else []
     start = rings[-1][1] + max(1, int(round(params.ring_gap_m / dr))) if rings else None

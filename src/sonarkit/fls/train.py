@@ -46,7 +46,9 @@ class TrainParams:
     (ours: the issue's targets, 1 % and 2 %). min_part_pixels: a frame's top or bottom part holds
     pulse noise when at least this many of its pixels are annotated so (ours). cart_height_px: the
     Cartesian image the ground template is learned in (333, the BlueView's). ground_shape: the
-    template's grid (rows, cols; ours)."""
+    template's grid (rows, cols; ours). pulse_nadir_share, nadir_max_m: the seabed's nadir line
+    left out of the pulse's code score as ``ClassifyParams.pulse_nadir_share`` and
+    ``EdgeParams.nadir_max_m`` leave it out when classifying (set them alike; 0: off)."""
 
     max_fpr_modem: float = 0.01
     max_fpr_pulse: float = 0.02
@@ -54,6 +56,8 @@ class TrainParams:
     cart_height_px: int = 333
     ground_shape: tuple = (48, 64)
     background: BackgroundParams = BackgroundParams()
+    pulse_nadir_share: float = 0.9
+    nadir_max_m: float = 5.0
 
 
 def frame_scores(smoothed: np.ndarray, interference, exclude_bins: Optional[tuple] = None) -> dict:
@@ -213,13 +217,19 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
     if progress:
         progress(2 * n, 3 * n)
 
-    from .ground import nadir_line
+    from dataclasses import replace as _replace
+
+    from .ground import EdgeParams, nadir_line
 
     cols = {"modem": {}, "pulse": {}}
+    edge = _replace(EdgeParams(), nadir_max_m=params.nadir_max_m)
     for i, s in enumerate(sm):
         # the pulse's code score leaves out the seabed's nadir line, as classify_frame does
-        # (ClassifyParams.pulse_nadir_share, the default 0.9), so that the thresholds fit its scores
-        excl = nadir_line(s, frames[i].polar, bgm, frames[i].ranges) if frames[i].units == "m" else None
+        # (ClassifyParams.pulse_nadir_share), so that the thresholds fit its scores
+        excl = None
+        if frames[i].units == "m" and params.pulse_nadir_share > 0:
+            excl = nadir_line(s, frames[i].polar, bgm.for_bearings(frames[i].bearings, frames[i].ranges),
+                              frames[i].ranges, edge, share=params.pulse_nadir_share)
         sc = frame_scores(s, inter, exclude_bins=excl)
         for kind in ("modem", "pulse"):
             for k, v in sc[kind].items():
