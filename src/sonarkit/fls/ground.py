@@ -849,10 +849,15 @@ class EdgeParams:
         ``profile``), the level's profile is the lower of the frame's and the model's: a bed that
         lies under every bearing from the near range on (a low sonar over a rocky bed) lifts the
         frame's low quantile with it, and the bed was taken for the ring-down; the model knows the
-        ring-down from frames without a bed. Seeds 40-47, ground good or excellent against the
-        visible ground, off -> on: 95.8 / 99.5 / 97.4 / 100.0 / 93.9 / 99.5 / 97.4 / 88.7 -> 96.4 /
-        99.5 / 97.9 / 99.5 / 97.0 / 99.5 / 96.9 / 95.9 %; each frame's own background (seeds 40, 44,
-        47) 89.1 / 83.2 / 81.0 -> 88.5 / 85.3 / 87.7 %; the second simulator 81 / 87 -> 80 / 87 %.
+        ring-down from frames without a bed. Only a model learned on object-free frames (``method``
+        "histogram") lends its profile: a frame's own robust estimate cuts a strong ring-down off at
+        its mode's 6 sigma, and that ring-down read as ground. A frame brighter than the model's
+        frames (another gain) scales the model's profile up by their ratio over its first 2 % of
+        bins (the ring-down, before most beds), so that it is not all ground. Seeds 40-47, ground
+        good or excellent against the visible ground, off -> on (before the anchoring): 95.8 / 99.5
+        / 97.4 / 100.0 / 93.9 / 99.5 / 97.4 / 88.7 -> 96.4 / 99.5 / 97.9 / 99.5 / 97.0 / 99.5 / 96.9 /
+        95.9 %; with the anchoring seeds 44 / 47 95.9 / 94.9 %; the second simulator 81 / 87 % (80 /
+        87 % before the anchoring).
     model: "flatbed": a robust fit of the flat bed's onset ``1 / r_on(b) = c1 cos b + c2 sin b +
         c3`` (a tilted, rolled sonar over a flat bed; ``h / sin(d0 + roll sin b)`` to first order),
         plus the measured residual's running median over ``median_bearings`` bearings, kept within
