@@ -380,6 +380,19 @@ def test_cli_classify_a_picture_without_geometry_says_no_model_applies(tmp_path,
     assert "pixel units" in err and "outside the model's sonar" not in err
 
 
+def test_cli_classify_an_all_black_picture_is_one_line_error_and_no_output(tmp_path, capsys):
+    # a picture with no echo at all: nothing to estimate a background from; one line, no folder
+    import cv2
+
+    pic = tmp_path / "black.png"
+    cv2.imwrite(str(pic), np.zeros((200, 120), np.uint8))
+    code, _, err = run(["fls", "classify", str(pic), "--out", str(tmp_path / "o")], capsys)
+    last = err.strip().splitlines()[-1]                               # after the no-sidecar warning
+    assert code == 2 and "Traceback" not in err and err.count("sonarkit: error:") == 1
+    assert last.startswith("sonarkit: error: black.png: no echo")
+    assert not (tmp_path / "o").exists()
+
+
 def test_joint_thresholds_keep_the_frame_budget():
     from sonarkit.fls.train import joint_thresholds
 

@@ -199,7 +199,15 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             groups.setdefault((f.source, f.polar.shape), []).append(f)
         for key, fs in groups.items():
             step = max(1, len(fs) // 20)
-            bgs[key] = frame_background(fs[::step], background_params_for(model, fs[0], cparams))
+            bp = background_params_for(model, fs[0], cparams)
+            try:
+                bgs[key] = frame_background(fs[::step], bp)
+            except ValueError:
+                try:                                    # the sampled frames were blank: all of them
+                    bgs[key] = frame_background(fs, bp)
+                except ValueError:
+                    raise InputError(f"{key[0]}: no echo in any frame (every pixel 0 or invalid): "
+                                     "nothing to classify") from None
     # the learned templates and detectors belong to the sonar they were learned on: say so, once a
     # recording and geometry, when a frame is outside it (only the background and obstacles run)
     outside = {}
