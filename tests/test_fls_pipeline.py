@@ -393,6 +393,32 @@ def test_cli_classify_an_all_black_picture_is_one_line_error_and_no_output(tmp_p
     assert not (tmp_path / "o").exists()
 
 
+def test_cli_classify_leaves_out_one_beam_frames_with_a_warning(tmp_path, capsys):
+    # a damaged message's 1-beam ping: left out with a warning; alone, one line and exit 2
+    from sonarkit.core.fls import FLSFrame
+    from sonarkit.fls.pipeline import classify_frame
+    from sonarkit.fls.model import default_model
+    from sonarkit.io.fls_npz import write_fls_npz
+
+    rng = np.random.default_rng(4)
+
+    def frame(nb):
+        b = np.linspace(-0.5, 0.5, nb) if nb > 1 else np.zeros(1)
+        return FLSFrame(polar=(rng.random((nb, 60)) * 100 + 1).astype(np.float32), bearings=b,
+                        ranges=np.linspace(1.0, 30.0, 60))
+    write_fls_npz(tmp_path / "tiny.npz", [frame(1)])
+    write_fls_npz(tmp_path / "good.npz", [frame(64)])
+    code, _, err = run(["fls", "classify", str(tmp_path / "tiny.npz"), str(tmp_path / "good.npz"), "--out",
+                        str(tmp_path / "b"), "--no-images"], capsys)
+    assert code == 0, err
+    assert "fewer than 2 beams" in err and len(json.loads((tmp_path / "b" / "frames.json").read_text())["frames"]) == 1
+    code, _, err = run(["fls", "classify", str(tmp_path / "tiny.npz"), "--out", str(tmp_path / "a")], capsys)
+    assert code == 2 and "Traceback" not in err and err.strip().splitlines()[-1].startswith("sonarkit: error: tiny.npz")
+    assert not (tmp_path / "a").exists()
+    with pytest.raises(ValueError, match="at least 2 beams"):
+        classify_frame(frame(1), default_model())
+
+
 def test_joint_thresholds_keep_the_frame_budget():
     from sonarkit.fls.train import joint_thresholds
 

@@ -191,6 +191,13 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     frames = list(_frames_of(inputs))
     if not frames:
         raise InputError(f"{inputs[0]}: no frames")
+    tiny = [f for f in frames if min(f.polar.shape) < 2]
+    if tiny:                        # a damaged message's 1-beam or 1-range ping: no image to classify
+        frames = [f for f in frames if min(f.polar.shape) >= 2]
+        warnings.warn(f"{tiny[0].source}: {len(tiny)} frame(s) of fewer than 2 beams or 2 ranges left out "
+                      f"(the first {tiny[0].polar.shape[0]} x {tiny[0].polar.shape[1]})")
+        if not frames:
+            raise InputError(f"{tiny[0].source}: no frame of at least 2 beams and 2 ranges")
     # without a model background: one per recording and geometry, from its own frames (robust)
     bgs = {}
     if model.background is None:

@@ -322,6 +322,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     from .interference import (interference_scores, modem_mask, pulse_band_boxes, pulse_boxes, pulse_mask,
                                score_info)
 
+    if min(np.shape(frame.polar)) < 2:
+        raise ValueError(f"classify_frame: a frame of at least 2 beams and 2 ranges, not {np.shape(frame.polar)}")
     t = {}
     t0 = time.perf_counter()
     s = smooth(frame.polar)
