@@ -423,6 +423,15 @@ def test_a_nadir_ring_seen_on_blocks_of_bearings_starts_the_ground_on_all():
     assert np.nanmedian(off.edge_m[dark]) > 15.0                          # before: those bearings' main beam
 
 
+def _lit(r, *spans, n_beams=256):
+    """A cells-above mask of ``n_beams`` bearings lit over the ranges ``[lo, hi)`` of each span (hi
+    None: to the last bin), on every bearing."""
+    above = np.zeros((n_beams, len(r)), bool)
+    for lo, hi in spans:
+        above[:, (r >= lo) & ((r < hi) if hi is not None else True)] = True
+    return above
+
+
 def test_a_nadir_band_wider_than_5_m_far_out_is_still_the_nadir_echo():
     # at a higher altitude the side lobes light the bed over a wider band of ranges (here 14-19.6 m,
     # 5.6 m): thinner than half its range, it is the nadir echo, not the bed proper
@@ -432,24 +441,18 @@ def test_a_nadir_band_wider_than_5_m_far_out_is_still_the_nadir_echo():
 
     dr = 0.2
     r = np.arange(400) * dr
-    above = np.zeros((256, 400), bool)
-    above[:, (r >= 14.0) & (r < 19.6)] = True
-    above[:, r >= 30.0] = True                                           # the bed proper
+    above = _lit(r, (14.0, 19.6), (30.0, None))                           # the band, the bed proper
     valid = np.ones_like(above)
     nad = _nadir_ring(above, valid, dr, EdgeParams())
     assert nad is not None and r[nad[0]] == pytest.approx(14.0, abs=dr) and nad[2].all()
     assert _nadir_ring(above, valid, dr, _rep(EdgeParams(), nadir_max_frac=0.0)) is None
-    wide = np.zeros_like(above)
-    wide[:, (r >= 8.0) & (r < 14.0)] = True                              # 6 m: over 5 m and half its range
+    wide = _lit(r, (8.0, 14.0))                                          # 6 m: over 5 m and half its range
     assert _nadir_ring(wide, valid, dr, EdgeParams()) is None
     # the bed itself, starting far out and running to the last bin, is no band (no dark water after)
-    far = np.zeros_like(above)
-    far[:, r >= 66.0] = True                                             # 66-80 m: thinner than 33 m
+    far = _lit(r, (66.0, None))                                          # 66-80 m: thinner than 33 m
     assert _nadir_ring(far, valid, dr, EdgeParams()) is None
     # the fraction is of the band's range: 5.6 m at 5 m from the first bin, 12 m beyond a 7 m first range
-    near = np.zeros_like(above)
-    near[:, (r >= 5.0) & (r < 10.5)] = True
-    near[:, r >= 20.0] = True
+    near = _lit(r, (5.0, 10.5), (20.0, None))
     assert _nadir_ring(near, valid, dr, EdgeParams()) is None            # 5.6 m > max(5 m, 0.5 x 5 m)
     assert _nadir_ring(near, valid, dr, EdgeParams(), r0=7.0) is not None   # 5.6 m < 0.5 x 12 m
 
@@ -464,9 +467,7 @@ def test_a_low_sonars_nadir_band_of_3_5_m_is_the_nadir_echo():
 
     dr = 0.2
     r = np.arange(400) * dr
-    above = np.zeros((256, 400), bool)
-    above[:, (r >= 1.6) & (r < 5.1)] = True
-    above[:, r >= 9.0] = True                                            # the bed proper
+    above = _lit(r, (1.6, 5.1), (9.0, None))                             # the band, the bed proper
     valid = np.ones_like(above)
     nad = _nadir_ring(above, valid, dr, EdgeParams())
     assert nad is not None and r[nad[0]] == pytest.approx(1.6, abs=dr) and r[nad[1]] == pytest.approx(5.1, abs=dr)

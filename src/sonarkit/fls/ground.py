@@ -1445,15 +1445,14 @@ def _nadir_ring(above, valid, dr, p: EdgeParams, r0: float = 0.0, blocks=None):
     finds it)."""
     import cv2
 
-    cells = above
+    valid = np.ascontiguousarray(valid, dtype=bool)
+    nc, nv = _col_counts_nb(np.ascontiguousarray(above, dtype=bool), valid)
+    share_cells = nc / np.maximum(nv, 1)                # single cells' evidence (the one-bin rule)
     if blocks is not None:
         above = above | blocks
-        nc, nv = _col_counts_nb(np.ascontiguousarray(cells, dtype=bool), np.ascontiguousarray(valid, dtype=bool))
-        share_cells = nc / np.maximum(nv, 1)
-    na, nv = _col_counts_nb(np.ascontiguousarray(above, dtype=bool), np.ascontiguousarray(valid, dtype=bool))
-    share = na / np.maximum(nv, 1)
-    if blocks is None:
-        share_cells = share
+        share = _col_counts_nb(np.ascontiguousarray(above, dtype=bool), valid)[0] / np.maximum(nv, 1)
+    else:
+        share = share_cells
     on = np.flatnonzero(share >= p.nadir_share)
     if len(on) == 0:
         return None

@@ -318,7 +318,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     """Classify one frame (see the module docstring). ``model``: an
     :class:`~sonarkit.fls.model.FLSModel`; ``background``: a background model to use instead of the
     model's (e.g. :func:`frame_background` of the recording); with neither, the frame's own."""
-    from .ground import fit_class, fit_ground, ground_fit_score, ground_mask_polar, ground_seeds, refine_ground_edge
+    from .ground import (fit_class, fit_ground, ground_fit_score, ground_mask_polar, ground_seeds, nadir_line,
+                         refine_ground_edge)
     from .interference import (interference_scores, modem_mask, pulse_band_boxes, pulse_boxes, pulse_mask,
                                score_info)
 
@@ -354,8 +355,6 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         if want_p and it.pulse is not None and not {"ncc", "sad", "band"} & set(want_p):
             want_p = want_p + ("ncc",)        # the statistics' band is marked where a template matches best
         if want_p and params.pulse_nadir_share > 0:
-            from .ground import nadir_line
-
             pulse_exclude = nadir_line(s, frame.polar, bg, frame.ranges, params.edge, share=params.pulse_nadir_share)
         sc = interference_scores(s, it, want_p, want_m, exclude_bins=pulse_exclude) if (want_m or want_p) \
             else {"modem": {}, "pulse": {}}
