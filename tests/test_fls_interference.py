@@ -1,6 +1,7 @@
 """The pulse and modem interference models of document E (sonarkit.fls.interference)."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -497,3 +498,114 @@ def test_tile_score_holds_on_a_sonar_with_few_beams():
     assert with_m and without
     assert min(with_m) > max(without) and min(with_m) >= 0.3
     assert np.median(fixed) < np.median(with_m)          # the document-size tiles see less of it
+
+
+# ----------------------------------------------------------------------------------------------
+# the modem pattern's removal (ours, issue 9)
+# ----------------------------------------------------------------------------------------------
+
+def _modem_grid(shape, rows, cols, rng, cell=(6, 4), period=30.0, slope_deg=60.0, duty=0.5, level=60.0,
+                spread=0.4):
+    """A modem-like pattern drawn here (not by the simulator): cells of ``cell`` pixels in sloping
+    stripes of ``period`` rows, each cell's level ``level * (1 - spread * U)``, inside the
+    ``rows`` x ``cols`` rectangle; and its on-cells."""
+    h, w = shape
+    r, c = np.mgrid[0:h, 0:w]
+    gi, gj = (r // cell[0]) * cell[0], (c // cell[1]) * cell[1]
+    on = np.mod(gi - math.tan(math.radians(slope_deg)) * gj, period) < duty * period
+    lev = level * (1 - spread * rng.random((h // cell[0] + 1, w // cell[1] + 1)))
+    inside = np.zeros(shape, bool)
+    inside[rows[0]:rows[1], cols[0]:cols[1]] = True
+    on &= inside
+    return np.where(on, lev[r // cell[0], c // cell[1]], 0.0).astype(np.float32), on, inside
+
+
+def _speckle(shape, rng, mean=40.0):
+    return (mean * rng.gamma(2.0, 0.5, shape)).astype(np.float32)
+
+
+def _smooth(img):
+    from sonarkit.fls.background import smooth
+
+    return smooth(img)
+
+
+def test_modem_pattern_takes_out_a_sloping_grid_and_leaves_an_object():
+    rng = np.random.default_rng(3)
+    shape = (512, 240)
+    grid, on, inside = _modem_grid(shape, (180, 512), (60, 240), rng)
+    base = _speckle(shape, rng)
+    r, c = np.mgrid[0:shape[0], 0:shape[1]]
+    obj = ((r - 340) ** 2 / 12.0 ** 2 + (c - 150) ** 2 / 8.0 ** 2) <= 1.0    # an echo under the pattern
+    img = _smooth(base + grid + np.where(obj, 60.0, 0.0).astype(np.float32))
+    # what no periodic model can take out: the cells' own levels about their mean (0.8 x 60)
+    ideal = _smooth(base + grid - np.where(on, 48.0, 0.0).astype(np.float32))
+    base = _smooth(base)
+    pat = I.modem_pattern(img)
+    clean = img - pat
+    region = inside & ~obj
+    # the grid's variation is mostly gone inside its rectangle (2.5 times the cells' own before,
+    # 1.3 after) ...
+    assert np.std(img[region]) > 1.8 * np.std(ideal[region])
+    assert np.std(clean[region]) < 1.4 * np.std(ideal[region])
+    assert abs(float(np.median(clean[region])) - float(np.median(base[region]))) < 0.15 * 48.0
+    # ... nothing is taken from the frame away from it (its edge is blurred over about 1.5 of the
+    # 41-pixel fitting windows) ...
+    from scipy.ndimage import distance_transform_edt
+
+    outside = distance_transform_edt(~inside) > 64
+    assert outside.sum() > 20000
+    assert np.percentile(np.abs(pat[outside]), 95) < 0.25 * np.std(base)
+    # ... and the object stands out of its surroundings as much as it was planted (60)
+    ring = inside & ~obj & (((r - 340) ** 2 / 30.0 ** 2 + (c - 150) ** 2 / 20.0 ** 2) <= 1.0)
+    assert float(np.median(clean[obj]) - np.median(clean[ring])) > 40.0
+    # the pattern's cells are the modem's label: most of the drawn cells, few pixels elsewhere
+    bgm = (np.full(shape[0], 40.0, np.float32), np.full(shape[0], float(np.std(base)), np.float32))
+    m = I.pattern_mask(pat, bgm, 3.0)
+    assert m[on].mean() > 0.7 and m[inside & ~on].mean() < 0.2 and m[outside].mean() < 0.01
+
+
+def test_modem_pattern_is_nothing_on_a_frame_without_one():
+    rng = np.random.default_rng(4)
+    shape = (512, 240)
+    img = _speckle(shape, rng) * np.linspace(1.4, 0.8, shape[1], dtype=np.float32)[None, :]
+    r, c = np.mgrid[0:shape[0], 0:shape[1]]
+    img[((r - 200) ** 2 + (c - 100) ** 2) < 100] += 80.0                  # an object, no pattern
+    img = _smooth(img)
+    pat = I.modem_pattern(img)
+    assert np.percentile(np.abs(pat), 99) < 0.2 * np.std(img)
+    bgm = (np.full(shape[0], 40.0, np.float32), np.full(shape[0], float(np.std(img)), np.float32))
+    assert I.pattern_mask(pat, bgm, 3.0).mean() < 0.001
+    with pytest.raises(ValueError):
+        I.DestripeParams(peak_factor=1.0)
+
+
+def test_classify_frame_finds_an_object_under_the_modem_pattern():
+    # the wiring: a BlueView-sized frame whose modem the shipped detector finds; the object under
+    # the pattern is an obstacle once the pattern is taken out, and hidden in the modem's pixels
+    # without (the document's mask)
+    from dataclasses import replace as _rep
+
+    from sonarkit.core.fls import FLSFrame
+    from sonarkit.fls.model import default_model
+    from sonarkit.fls.pipeline import ClassifyParams, classify_frame
+
+    rng = np.random.default_rng(11)
+    shape = (1024, 461)
+    b = np.radians(np.linspace(-47.5, 47.5, shape[0]))
+    ranges = (np.arange(shape[1]) + 0.5) * 90.0 / shape[1]
+    img = 30.0 * rng.gamma(4.0, 0.25, shape)
+    grid, _, _ = _modem_grid(shape, (200, 1024), (60, 461), rng, cell=(8, 4), period=40.0, level=90.0)
+    r, c = np.mgrid[0:shape[0], 0:shape[1]]
+    obj = ((r - 600) ** 2 / 20.0 ** 2 + (c - 250) ** 2 / 8.0 ** 2) <= 1.0
+    img = img + (grid + np.where(obj, 120.0, 0.0)) * rng.gamma(4.0, 0.25, shape)
+    fr = FLSFrame(polar=np.clip(img, 1, 255).astype(np.float32), bearings=b, ranges=ranges)
+
+    def hits(res):
+        return [o for o in res.obstacles if o["box"][0] <= 600 <= o["box"][1] and o["box"][2] <= 250 <= o["box"][3]]
+
+    res = classify_frame(fr, default_model(), ClassifyParams())
+    assert res.modem and len(hits(res)) == 1 and len(res.obstacles) <= 6
+    assert 0.3 < float((res.labels == LABELS["modem"]).mean()) < 0.6          # the pattern's cells
+    off = classify_frame(fr, default_model(), _rep(ClassifyParams(), modem_destripe=False))
+    assert off.modem and not hits(off)

@@ -77,7 +77,7 @@ __all__ = [
     "Match", "learn_pulse_templates", "learn_modem_template", "learn_modem_levels", "learn_modem_spectrum", "modem_spectral_score",
     "ncc_score", "sad_score", "pulse_stat_scores", "modem_stat_scores", "pulse_scores", "modem_scores",
     "Pyramid", "interference_scores", "pulse_boxes", "pulse_mask", "modem_mask", "roc", "threshold_at_fpr", "decide", "part_rows", "score_info",
-    "modem_peak_score", "modem_tile_score", "pulse_band_scores", "pulse_band_boxes", "pulse_code_scores",
+    "modem_peak_score", "modem_tile_score", "DestripeParams", "modem_pattern", "pattern_mask", "pulse_band_scores", "pulse_band_boxes", "pulse_code_scores",
 ]
 
 MODEM = LABELS["modem"]
@@ -1287,6 +1287,166 @@ def modem_mask(image: np.ndarray, background, levels, n_sigma: float = 3.0) -> n
         raise ValueError(f"modem levels: need {nb} bearings")
     t_bg = (mu + n_sigma * sigma)[:, None]
     return (img > t_bg) & (img < t_mn.astype(np.float32)[:, None])
+
+
+#: the median of the log of an exponential variable less its mean log (ln ln 2 + Euler's gamma)
+_LOG_MEDIAN_OFFSET = math.log(math.log(2.0)) + 0.5772156649015329
+
+
+@dataclass(frozen=True)
+class DestripeParams:
+    """The modem pattern's removal (ours, issue 9; :func:`modem_pattern`). The document marks every
+    pixel between the background's 3 sigma and the modem level as modem noise (Sec. II.B.2), and so
+    hides whatever lies under the pattern: the ground and the obstacles. The pattern is periodic
+    (rectangles in sloping stripes), so its power sits in a few spectral peaks; they are taken out
+    of the frame's spectrum (a notch filter, as periodic noise is removed from images).
+
+    peak_factor: a frequency belongs to the pattern when its power is this many times the median
+        power of the frequencies beside it along range (ours).
+    peak_window: that median's window, in range frequencies (ours: along range only, so that the
+        broadband range structure every bearing shares, a pulse code or an edge, is no peak).
+    grow: the peaks widened by this many frequencies each way (the pattern's finite extent
+        spreads them; ours).
+    axis_bins: frequencies within this many of either axis are never the pattern's (the range and
+        bearing profiles: the ground's onset, the gain; ours).
+    fit_px: the pattern's local amplitude is fitted over windows of this many pixels (about two
+        periods: the pattern covers part of the frame and its strength varies; ours).
+    max_gain: the local amplitude's upper bound, in units of the frame's global pattern (ours).
+    min_corr, full_corr: the pattern counts where it explains the frame's local detail: its local
+        correlation with the detail over the window, no pattern below ``min_corr``, all of its
+        fitted amplitude from ``full_corr`` on, linearly between (ours).
+    floor_quantile: the pattern adds light on its cells and none between them, so its zero is its
+        local floor, this quantile of it over blocks of ``fit_px`` (the cells between are 30-70 %
+        of the area; ours).
+    """
+
+    peak_factor: float = 20.0
+    peak_window: int = 31
+    grow: int = 1
+    axis_bins: int = 2
+    fit_px: int = 41
+    max_gain: float = 2.0
+    min_corr: float = 0.1
+    full_corr: float = 0.2
+    floor_quantile: float = 0.2
+
+    def __post_init__(self):
+        if not (self.peak_factor > 1 and self.peak_window >= 3 and self.grow >= 0 and self.axis_bins >= 0
+                and self.fit_px >= 3 and self.max_gain > 0):
+            raise ValueError("DestripeParams: peak_factor > 1, peak_window >= 3, grow >= 0, axis_bins >= 0, "
+                             "fit_px >= 3, max_gain > 0")
+
+
+def modem_pattern(image: np.ndarray, params: DestripeParams = DestripeParams()) -> np.ndarray:
+    """Ours (issue 9): the periodic modem pattern of a smoothed polar frame, as an image of the
+    frame's shape to subtract from it (``image - modem_pattern(image)`` shows the ground and the
+    objects under the pattern). The frame's spectrum (its mean removed) keeps only its peaks (see
+    :class:`DestripeParams`), away from both axes; the inverse transform is the global pattern
+    ``P``; its local amplitude ``g`` is the least-squares fit of ``P`` to the frame's local detail
+    over ``fit_px`` windows, clipped to ``[0, max_gain]`` and kept where ``P`` correlates with the
+    detail over three windows (``min_corr``, ``full_corr``): zero where there is no pattern (its
+    edge is blurred over about 1.5 windows). The pattern adds light on its cells and none between,
+    so its zero is its local floor (``floor_quantile``). Returns ``g * P`` less that floor
+    (float32). Speckle, objects and range profiles have no peak ``peak_factor`` times their
+    neighbours: on a frame without the pattern it is about zero (the chain only calls it on frames
+    its modem detector found). 8-10 ms on a 1024 x 461 frame.
+
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> r, c = np.mgrid[0:256, 0:128]
+    >>> stripes = 40.0 * (np.mod(r - 1.7 * c, 24) < 12)
+    >>> img = (rng.normal(50, 3, (256, 128)) + stripes).astype(np.float32)
+    >>> clean = img - modem_pattern(img)
+    >>> float(np.std(img[:, 20:100])) > 15, float(np.std(clean[:, 20:100])) < 8
+    (True, True)
+    """
+    import cv2
+    from scipy import fft as sfft
+
+    p = params
+    img = np.asarray(image, dtype=np.float32)
+    h, w = img.shape
+    if h < 2 * p.axis_bins + 4 or w < 2 * p.axis_bins + 4:
+        return np.zeros((h, w), np.float32)
+    # (zero-padded to the transform's next fast sizes: 461 bins is prime)
+    n1, n2 = sfft.next_fast_len(h, real=True), sfft.next_fast_len(w, real=True)
+    F = sfft.rfft2(img - np.float32(img.mean()), s=(n1, n2), workers=1)
+    L = np.log(F.real ** 2 + F.imag ** 2 + np.float32(1e-12))
+    # the level beside each frequency along range: the mean log power over the window (mirrored),
+    # plus 0.21, the median's offset from it for speckle (exponential powers: ln ln 2 + Euler's gamma)
+    hw = int(p.peak_window) // 2
+    bgl = cv2.blur(np.pad(L, ((0, 0), (hw, hw)), mode="reflect"), (2 * hw + 1, 1))[:, hw:hw + L.shape[1]]
+    hot = L > bgl + np.float32(math.log(p.peak_factor) + _LOG_MEDIAN_OFFSET)
+    u = np.minimum(np.arange(n1), n1 - np.arange(n1))
+    off = (u > p.axis_bins)[:, None] & (np.arange(F.shape[1]) > p.axis_bins)[None, :]
+    hot &= off
+    if p.grow > 0:
+        gk = 2 * int(p.grow) + 1
+        hot = cv2.dilate(hot.view(np.uint8), np.ones((gk, gk), np.uint8)).view(bool) & off
+    if not hot.any():
+        return np.zeros((h, w), np.float32)
+    P = np.ascontiguousarray(sfft.irfft2(np.where(hot, F, 0), s=(n1, n2), workers=1)[:h, :w], dtype=np.float32)
+
+    # window means as smooth maps: 4 x 4 block means, the window's mean over them, bilinear back
+    # (the windows are 41 and 123 pixels wide; a third of the time of full-resolution boxes)
+    f = 4 if min(h, w) >= 16 * 4 else 1
+    hs, ws = max(1, h // f), max(1, w // f)
+
+    def box(x, n):
+        if f == 1:
+            return cv2.blur(x, (n, n), borderType=cv2.BORDER_REPLICATE)
+        small = cv2.resize(x, (ws, hs), interpolation=cv2.INTER_AREA)
+        m = max(1, int(round(n / f)))
+        return cv2.resize(cv2.blur(small, (m, m), borderType=cv2.BORDER_REPLICATE), (w, h),
+                          interpolation=cv2.INTER_LINEAR)
+
+    k = int(p.fit_px)
+    detail = img - box(img, k)
+    dP, PP = detail * P, P * P
+    g = np.clip(box(dP, k) / (box(PP, k) + 1e-12), 0.0, p.max_gain)
+    # only where the pattern explains the frame's local detail (their correlation over three
+    # windows): elsewhere the global pattern's chance agreement with texture is no modem
+    K = 3 * k
+    r = box(dP, K) / np.sqrt((box(PP, K) + 1e-12) * (box(detail * detail, K) + 1e-12))
+    g *= np.clip((r - p.min_corr) / max(p.full_corr - p.min_corr, 1e-6), 0.0, 1.0)
+    gp = g * P
+    # the pattern adds light on its cells and none between them: its local floor (the cells
+    # between, where g P is lowest) is its zero, so that its mean comes out with it
+    return (gp - _block_floor(gp, k, p.floor_quantile)).astype(np.float32)
+
+
+def _block_floor(a: np.ndarray, k: int, q: float) -> np.ndarray:
+    """The ``q`` quantile of ``a`` (the nearest order statistic) over blocks of about ``k`` x ``k``
+    pixels (those beyond the last whole block are left out), interpolated bilinearly between the
+    blocks to ``a``'s shape."""
+    import cv2
+
+    h, w = a.shape
+    nb, nc = max(1, h // k), max(1, w // k)
+    bh, bw = h // nb, w // nc
+    blocks = a[:nb * bh, :nc * bw].reshape(nb, bh, nc, bw).transpose(0, 2, 1, 3).reshape(nb, nc, -1)
+    kth = int(round(q * (blocks.shape[-1] - 1)))
+    grid = np.ascontiguousarray(np.partition(blocks, kth, axis=-1)[..., kth], dtype=np.float32)
+    return cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def pattern_mask(pattern: np.ndarray, background, n_sigma: float = 3.0) -> np.ndarray:
+    """Ours (issue 9): the modem's pixels as :func:`modem_pattern` finds them, the cells where the
+    pattern adds more than ``n_sigma`` of the bearing's background standard deviation (in the
+    background test's units: a :class:`~sonarkit.fls.background.BackgroundModel` with a range
+    profile divides by it). Boolean mask."""
+    pat = np.asarray(pattern, dtype=np.float32)
+    nb, nr = pat.shape
+    if hasattr(background, "test_arrays"):
+        prof, _, sg = background.test_arrays(nr)
+        if prof is not None:
+            pat = pat / prof[None, :]
+        sg = np.asarray(sg, dtype=np.float32).reshape(-1)
+    else:
+        sg = _mu_sigma(background, nb)[1]
+    if sg.shape != (nb,):
+        raise ValueError(f"background: need {nb} bearings")
+    return pat > (float(n_sigma) * sg)[:, None]
 
 
 # ----------------------------------------------------------------------------------------------

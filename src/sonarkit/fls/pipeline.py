@@ -39,6 +39,7 @@ from ..core.jit import njit
 from .background import BackgroundParams, background_inside, fit_background_robust, smooth
 from .ground import EdgeParams, GroundParams
 from .obstacles import LocalParams, ObstacleParams, obstacle_stage
+from .interference import DestripeParams
 
 __all__ = ["ClassifyParams", "FrameResult", "classify_frame", "mixture", "frame_background", "background_params_for",
            "row_median_iqr", "model_applies"]
@@ -76,6 +77,19 @@ class ClassifyParams:
         shipped thresholds: false pulses 20 -> 14 of 843 training frames, 32 -> 13 of 682 on the
         seeds, detection unchanged (327 of 357, 112 of 118); share 0.8: 15 and 17 false at the same
         detection, 0.95: one seed-42 pulse lost. The shipped detectors were calibrated without it.
+    modem_destripe, destripe, modem_margin: in a frame found to hold modem noise, the obstacles are
+        looked for with the modem's periodic pattern (:func:`~sonarkit.fls.interference.modem_pattern`,
+        ``destripe`` its parameters) taken out of the smoothed frame, and ``modem_margin`` of it
+        again, and the modem's label is the pattern's cells (:func:`~sonarkit.fls.interference.
+        pattern_mask`) instead of the document's band between the background's 3 sigma and the
+        modem level (ours, issue 9). The document's modem pixels hide whatever lies under the
+        pattern, the ground and the obstacles: modem frames had 8 % of their obstacles found (seed
+        49, 2 of 25). The ground stage keeps the document's mask (the destriped frame lost 1-7
+        ground fits a seed on 4 of 8 development seeds). The margin: the pattern's cells vary in
+        level, and what is left of the brighter ones looked like objects; on development seeds
+        40-47 against no removal, margin 0: obstacle recall +1.5 to +11.7 points at precision
+        -1.4 to +0.4; 0.25: +1.5 to +10.6 at -0.6 to +6.3; 0.5: +1.5 to +8.1 at -0.2 to +9.6 (no
+        worse in both on seven of the eight seeds); 1: -1.4 to +5.5 at -0.2 to +12.7.
     """
 
     background: BackgroundParams = field(default_factory=BackgroundParams)
@@ -92,6 +106,9 @@ class ClassifyParams:
     min_score: float = 0.5
     ground_background: str = "lowest_mode"
     pulse_nadir_share: float = 0.9
+    modem_destripe: bool = True
+    destripe: DestripeParams = field(default_factory=DestripeParams)
+    modem_margin: float = 0.5
 
 
 @dataclass
@@ -320,8 +337,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     model's (e.g. :func:`frame_background` of the recording); with neither, the frame's own."""
     from .ground import (fit_class, fit_ground, ground_fit_score, ground_mask_polar, ground_seeds, nadir_line,
                          refine_ground_edge)
-    from .interference import (interference_scores, modem_mask, pulse_band_boxes, pulse_boxes, pulse_mask,
-                               score_info)
+    from .interference import (interference_scores, modem_mask, modem_pattern, pattern_mask, pulse_band_boxes,
+                               pulse_boxes, pulse_mask, score_info)
 
     if min(np.shape(frame.polar)) < 2:
         raise ValueError(f"classify_frame: a frame of at least 2 beams and 2 ranges, not {np.shape(frame.polar)}")
@@ -348,6 +365,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     modem = pulse = False
     m_modem = m_pulse = None                                    # boolean masks, None: empty
     pulse_exclude = None
+    pattern = None                                              # the modem's pattern (modem_destripe)
     applies = model_applies(model, frame, params)
     if it is not None and applies:
         want_m = tuple({score_info(det["modem"]["score"])[0]} - {None}) if "modem" in det else ()
@@ -367,6 +385,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         pulse = top or bottom
         if modem and it.modem_levels is not None:
             m_modem = modem_mask(s, bg, it.modem_levels, it.modem_params.n_sigma)
+        if modem and params.modem_destripe:
+            pattern = modem_pattern(s, params.destripe)
         if pulse:
             chosen = {score_info(det[k]["score"])[0] for k in ("pulse_top", "pulse_bottom") if k in det}
             if "band" in chosen:
@@ -417,6 +437,19 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     t0 = time.perf_counter()
     # an object stands out from its local surroundings (the ground at its bearing and range, or
     # the background); texture at the surroundings' own level is not one
+    if pattern is not None:
+        # ours: the obstacles looked for with the modem's periodic pattern taken out of the frame
+        # (the document's modem pixels hide whatever lies under the pattern), and modem_margin
+        # of it again (its cells' own levels vary); its cells brighter than the background's
+        # n sigma are the modem's label
+        s = s - np.float32(1.0 + params.modem_margin) * pattern
+        frame = replace(frame, polar=np.where(valid, np.maximum(frame.polar - pattern, 1e-3), 0.0))
+        observed = valid & ~background_inside(s, bg, params.background)
+        if m_pulse is not None:
+            observed &= ~m_pulse
+        m_modem = pattern_mask(pattern, bg, it.modem_params.n_sigma)
+        if g_level is not None and (gmask & observed).any():
+            g_level, _ = row_median_iqr(s, gmask & observed)
     obstacles, olab, bright = obstacle_stage(frame, s, bg, observed, gmask, g_level, params.obstacles, params.local)
     m_ground = gmask & ~bright
     # the mixture (as _mixture_fast: every model scores 0 or its constant), then: unexplained
