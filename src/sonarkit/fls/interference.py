@@ -1301,9 +1301,14 @@ class DestripeParams:
     (rectangles in sloping stripes), so its power sits in a few spectral peaks; they are taken out
     of the frame's spectrum (a notch filter, as periodic noise is removed from images).
 
-    peak_factor: a frequency belongs to the pattern when its power is this many times the median
-        power of the frequencies beside it along range (ours).
-    peak_window: that median's window, in range frequencies (ours: along range only, so that the
+    peak_factor: a frequency belongs to the pattern when its power is this many times the level of
+        the frequencies beside it along range (ours; against 10, on the modem frames of
+        development seeds 40-47 with this function's first version: more obstacles found under
+        the pattern on four seeds, fewer on two, and fewer of speckle's chance peaks). That level is
+        their mean log power plus 0.21 (``ln ln 2`` plus Euler's gamma): the median of exponential
+        (speckle) powers, quick to compute, less robust than a median where the pattern's own
+        harmonics fall inside the window.
+    peak_window: that window, in range frequencies (ours: along range only, so that the
         broadband range structure every bearing shares, a pulse code or an edge, is no peak).
     grow: the peaks widened by this many frequencies each way (the pattern's finite extent
         spreads them; ours).
@@ -1312,12 +1317,15 @@ class DestripeParams:
     fit_px: the pattern's local amplitude is fitted over windows of this many pixels (about two
         periods: the pattern covers part of the frame and its strength varies; ours).
     max_gain: the local amplitude's upper bound, in units of the frame's global pattern (ours).
-    min_corr, full_corr: the pattern counts where it explains the frame's local detail: its local
-        correlation with the detail over the window, no pattern below ``min_corr``, all of its
-        fitted amplitude from ``full_corr`` on, linearly between (ours).
+    min_corr, full_corr: the pattern counts where it explains the frame's local detail: its
+        correlation with the detail over three ``fit_px`` windows, none below ``min_corr``, all
+        from ``full_corr`` on, linearly between (ours; 0.1 / 0.2 let speckle's chance agreement
+        through away from the pattern on a few of 41 test scenes, with the same obstacles found).
     floor_quantile: the pattern adds light on its cells and none between them, so its zero is its
-        local floor, this quantile of it over blocks of ``fit_px`` (the cells between are 30-70 %
-        of the area; ours).
+        floor: this quantile of the periodic part over the frame (one level, as the periodic part
+        is the same everywhere; the cells between are 30-70 % of the area; ours). A floor measured
+        per block instead (tried) was lifted where a block straddles the pattern's edge and left
+        the cells there to be taken for objects.
     """
 
     peak_factor: float = 20.0
@@ -1326,15 +1334,16 @@ class DestripeParams:
     axis_bins: int = 2
     fit_px: int = 41
     max_gain: float = 2.0
-    min_corr: float = 0.1
-    full_corr: float = 0.2
+    min_corr: float = 0.15
+    full_corr: float = 0.25
     floor_quantile: float = 0.2
 
     def __post_init__(self):
         if not (self.peak_factor > 1 and self.peak_window >= 3 and self.grow >= 0 and self.axis_bins >= 0
-                and self.fit_px >= 3 and self.max_gain > 0):
+                and self.fit_px >= 3 and self.max_gain > 0 and 0 <= self.min_corr < self.full_corr <= 1
+                and 0 <= self.floor_quantile <= 1):
             raise ValueError("DestripeParams: peak_factor > 1, peak_window >= 3, grow >= 0, axis_bins >= 0, "
-                             "fit_px >= 3, max_gain > 0")
+                             "fit_px >= 3, max_gain > 0, 0 <= min_corr < full_corr <= 1, 0 <= floor_quantile <= 1")
 
 
 def modem_pattern(image: np.ndarray, params: DestripeParams = DestripeParams()) -> np.ndarray:
@@ -1343,13 +1352,17 @@ def modem_pattern(image: np.ndarray, params: DestripeParams = DestripeParams()) 
     objects under the pattern). The frame's spectrum (its mean removed) keeps only its peaks (see
     :class:`DestripeParams`), away from both axes; the inverse transform is the global pattern
     ``P``; its local amplitude ``g`` is the least-squares fit of ``P`` to the frame's local detail
-    over ``fit_px`` windows, clipped to ``[0, max_gain]`` and kept where ``P`` correlates with the
-    detail over three windows (``min_corr``, ``full_corr``): zero where there is no pattern (its
-    edge is blurred over about 1.5 windows). The pattern adds light on its cells and none between,
-    so its zero is its local floor (``floor_quantile``). Returns ``g * P`` less that floor
-    (float32). Speckle, objects and range profiles have no peak ``peak_factor`` times their
-    neighbours: on a frame without the pattern it is about zero (the chain only calls it on frames
-    its modem detector found). 8-10 ms on a 1024 x 461 frame.
+    over ``fit_px`` windows where the pattern is (weighted by its presence ``w``: ``P``'s
+    correlation with the detail over three windows, ``min_corr`` / ``full_corr``), clipped to
+    ``[0, max_gain]``; its edge is blurred over about half a window each way. The pattern adds
+    light on its cells and none between, so its zero is the floor of ``P`` (``floor_quantile``).
+    Returns ``g w (P - floor)`` (float32): about 40 % of a pattern's mean on drawn test scenes (the
+    peaks miss the cells' sharp edges), the rest of its variation down to what the cells' own
+    levels leave (:class:`~sonarkit.fls.pipeline.ClassifyParams` ``modem_margin`` takes more).
+    Speckle, objects and range profiles have no peak ``peak_factor`` times their neighbours: on a
+    frame without the pattern it is about zero (the chain only calls it on frames its modem
+    detector found). About 8 ms on a 1024 x 461 frame (one core of this machine; 15 ms measured on
+    a busier one).
 
     >>> import numpy as np
     >>> rng = np.random.default_rng(0)
@@ -1368,9 +1381,16 @@ def modem_pattern(image: np.ndarray, params: DestripeParams = DestripeParams()) 
     h, w = img.shape
     if h < 2 * p.axis_bins + 4 or w < 2 * p.axis_bins + 4:
         return np.zeros((h, w), np.float32)
-    # (zero-padded to the transform's next fast sizes: 461 bins is prime)
+    fin = np.isfinite(img)
+    if not fin.all():
+        img = np.where(fin, img, np.float32(img[fin].mean() if fin.any() else 0.0))
+    # (mirrored out to the transform's next fast sizes, 461 bins being prime: the pattern runs on
+    # over the frame's far edge instead of stopping at a wall of zeros)
     n1, n2 = sfft.next_fast_len(h, real=True), sfft.next_fast_len(w, real=True)
-    F = sfft.rfft2(img - np.float32(img.mean()), s=(n1, n2), workers=1)
+    x = img - np.float32(img.mean())
+    if (n1, n2) != (h, w):
+        x = np.pad(x, ((0, n1 - h), (0, n2 - w)), mode="symmetric")
+    F = sfft.rfft2(x, workers=1)
     L = np.log(F.real ** 2 + F.imag ** 2 + np.float32(1e-12))
     # the level beside each frequency along range: the mean log power over the window (mirrored),
     # plus 0.21, the median's offset from it for speckle (exponential powers: ln ln 2 + Euler's gamma)
@@ -1396,38 +1416,26 @@ def modem_pattern(image: np.ndarray, params: DestripeParams = DestripeParams()) 
         if f == 1:
             return cv2.blur(x, (n, n), borderType=cv2.BORDER_REPLICATE)
         small = cv2.resize(x, (ws, hs), interpolation=cv2.INTER_AREA)
-        m = max(1, int(round(n / f)))
+        m = max(1, int(round(n / f))) | 1                          # odd: centred
         return cv2.resize(cv2.blur(small, (m, m), borderType=cv2.BORDER_REPLICATE), (w, h),
                           interpolation=cv2.INTER_LINEAR)
 
     k = int(p.fit_px)
     detail = img - box(img, k)
     dP, PP = detail * P, P * P
-    g = np.clip(box(dP, k) / (box(PP, k) + 1e-12), 0.0, p.max_gain)
-    # only where the pattern explains the frame's local detail (their correlation over three
+    # the pattern is where it explains the frame's local detail (their correlation over three
     # windows): elsewhere the global pattern's chance agreement with texture is no modem
     K = 3 * k
     r = box(dP, K) / np.sqrt((box(PP, K) + 1e-12) * (box(detail * detail, K) + 1e-12))
-    g *= np.clip((r - p.min_corr) / max(p.full_corr - p.min_corr, 1e-6), 0.0, 1.0)
-    gp = g * P
-    # the pattern adds light on its cells and none between them: its local floor (the cells
-    # between, where g P is lowest) is its zero, so that its mean comes out with it
-    return (gp - _block_floor(gp, k, p.floor_quantile)).astype(np.float32)
-
-
-def _block_floor(a: np.ndarray, k: int, q: float) -> np.ndarray:
-    """The ``q`` quantile of ``a`` (the nearest order statistic) over blocks of about ``k`` x ``k``
-    pixels (those beyond the last whole block are left out), interpolated bilinearly between the
-    blocks to ``a``'s shape."""
-    import cv2
-
-    h, w = a.shape
-    nb, nc = max(1, h // k), max(1, w // k)
-    bh, bw = h // nb, w // nc
-    blocks = a[:nb * bh, :nc * bw].reshape(nb, bh, nc, bw).transpose(0, 2, 1, 3).reshape(nb, nc, -1)
-    kth = int(round(q * (blocks.shape[-1] - 1)))
-    grid = np.ascontiguousarray(np.partition(blocks, kth, axis=-1)[..., kth], dtype=np.float32)
-    return cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR)
+    there = np.clip((r - p.min_corr) / (p.full_corr - p.min_corr), 0.0, 1.0).astype(np.float32)
+    # its amplitude fitted over the window where it is (weighted by that presence: a window across
+    # the pattern's edge would otherwise fit it too faint inside)
+    g = np.clip(box(dP * there, k) / (box(PP * there, k) + 1e-12), 0.0, p.max_gain)
+    # the pattern adds light on its cells and none between them: its floor (the cells between,
+    # where the periodic part is lowest; one level over the frame, as the periodic part is) is its
+    # zero, so that its mean comes out with it
+    floor = np.float32(np.quantile(P, p.floor_quantile))
+    return (g * there * (P - floor)).astype(np.float32)
 
 
 def pattern_mask(pattern: np.ndarray, background, n_sigma: float = 3.0) -> np.ndarray:

@@ -83,13 +83,17 @@ class ClassifyParams:
         again, and the modem's label is the pattern's cells (:func:`~sonarkit.fls.interference.
         pattern_mask`) instead of the document's band between the background's 3 sigma and the
         modem level (ours, issue 9). The document's modem pixels hide whatever lies under the
-        pattern, the ground and the obstacles: modem frames had 8 % of their obstacles found (seed
-        49, 2 of 25). The ground stage keeps the document's mask (the destriped frame lost 1-7
-        ground fits a seed on 4 of 8 development seeds). The margin: the pattern's cells vary in
-        level, and what is left of the brighter ones looked like objects; on development seeds
-        40-47 against no removal, margin 0: obstacle recall +1.5 to +11.7 points at precision
-        -1.4 to +0.4; 0.25: +1.5 to +10.6 at -0.6 to +6.3; 0.5: +1.5 to +8.1 at -0.2 to +9.6 (no
-        worse in both on seven of the eight seeds); 1: -1.4 to +5.5 at -0.2 to +12.7.
+        pattern, the ground and the obstacles, and the pattern's cells brighter than the modem
+        level were taken for objects: in the 304 modem frames of development seeds 40-47, 23 of
+        their 469 obstacles of 1 m or more were found (4.9 %), with 3,078 detections of which 29
+        touch an obstacle (0.9 %); with the pattern taken out, 130 (27.7 %) with 1,941 detections,
+        186 of them on an obstacle (9.6 %). If no pattern is found (no cell over the background's
+        n sigma) the document's mask stays. The ground stage keeps the document's mask (with the
+        destriped frame a seed lost 1-7 ground fits on 4 of the 8 seeds). The margin: the pattern
+        found holds about 40 % of the pattern's mean and its cells vary in level, so what is left
+        of the brighter ones looked like objects; margin 0.25 / 0.5 / 0.75 on the same frames:
+        167 / 135 / 107 found with 4,871 / 1,954 / 1,209 detections (4.8 / 9.9 / 12.7 % on an
+        obstacle).
     """
 
     background: BackgroundParams = field(default_factory=BackgroundParams)
@@ -387,6 +391,9 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
             m_modem = modem_mask(s, bg, it.modem_levels, it.modem_params.n_sigma)
         if modem and params.modem_destripe:
             pattern = modem_pattern(s, params.destripe)
+            m_cells = pattern_mask(pattern, bg, it.modem_params.n_sigma)
+            if not m_cells.any():                   # no periodic pattern found: the document's mask
+                pattern = None
         if pulse:
             chosen = {score_info(det[k]["score"])[0] for k in ("pulse_top", "pulse_bottom") if k in det}
             if "band" in chosen:
@@ -443,13 +450,11 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         # of it again (its cells' own levels vary); its cells brighter than the background's
         # n sigma are the modem's label
         s = s - np.float32(1.0 + params.modem_margin) * pattern
-        frame = replace(frame, polar=np.where(valid, np.maximum(frame.polar - pattern, 1e-3), 0.0))
         observed = valid & ~background_inside(s, bg, params.background)
         if m_pulse is not None:
             observed &= ~m_pulse
-        m_modem = pattern_mask(pattern, bg, it.modem_params.n_sigma)
-        if g_level is not None and (gmask & observed).any():
-            g_level, _ = row_median_iqr(s, gmask & observed)
+        m_modem = m_cells
+        g_level = row_median_iqr(s, gmask & observed)[0] if (gmask & observed).any() else None
     obstacles, olab, bright = obstacle_stage(frame, s, bg, observed, gmask, g_level, params.obstacles, params.local)
     m_ground = gmask & ~bright
     # the mixture (as _mixture_fast: every model scores 0 or its constant), then: unexplained
