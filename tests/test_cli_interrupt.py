@@ -147,3 +147,44 @@ def test_an_interrupt_something_swallowed_still_ends_the_run(tmp_path, capsys):
     assert capsys.readouterr().err.strip().splitlines() == ["sonarkit: terminated"]
     assert not (tmp_path / "made").exists()
     assert common.pending_interrupt() is None
+
+
+def test_an_interrupt_inside_a_c_callback_is_one_line(capsys):
+    """A signal landing in a C callback (numba's compiler notifies its object cache through one,
+    on a first run with no cache) is unraisable there: CPython printed "Exception ignored ..." and
+    a traceback before the one line (seen once in CI). Other unraisable errors are still shown."""
+    import ctypes
+    import sys as _sys
+
+    import typer
+
+    from sonarkit.cli import common
+
+    CB = ctypes.CFUNCTYPE(None)
+    app = typer.Typer()
+
+    @app.command()
+    def run():
+        CB(lambda: common._on_signal(signal.SIGTERM, None))()
+
+    @app.command()
+    def other():
+        def bad():
+            raise ValueError("a callback's own error")
+        CB(bad)()
+
+    seen = []                                    # what reaches the hook in place before the run
+    hook = _sys.unraisablehook
+    mine = _sys.unraisablehook = lambda arg: seen.append(arg.exc_value)
+    try:
+        with pytest.raises(SystemExit) as e:
+            common.run_app(app, ["run"])
+        assert e.value.code == 143
+        assert capsys.readouterr().err.strip().splitlines() == ["sonarkit: terminated"]
+        assert seen == []
+        with pytest.raises(SystemExit) as e:
+            common.run_app(app, ["other"])
+        assert e.value.code == 0 and [type(x) for x in seen] == [ValueError]
+        assert _sys.unraisablehook is mine                   # run_app's own hook taken off again
+    finally:
+        _sys.unraisablehook = hook

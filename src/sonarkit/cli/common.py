@@ -220,6 +220,18 @@ def _on_signal(signum, frame):
     raise Interrupted(signum)
 
 
+def _unraisable(hook):
+    """A ``sys.unraisablehook`` that says nothing of our own interrupt raised where it cannot
+    propagate (a signal landing in a C callback, as numba's compiler's object-cache notifier:
+    CPython would print "Exception ignored ..." and a traceback). The signal is in
+    :data:`_PENDING` and is reported once, by :func:`run_app`; anything else goes to ``hook``."""
+    def _hook(arg):
+        if isinstance(getattr(arg, "exc_value", None), (Interrupted, KeyboardInterrupt)):
+            return
+        hook(arg)
+    return _hook
+
+
 def pending_interrupt() -> Optional[int]:
     """The signal received under :func:`run_app` and not yet reported (None: none)."""
     return _PENDING
@@ -272,8 +284,10 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
     """
     global _PENDING
     old_showwarning = warnings.showwarning
+    old_unraisable = sys.unraisablehook
     old_handlers = {}
     warnings.showwarning = _warning_line
+    sys.unraisablehook = _unraisable(old_unraisable)
     _PENDING = None
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
@@ -313,6 +327,7 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
                 code = 2
     finally:
         warnings.showwarning = old_showwarning
+        sys.unraisablehook = old_unraisable
         for sig, h in old_handlers.items():
             signal.signal(sig, h)
         _PENDING = None
