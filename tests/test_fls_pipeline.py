@@ -462,3 +462,22 @@ def test_cli_sim_fls_other_sonar(tmp_path, capsys):
         code, _, err = run(["sim", "fls", "--out", str(tmp_path / "x"), "--frames", "2", *bad], capsys)
         assert one_line_error(code, err), bad
     assert not (tmp_path / "x").exists()
+
+
+def test_cli_classify_modem_mask_choice(simdir, tmp_path, capsys):
+    # --modem-mask document: the document's modem pixels (what lies under the pattern hidden);
+    # the default takes the pattern out. Frames without modem come out the same either way
+    docs = {}
+    for mm in ("pattern", "document"):
+        code, _, err = run(["fls", "classify", str(simdir / "test" / "frames.npz"), "--out", str(tmp_path / mm),
+                            "--no-images", "--modem-mask", mm], capsys)
+        assert code == 0, err
+        docs[mm] = json.loads((tmp_path / mm / "frames.json").read_text())["frames"]
+    a, b = docs["pattern"], docs["document"]
+    assert [f["modem"] for f in a] == [f["modem"] for f in b] and any(f["modem"] for f in a)
+    assert all(x["obstacles"] == y["obstacles"] for x, y in zip(a, b) if not x["modem"])
+    assert any(x["obstacles"] != y["obstacles"] for x, y in zip(a, b) if x["modem"])
+    code, _, err = run(["fls", "classify", str(simdir / "test" / "frames.npz"), "--out", str(tmp_path / "x"),
+                        "--modem-mask", "none"], capsys)
+    assert code == 2 and err.strip().splitlines() == [
+        "sonarkit: error: --modem-mask must be pattern or document, not 'none'"]

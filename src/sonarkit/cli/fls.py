@@ -158,11 +158,14 @@ def _score_boxes(frame, result, boxes: list) -> dict:
 
 
 def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = None, boxes: Optional[Path] = None,
-                 images: bool = True, say=echo, obstacles: str = "evidence", whole_objects: bool = False) -> dict:
+                 images: bool = True, say=echo, obstacles: str = "evidence", whole_objects: bool = False,
+                 modem_mask: str = "pattern") -> dict:
     """Classify every frame of ``inputs``; ``out/frames.json`` and a label PNG per frame.
     ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence);
     ``whole_objects``: grow the evidence detector's obstacles at a coarser scale
-    (``ObstacleParams.grow_coarse`` 3)."""
+    (``ObstacleParams.grow_coarse`` 3); ``modem_mask``: pattern (the modem's periodic pattern taken
+    out, ``ClassifyParams.modem_destripe``) | document (its pixels between the background's 3
+    sigma and the modem level)."""
     import dataclasses
 
     from ..fls.model import default_model, load_model
@@ -170,10 +173,12 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     from ..fls.pipeline import ClassifyParams, background_params_for, classify_frame, frame_background, model_applies
 
     check_choice("--obstacles", obstacles, ["old", "evidence"])
+    check_choice("--modem-mask", modem_mask, ["pattern", "document"])
     if whole_objects and obstacles != "evidence":
         raise InputError("--whole-objects grows the evidence detector's obstacles: use it with --obstacles evidence")
     cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles,
-                                                                             grow_coarse=3 if whole_objects else 0))
+                                                                             grow_coarse=3 if whole_objects else 0),
+                                  modem_destripe=modem_mask == "pattern")
 
     if not inputs:
         raise InputError("give at least one recording, image or folder")
@@ -327,10 +332,15 @@ def fls_classify(
     whole_objects: bool = typer.Option(False, "--whole-objects", help="grow each obstacle over what stands out at a "
                                                                       "coarser scale (objects wider than the local "
                                                                       "window; ~4 ms a 1024 x 461 frame)"),
+    modem_mask: str = typer.Option("pattern", "--modem-mask", help="in a modem frame: pattern (default: the "
+                                                                   "modem's periodic pattern taken out, so that "
+                                                                   "obstacles under it are seen; ~8 ms) | document "
+                                                                   "(its pixels between the background's 3 sigma "
+                                                                   "and the modem level, hiding what lies under)"),
 ):
     """Per frame: background, modem, pulse, ground and obstacles; frames.json and a label PNG (document E's Fig. 31 colours)."""
     run_classify(inputs, out, model_path=model, boxes=boxes, images=images, obstacles=obstacles,
-                 whole_objects=whole_objects)
+                 whole_objects=whole_objects, modem_mask=modem_mask)
 
 
 @fls_app.command("evaluate")
