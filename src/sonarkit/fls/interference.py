@@ -1362,8 +1362,7 @@ def modem_pattern(image: np.ndarray, params: DestripeParams = DestripeParams()) 
     levels leave (:class:`~sonarkit.fls.pipeline.ClassifyParams` ``modem_margin`` takes more).
     Speckle, objects and range profiles have no peak ``peak_factor`` times their neighbours: on a
     frame without the pattern it is about zero (the chain only calls it on frames its modem
-    detector found). About 8 ms on a 1024 x 461 frame (one core of this machine; 15 ms measured on
-    a busier one).
+    detector found). 6-8 ms on a 1024 x 461 frame (one core of this machine).
 
     >>> import numpy as np
     >>> rng = np.random.default_rng(0)
@@ -1408,35 +1407,38 @@ def modem_pattern(image: np.ndarray, params: DestripeParams = DestripeParams()) 
         return np.zeros((h, w), np.float32)
     P = np.ascontiguousarray(sfft.irfft2(np.where(hot, F, 0), s=(n1, n2), workers=1)[:h, :w], dtype=np.float32)
 
-    # window means as smooth maps: 4 x 4 block means, the window's mean over them, bilinear back
-    # (the windows are 41 and 123 pixels wide; a third of the time of full-resolution boxes)
+    # window means as smooth maps: on a grid of 4 x 4 block means (the windows are 41 and 123
+    # pixels wide), brought back to the frame's pixels bilinearly only where needed
     f = 4 if min(h, w) >= 16 * 4 else 1
     hs, ws = max(1, h // f), max(1, w // f)
 
-    def box(x, n):
-        if f == 1:
-            return cv2.blur(x, (n, n), borderType=cv2.BORDER_REPLICATE)
-        small = cv2.resize(x, (ws, hs), interpolation=cv2.INTER_AREA)
+    def down(x):
+        return x if f == 1 else cv2.resize(x, (ws, hs), interpolation=cv2.INTER_AREA)
+
+    def up(x):
+        return x if f == 1 else cv2.resize(x, (w, h), interpolation=cv2.INTER_LINEAR)
+
+    def mean(x, n):                                                # x on the grid
         m = max(1, int(round(n / f))) | 1                          # odd: centred
-        return cv2.resize(cv2.blur(small, (m, m), borderType=cv2.BORDER_REPLICATE), (w, h),
-                          interpolation=cv2.INTER_LINEAR)
+        return cv2.blur(x, (m, m), borderType=cv2.BORDER_REPLICATE)
 
     k = int(p.fit_px)
-    detail = img - box(img, k)
-    dP, PP = detail * P, P * P
+    detail = img - up(mean(down(img), k))
+    dP, PP, dd = down(detail * P), down(P * P), down(detail * detail)
     # the pattern is where it explains the frame's local detail (their correlation over three
     # windows): elsewhere the global pattern's chance agreement with texture is no modem
     K = 3 * k
-    r = box(dP, K) / np.sqrt((box(PP, K) + 1e-12) * (box(detail * detail, K) + 1e-12))
+    r = mean(dP, K) / np.sqrt((mean(PP, K) + 1e-12) * (mean(dd, K) + 1e-12))
     there = np.clip((r - p.min_corr) / (p.full_corr - p.min_corr), 0.0, 1.0).astype(np.float32)
     # its amplitude fitted over the window where it is (weighted by that presence: a window across
     # the pattern's edge would otherwise fit it too faint inside)
-    g = np.clip(box(dP * there, k) / (box(PP * there, k) + 1e-12), 0.0, p.max_gain)
+    g = np.clip(mean(dP * there, k) / (mean(PP * there, k) + 1e-12), 0.0, p.max_gain)
+    gw = up((g * there).astype(np.float32))
     # the pattern adds light on its cells and none between them: its floor (the cells between,
     # where the periodic part is lowest; one level over the frame, as the periodic part is) is its
     # zero, so that its mean comes out with it
     floor = np.float32(np.quantile(P, p.floor_quantile))
-    return (g * there * (P - floor)).astype(np.float32)
+    return (gw * (P - floor)).astype(np.float32)
 
 
 def pattern_mask(pattern: np.ndarray, background, n_sigma: float = 3.0) -> np.ndarray:
