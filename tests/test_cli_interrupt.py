@@ -173,6 +173,12 @@ def test_an_interrupt_inside_a_c_callback_is_one_line(capsys):
             raise ValueError("a callback's own error")
         CB(bad)()
 
+    @app.command()
+    def kbd():
+        def stray():
+            raise KeyboardInterrupt                  # no signal of ours: not dropped
+        CB(stray)()
+
     seen = []                                    # what reaches the hook in place before the run
     hook = _sys.unraisablehook
     mine = _sys.unraisablehook = lambda arg: seen.append(arg.exc_value)
@@ -185,6 +191,9 @@ def test_an_interrupt_inside_a_c_callback_is_one_line(capsys):
         with pytest.raises(SystemExit) as e:
             common.run_app(app, ["other"])
         assert e.value.code == 0 and [type(x) for x in seen] == [ValueError]
+        with pytest.raises(SystemExit) as e:
+            common.run_app(app, ["kbd"])
+        assert e.value.code == 0 and [type(x) for x in seen] == [ValueError, KeyboardInterrupt]
         assert _sys.unraisablehook is mine                   # run_app's own hook taken off again
     finally:
         _sys.unraisablehook = hook

@@ -570,6 +570,25 @@ def test_modem_pattern_takes_out_a_sloping_grid_and_leaves_an_object():
     assert m[on].mean() > 0.5 and m[inside & ~on].mean() < 0.05 and m[outside].mean() < 0.01
 
 
+def test_modem_pattern_follows_the_pattern_s_strength():
+    # the same pattern three times as bright on one half of the bearings: the periodic part and its
+    # local amplitude follow it; the floor, one level over the frame, makes the found pattern's
+    # cells 1.7-1.8 times as bright there (20 seeds), not 3 (a floor of the local size followed it
+    # to 3.0 but left the cells at a pattern's edge to be taken for objects, and found as many
+    # obstacles in the development seeds' modem frames, 137 against 132 of 469)
+    rng = np.random.default_rng(5)
+    shape = (512, 240)
+    grid, on, inside = _modem_grid(shape, (0, 512), (0, 240), rng, level=30.0, spread=0.0)
+    grid[256:] *= 3.0
+    pat = I.modem_pattern(_smooth(_speckle(shape, rng) + grid))
+    lo, hi = on.copy(), on.copy()
+    lo[220:], hi[:292] = False, False                                  # (away from the step)
+    ratio = float(pat[hi].mean() / pat[lo].mean())
+    flat = I.modem_pattern(_smooth(_speckle(shape, np.random.default_rng(5)) + np.where(on, 60.0, 0.0)))
+    assert 1.5 < ratio < 3.5
+    assert 0.85 < float(flat[hi].mean() / flat[lo].mean()) < 1.15               # (the same strength)
+
+
 def test_modem_pattern_is_nothing_on_a_frame_without_one():
     rng = np.random.default_rng(4)
     shape = (512, 240)

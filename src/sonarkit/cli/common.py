@@ -224,10 +224,12 @@ def _unraisable(hook):
     """A ``sys.unraisablehook`` that says nothing of our own interrupt raised where it cannot
     propagate (a signal landing in a C callback, as numba's compiler's object-cache notifier:
     CPython would print "Exception ignored ..." and a traceback). The signal is in
-    :data:`_PENDING` and is reported once, by :func:`run_app`; anything else goes to ``hook``."""
+    :data:`_PENDING` and is reported once, by :func:`run_app`; anything else (a ``KeyboardInterrupt``
+    that is not our signal's, say) goes to ``hook``."""
     def _hook(arg):
-        if isinstance(getattr(arg, "exc_value", None), (Interrupted, KeyboardInterrupt)):
-            return
+        exc = getattr(arg, "exc_value", None)
+        if _PENDING is not None and exc is not None and _interrupt_behind(exc) is not None:
+            return                               # ours, and run_app reports it
         hook(arg)
     return _hook
 
@@ -286,17 +288,19 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
     old_showwarning = warnings.showwarning
     old_unraisable = sys.unraisablehook
     old_handlers = {}
-    warnings.showwarning = _warning_line
-    sys.unraisablehook = _unraisable(old_unraisable)
     _PENDING = None
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            old_handlers[sig] = signal.signal(sig, _on_signal)
-        except ValueError:                       # not the main thread: leave signals alone
-            pass
     code = 0
     try:
         try:
+            # (inside the try: a signal landing while these are set up is reported, and they are
+            # put back)
+            warnings.showwarning = _warning_line
+            sys.unraisablehook = _unraisable(old_unraisable)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    old_handlers[sig] = signal.signal(sig, _on_signal)
+                except ValueError:               # not the main thread: leave signals alone
+                    pass
             rv = app(args=argv, prog_name="sonarkit", standalone_mode=False)
             # typer returns Exit's code in non-standalone mode (and 130 for a KeyboardInterrupt it
             # caught itself); a command returns None

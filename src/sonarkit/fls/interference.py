@@ -1321,7 +1321,8 @@ class DestripeParams:
         correlation with the detail over three ``fit_px`` windows, none below ``min_corr``, all
         from ``full_corr`` on, linearly between (ours; 0.1 / 0.2 let speckle's chance agreement
         through away from the pattern on a few of 41 drawn test scenes; on the development seeds'
-        modem frames 135 of 469 obstacles found with it, 130 with these).
+        modem frames 135 of 469 obstacles found with it, 130 with these; 132 after the fit maps
+        moved to the coarse grid).
     floor_quantile: the pattern adds light on its cells and none between them, so its zero is its
         floor: this quantile of the periodic part over the frame (one level, as the periodic part
         is the same everywhere; the cells between are 30-70 % of the area; ours). A floor measured
