@@ -284,3 +284,22 @@ def test_require_data_turns_data_skips_into_failures(tmp_path):
 
 def test_require_data_zero_means_off(tmp_path):
     assert _inner_run(tmp_path, "0")["returncode"] == "0"
+
+
+def test_bench_fls_reports_the_modem_frames_apart():
+    # a few frames and the shipped model (no training): the modem row counts exactly the frames
+    # the chain finds modem noise in, and the reference row's ratio is the frame time over it
+    from sonarkit.eval.bench_fls import run_bench
+    from sonarkit.fls.model import default_model
+    from sonarkit.fls.pipeline import classify_frame
+    from sonarkit.sim.fls import simulate_set
+
+    model = default_model()
+    rows = {r.name: r for r in run_bench(repeats=1, n_frames=6, seed=3, model=model)}
+    assert set(rows) == {"fls_classify_frame", "fls_classify_modem_frame", "fls_reference_smooth_5x5"}
+    frames, _ = simulate_set(6, seed=3, modem_rate=0.3, pulse_rate=0.3, exact_rates=True)
+    n_modem = sum(classify_frame(f, model).modem for f in frames)
+    assert n_modem > 0 and rows["fls_classify_modem_frame"].info["frames"] == n_modem
+    assert rows["fls_classify_modem_frame"].median_ms > 0 and rows["fls_classify_modem_frame"].met is None
+    ref = rows["fls_reference_smooth_5x5"]
+    assert ref.ratio == pytest.approx(rows["fls_classify_frame"].median_ms / ref.median_ms)
