@@ -172,6 +172,22 @@ def _mixture_fast(p_bg, p_modem, p_pulse, p_ground):
 
 
 
+def _unexplained(valid, *masks):
+    """The valid cells that none of the noise models' ``masks`` (None: empty) explains."""
+    out = valid.copy()
+    for m in masks:
+        if m is not None:
+            out &= ~m
+    return out
+
+
+def _ground_level(s, gmask, observed):
+    """The ground's median per bearing over its observed cells (:func:`row_median_iqr`), None
+    without any."""
+    inside = gmask & observed
+    return row_median_iqr(s, inside)[0] if inside.any() else None
+
+
 def _mixture_labels(models, valid, olab, min_score):
     """The final label image from the models' boolean masks ``[(code, mask or None, constant)]``
     (in :func:`_mixture_fast`'s order): a model's level is its constant where its mask has any cell,
@@ -408,12 +424,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     t["interference"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    noise_explained = m_bg
-    for extra in (m_modem, m_pulse):
-        if extra is not None:
-            noise_explained = noise_explained | extra
     # pixels not explained by a noise model (inside the fan): the ground's and obstacles' candidates
-    observed = valid & ~noise_explained
+    observed = _unexplained(valid, m_bg, m_modem, m_pulse)
     gmask = np.zeros(s.shape, bool)
     gdict = None
     fit = None
@@ -436,9 +448,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
             gmask = ground_mask_polar(fit, frame) & valid
             e_self = ground_fit_score(fit.mask, cart_obs, water_side=params.ground.water_side)
             g_class = fit_class(e_self)
-            inside = gmask & observed
-            if inside.any():
-                g_level, _ = row_median_iqr(s, inside)       # per bearing, for the shadows' depth
+            g_level = _ground_level(s, gmask, observed)       # per bearing, for the shadows' depth
     t["ground"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -450,11 +460,9 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         # of it again (its cells' own levels vary); its cells brighter than the background's
         # n sigma are the modem's label
         s = s - np.float32(1.0 + params.modem_margin) * pattern
-        observed = valid & ~background_inside(s, bg, params.background)
-        if m_pulse is not None:
-            observed &= ~m_pulse
+        observed = _unexplained(valid, background_inside(s, bg, params.background), m_pulse)
         m_modem = m_cells
-        g_level = row_median_iqr(s, gmask & observed)[0] if (gmask & observed).any() else None
+        g_level = _ground_level(s, gmask, observed)
     obstacles, olab, bright = obstacle_stage(frame, s, bg, observed, gmask, g_level, params.obstacles, params.local)
     m_ground = gmask & ~bright
     # the mixture (as _mixture_fast: every model scores 0 or its constant), then: unexplained
