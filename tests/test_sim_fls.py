@@ -220,3 +220,46 @@ def test_ground_visible_on_the_smoothed_frame_holds_the_labelled_ground():
     assert more > 0
     _, tb = fls.simulate_set(2, seed=3, sensor=SMALL, kind="background")
     assert all(t["ground_visible"] is None or not t["ground_visible"].any() for t in tb)
+
+
+def test_pulse_contrast_hand_computed():
+    """The pulse's contrast per part: the median over the part's cells of its amplitude over the
+    speckle sigma (noise-free amplitude x cv) of what it is seen against; the stronger part's is the
+    frame's."""
+    from sonarkit.sim.fls_params import PulseParams
+    from sonarkit.sim.fls_render import pulse_contrast
+
+    nb, nw = 40, 10
+    A0 = np.full((nb, nw), 10.0, np.float32)
+    A0[30:] = 40.0                                  # the bottom part lies on a bright bed
+    Ap = np.zeros((nb, nw), np.float32)
+    Ap[:10] = 6.0                                   # top 10 bearings: 6 over 10 x 0.2 -> 3 sigma
+    Ap[30:] = 4.0                                   # bottom 10: 4 over 40 x 0.2 -> 0.5 sigma
+    pp = PulseParams(top_rows=10, bottom_rows=10)
+    c = pulse_contrast(Ap, A0, 0.2, pp)
+    assert math.isclose(c["top"], 3.0, rel_tol=1e-6) and math.isclose(c["bottom"], 0.5, rel_tol=1e-6)
+    assert c["max"] == c["top"]
+    c = pulse_contrast(Ap, A0, 0.2, PulseParams(top_rows=0, bottom_rows=10))
+    assert c["top"] is None and math.isclose(c["max"], 0.5, rel_tol=1e-6)
+    assert pulse_contrast(Ap, A0, 0.0, pp)["max"] is None
+
+
+def test_pulse_truth_carries_contrast_and_leaves_the_frame_unchanged():
+    """A pulse frame's truth carries its contrast (stronger for a stronger pulse); recording it
+    draws nothing from the random stream, so the frames are those rendered without it."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(5)
+    p = draw_params(rng, site="silver_strand", pulse=True, modem=False, sensor=SMALL)
+    f1, t1 = fls.simulate_frame(np.random.default_rng(9), p)
+    pb = t1["pulse_band"]
+    assert pb["contrast_sigma"] is not None and pb["contrast_sigma"] > 0
+    assert pb["contrast_sigma"] == max(v for v in (pb["contrast_top"], pb["contrast_bottom"]) if v is not None)
+    strong = replace(p, pulse=replace(p.pulse, level=4 * p.pulse.level))
+    f2, t2 = fls.simulate_frame(np.random.default_rng(9), strong)
+    assert math.isclose(t2["pulse_band"]["contrast_sigma"], 4 * pb["contrast_sigma"], rel_tol=1e-3)
+    # the same random draws: outside the pulse's band the two frames are the same
+    c0, c1 = pb["bin0"], pb["bin1"]
+    assert np.array_equal(f1.polar[:, :max(0, c0 - 3)], f2.polar[:, :max(0, c0 - 3)])
+    assert not np.array_equal(f1.polar[:, c0:c1], f2.polar[:, c0:c1])
+    assert fls.simulate_frame(np.random.default_rng(9), replace(p, pulse=None))[1]["pulse_band"] is None

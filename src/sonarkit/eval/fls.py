@@ -146,6 +146,38 @@ def _rate(num, den):
     return (num / den) if den else float("nan")
 
 
+#: the pulse contrasts (the truth's ``pulse_band.contrast_sigma``) the evaluation tabulates
+PULSE_CONTRAST_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, math.inf)
+
+
+def pulse_by_contrast(rows: list, min_contrast_sigma: float = 3.0) -> dict:
+    """Pulse detection by how far each pulse stands out (the simulator's truth
+    ``pulse_band.contrast_sigma``: its amplitude in speckle sigmas of what it is seen against, on
+    the median cell of its stronger part; see :func:`sonarkit.sim.fls_render.pulse_contrast`).
+    ``rows``: the evaluation's per-frame rows. Returns ``{"bins": [{"lo", "hi", "n", "found"}],
+    "with_modem": {"n", "found"}, "without_modem": {...}, "detectable": {"min_contrast_sigma", "n",
+    "found", "detection", "removed_faint", "unmeasured"}}`` (the last bin's ``hi`` None: no upper bound); the detectable figure counts the pulse frames at ``min_contrast_sigma`` or
+    more; ``removed_faint`` those under it, ``unmeasured`` those whose truth carries no contrast
+    (sets made before it was recorded), both left out of it."""
+    pulses = [r for r in rows if r["pulse"]]
+    bins = []
+    for lo, hi in zip(PULSE_CONTRAST_BINS[:-1], PULSE_CONTRAST_BINS[1:]):
+        sel = [r for r in pulses if r.get("pulse_contrast_sigma") is not None and lo <= r["pulse_contrast_sigma"] < hi]
+        bins.append({"lo": lo, "hi": hi if math.isfinite(hi) else None, "n": len(sel),
+                     "found": sum(bool(r["pulse_found"]) for r in sel)})
+    measured = [r for r in pulses if r.get("pulse_contrast_sigma") is not None]
+    strong = [r for r in measured if r["pulse_contrast_sigma"] >= min_contrast_sigma]
+    found = sum(bool(r["pulse_found"]) for r in strong)
+    by_modem = {}
+    for key, flag in (("with_modem", True), ("without_modem", False)):
+        sel = [r for r in pulses if bool(r.get("modem")) == flag]
+        by_modem[key] = {"n": len(sel), "found": sum(bool(r["pulse_found"]) for r in sel)}
+    return {"bins": bins, **by_modem,
+            "detectable": {"min_contrast_sigma": min_contrast_sigma, "n": len(strong), "found": found,
+                           "detection": _rate(found, len(strong)), "removed_faint": len(measured) - len(strong),
+                           "unmeasured": len(pulses) - len(measured)}}
+
+
 _OUTLINE = {"visible": "the ground as it shows on the smoothed frame",
             "labels": "the per-pixel labels' ground"}
 
@@ -178,7 +210,8 @@ def _site_backgrounds(bs: "SimSet", k: int = 8) -> dict:
 
 
 def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[int, int], None]] = None,
-                 min_obstacle_m: float = 1.0, min_contrast_sigma: float = 3.0) -> dict:
+                 min_obstacle_m: float = 1.0, min_contrast_sigma: float = 3.0,
+                 min_pulse_contrast_sigma: float = 3.0) -> dict:
     """Classify every frame of ``ss`` with ``model`` and score it (see the module docstring).
     Returns the summary dict (the issue's ``summary.json`` keys, shares 0 to 1, plus details) and
     the per-frame rows under ``"rows"``, ROC inputs under ``"roc"``."""
@@ -310,8 +343,11 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
             st["strict_good_or_excellent"] = st.get("strict_good_or_excellent", 0) + (strict_cls in ("excellent", "good"))
             st["visible_good_or_excellent"] = st.get("visible_good_or_excellent", 0) + (vis_cls in ("excellent", "good"))
             st["labels_good_or_excellent"] = st.get("labels_good_or_excellent", 0) + (lab_cls in ("excellent", "good"))
+        pb = t.get("pulse_band") or {}
         rows.append({"index": i, "site": site, "modem": bool(t["modem"]), "modem_found": res.modem,
-                     "pulse": bool(t["pulse"]), "pulse_found": res.pulse, "ground_e": e, "ground_class": cls,
+                     "pulse": bool(t["pulse"]), "pulse_found": res.pulse,
+                     "pulse_contrast_sigma": pb.get("contrast_sigma") if t["pulse"] else None,
+                     "ground_e": e, "ground_class": cls,
                      "ground_e_strict": e_strict, "ground_e_visible": e_vis, "ground_e_labels": e_lab,
                      "obstacles_true": len(masks_all), "obstacles_true_1m": len(masks_kept),
                      "obstacles_found_1m": int(fk.sum()), "obstacles_detected": len(correct),
@@ -359,6 +395,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         "obstacle_precision": _rate(n_pred_ok, n_pred),
         "details": {
             "ground_frames": gf, "ground_by_site": by_site,
+            "pulse_by_contrast": pulse_by_contrast(rows, min_pulse_contrast_sigma),
             "ground_good_or_excellent_strict": _rate(ge_strict, gf),
             "ground_good_or_excellent_visible": _rate(ge_vis, gf) if ss.ground_visible is not None else None,
             "ground_good_or_excellent_labels": _rate(ge_lab, gf),
@@ -477,6 +514,9 @@ def write_outputs(result: dict, out: Path) -> None:
         f"{_pct(s['modem']['false_positive'])} of {s['modem']['n_without']} | >= 99 % / <= 1 % | {DOCUMENT['modem']} |",
         f"| pulse detected / false positives | {_pct(s['pulse']['detection'])} of {s['pulse']['n_with']} / "
         f"{_pct(s['pulse']['false_positive'])} of {s['pulse']['n_without']} | >= 95 % / <= 2 % | {DOCUMENT['pulse']} |",
+        *([f"| pulse standing out (>= {pc['detectable']['min_contrast_sigma']:g} speckle sigmas) detected | "
+           f"{_pct(pc['detectable']['detection'])} of {pc['detectable']['n']} | - | - |"]
+          if (pc := d.get("pulse_by_contrast")) and pc["detectable"]["n"] else []),
         f"| background pixels explained (object-free test frames; range-profiled model) | "
         f"{_pct(s['background_explained'])} | >= 97 % | {DOCUMENT['background_explained']} |",
         f"| background pixels explained, the document's per-bearing model | {_pct(_doc_bg(d))} | - | - |",
@@ -519,6 +559,26 @@ def write_outputs(result: dict, out: Path) -> None:
             lines.append(f"| {kd} | {v['found']} / {v['n']} ({_pct(v['recall'])}) | "
                          f"{v['found_detectable']} / {v['n_detectable']} ({_pct(v['recall_detectable'])}) |")
         lines.append("")
+    pc = d.get("pulse_by_contrast")
+    if pc and (pc["detectable"]["n"] or pc["detectable"]["removed_faint"]):
+        dp = pc["detectable"]
+        lines += [
+            f"Pulse frames by how far the pulse stands out (the truth's `contrast_sigma`: its amplitude in speckle "
+            f"sigmas of what it is seen against, on the median cell of its stronger part): "
+            f"{dp['n']} at {dp['min_contrast_sigma']:g} or more, {_pct(dp['detection'])} of those detected, beside "
+            f"{_pct(s['pulse']['detection'])} of all {s['pulse']['n_with']}; the filter removed {dp['removed_faint']}"
+            + (f" ({dp['unmeasured']} pulse frames carry no contrast)" if dp["unmeasured"] else "") + ".",
+            "",
+            "| pulse contrast (sigma) | pulse frames | detected |",
+            "|---|---|---|",
+        ]
+        for b in pc["bins"]:
+            hi = "" if b["hi"] is None else f"{b['hi']:g}"
+            lines.append(f"| {b['lo']:g}-{hi} | {b['n']} | {b['found']} ({_pct(_rate(b['found'], b['n']))}) |")
+        wm, wo = pc["with_modem"], pc["without_modem"]
+        lines += ["", f"Pulse frames with modem noise too: {wm['found']} of {wm['n']} detected "
+                      f"({_pct(_rate(wm['found'], wm['n']))}); without: {wo['found']} of {wo['n']} "
+                      f"({_pct(_rate(wo['found'], wo['n']))}).", ""]
     bi = o.get("by_interference")
     if bi:
         names = {"clean": "neither modem nor pulse", "modem": "modem (with or without pulse)", "pulse": "pulse only"}

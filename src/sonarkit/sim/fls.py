@@ -153,6 +153,10 @@ def simulate_frame(rng: np.random.Generator, params: Optional[FLSSimParams] = No
         truth["pulse_band"] = {"bin0": int(pp.start_bin), "bin1": int(min(s.n_bins, pp.start_bin + pp.width_px)),
                                "top_rows": int(pp.top_rows), "bottom_rows": int(pp.bottom_rows),
                                "middle": float(pp.middle)}
+        pc = info.get("pulse_contrast") or {}
+        for key, name in (("max", "contrast_sigma"), ("top", "contrast_top"), ("bottom", "contrast_bottom")):
+            v = pc.get(key)
+            truth["pulse_band"][name] = None if v is None or not math.isfinite(v) else round(float(v), 3)
     return frame, truth
 
 

@@ -474,6 +474,33 @@ def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: f
     return out
 
 
+def pulse_contrast(Ap: np.ndarray, A0_band: np.ndarray, cv: float, pp: PulseParams) -> dict:
+    """How far the pulse stands out, per part of its band (``"top"`` / ``"bottom"``: the bearings
+    it fills there; None where it fills none): the median over the part's cells of ``Ap / (A0
+    cv)``, the pulse's amplitude in speckle sigmas of what it is seen against (``A0_band``: the
+    noise-free amplitude of the background, bed, bodies and surface in the band's bins; the modem,
+    when there is one, is left out), and ``"max"`` the stronger part's.
+
+    The labels ask only that a pulse cell rise a few sigmas over what is there, so a code that
+    barely lifts a bright bed is still a labelled pulse: an evaluation can report its detection
+    by this contrast beside the unfiltered figure."""
+    nb = Ap.shape[0]
+    out = {"top": None, "bottom": None}
+    if cv <= 0 or Ap.size == 0:
+        out["max"] = None
+        return out
+    for part, n in (("top", pp.top_rows), ("bottom", pp.bottom_rows)):
+        n = min(nb, int(n))
+        if n <= 0:
+            continue
+        rows = slice(0, n) if part == "top" else slice(nb - n, nb)
+        base = np.maximum(A0_band[rows], 1e-12) * cv
+        out[part] = float(np.median(Ap[rows] / base))
+    vals = [v for v in (out["top"], out["bottom"]) if v is not None]
+    out["max"] = max(vals) if vals else None
+    return out
+
+
 # --------------------------------------------------------------------------- the frame
 def render(rng: np.random.Generator, p: FLSSimParams):
     """``(polar counts float32, labels uint8, obstacle ids uint16, info dict)``."""
@@ -507,7 +534,8 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         if bed_wins or mw:
             ids = np.zeros((nb, nr), np.uint16)
     np.sqrt(P, out=P)                               # noise-free amplitude
-    A0 = P.copy() if ids is not None else None      # kept for the obstacles' contrast (truth)
+    # the noise-free amplitude, kept for the truth's contrasts (the obstacles', the pulse's)
+    A0 = P.copy() if ids is not None or (p.kind == "scene" and p.pulse is not None) else None
     u, cv = noise_field(rng, (nb, nr), ss)
     A = P
     A *= u
@@ -551,6 +579,7 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         inter.append((2, (1 + Am / m_bg_amp[sl]) ** 2 - 1, sl))
     if p.kind == "scene" and p.pulse is not None:
         Ap, (c0, c1) = pulse_layer(rng, p.pulse, nb, nr)
+        info["pulse_contrast"] = pulse_contrast(Ap, A0[:, c0:c1], cv_eff, p.pulse)
         A[:, c0:c1] += Ap
         sl = (slice(None), slice(c0, c1))
         inter.append((3, (1 + Ap / m_bg_amp[sl]) ** 2 - 1, sl))
