@@ -168,6 +168,10 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     assert sum(v["frames"] for v in bi.values()) == 12
     n_modem = sum(1 for t in json.loads((simdir / "test" / "truth.json").read_text())["frames"] if t["modem"])
     assert bi.get("modem", {"frames": 0})["frames"] == n_modem
+    # the pulse frames by contrast: every pulse frame in one bin, the filtered figure beside
+    pc = s["details"]["pulse_by_contrast"]
+    assert sum(b["n"] for b in pc["bins"]) + pc["detectable"]["unmeasured"] == s["pulse"]["n_with"]
+    assert pc["with_modem"]["n"] + pc["without_modem"]["n"] == s["pulse"]["n_with"]
     truth = json.loads((simdir / "test" / "truth.json").read_text())["frames"]
     n_std = sum(1 for t in truth for ob in t["obstacles"] if ob["size_m"] >= 1 and ob["n_px"] > 0
                 and (ob["contrast_sigma"] or 0) >= dt["min_contrast_sigma"])
@@ -183,6 +187,25 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     assert len(ge) == round(gv * s["details"]["ground_frames"])
     assert all(float(r["ground_e"]) == float(r["ground_e_visible"]) for r in rows if r["ground_e"] not in ("", "nan"))
     assert "standing out" in (tmp_path / "ev" / "summary.md").read_text()
+
+
+def test_cli_evaluate_without_interference_writes_strict_json(tmp_path, capsys):
+    """A set with no modem and no pulse frame: their detection shares are null (no frames to
+    share), not NaN, so the summary parses with a strict reader."""
+    code, _, err = run(["sim", "fls", "--out", str(tmp_path / "s"), "--frames", "4", "--seed", "3",
+                        "--modem-rate", "0", "--pulse-rate", "0"], capsys)
+    assert code == 0, err
+    code, out, err = run(["fls", "evaluate", str(tmp_path / "s"), "--out", str(tmp_path / "e")], capsys)
+    assert code == 0, err
+    text = (tmp_path / "e" / "summary.json").read_text()
+
+    def strict(c):
+        raise ValueError(c)
+    s = json.loads(text, parse_constant=strict)
+    assert s["modem"]["detection"] is None and s["pulse"]["detection"] is None
+    assert s["modem"]["n_with"] == 0 and s["modem"]["false_positive"] == 0.0
+    assert "modem - at" in out
+
 
 
 def test_cli_train_on_a_sim_folder_reads_its_labels(simdir, tmp_path, capsys):

@@ -271,7 +271,9 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             doc["boxes_summary"] = {"frames": len(box_rows), "boxes": sum(b["n_boxes"] for b in box_rows),
                                     "found": sum(b["found"] for b in box_rows),
                                     "obstacles_outside_per_frame": sum(b["obstacles_outside"] for b in box_rows) / len(box_rows)}
-        (stage / "frames.json").write_text(json.dumps(doc, indent=1))
+        from ..core.jsonsafe import jsonable
+
+        (stage / "frames.json").write_text(json.dumps(jsonable(doc), indent=1, allow_nan=False))
     import numpy as np
 
     n_obs = sum(len(r["obstacles"]) for r in rows)
@@ -299,11 +301,14 @@ def run_evaluate(data: Path, out: Path, model_path: Optional[Path] = None, say=e
     with Staged(out, replace=("roc_*.png",)) as stage:
         write_outputs(res, stage)
     s = res["summary"]
-    say(f"{s['n_frames']} frames: modem {s['modem']['detection']:.3f} at {s['modem']['false_positive']:.3f} FP, "
-        f"pulse {s['pulse']['detection']:.3f} at {s['pulse']['false_positive']:.3f} FP, background "
-        f"{s['background_explained']:.3f}, ground good/excellent {s['ground_good_or_excellent']:.3f} "
+
+    def v(x):                                     # a share of no frames: "-"
+        return "-" if x is None or not math.isfinite(x) else f"{x:.3f}"
+    say(f"{s['n_frames']} frames: modem {v(s['modem']['detection'])} at {v(s['modem']['false_positive'])} FP, "
+        f"pulse {v(s['pulse']['detection'])} at {v(s['pulse']['false_positive'])} FP, background "
+        f"{v(s['background_explained'])}, ground good/excellent {v(s['ground_good_or_excellent'])} "
         f"({s['details'].get('ground_outline', 'labels')} outline), obstacles "
-        f"recall {s['obstacle_recall']:.3f} precision {s['obstacle_precision']:.3f} -> {Path(out)}/summary.json, summary.md")
+        f"recall {v(s['obstacle_recall'])} precision {v(s['obstacle_precision'])} -> {Path(out)}/summary.json, summary.md")
     return s
 
 

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.fls import LABELS
+from ..core.jsonsafe import jsonable
 from .fls_metrics import auc, match_obstacles
 from .harness import pct as _pct
 
@@ -480,7 +481,8 @@ def write_outputs(result: dict, out: Path) -> None:
 
     out = Path(out)
     s = result["summary"]
-    (out / "summary.json").write_text(json.dumps(s, indent=1, default=float))
+    # shares of no frames (a set without modem or pulse frames) are null, not NaN: strict JSON
+    (out / "summary.json").write_text(json.dumps(jsonable(s), indent=1, allow_nan=False))
     rows = result["rows"]
     if rows:
         with (out / "frames.csv").open("w", newline="") as fh:

@@ -33,6 +33,7 @@ from typing import Optional
 import numpy as np
 
 from ..core.geometry import world_to_sensor
+from ..core.jsonsafe import jsonable
 from .params import MsisSimParams
 from .scene import Environment, _dist_to_segments, line_of_sight
 
@@ -108,28 +109,12 @@ def build_truth(env: Environment, p: MsisSimParams, start, scans: list) -> dict:
     truth = {
         "format": "sonarkit-sim-msis-truth", "version": 1,
         "convention": CONVENTION,
-        "params": _jsonable(params_dict(p)),
+        "params": jsonable(params_dict(p)),
         "start_pose": _pose_list(start),
         "environment": env.to_dict(),
         "scans": scans,
     }
-    return _jsonable(truth)
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, (np.bool_,)):
-        return bool(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, (float, np.floating)):
-        return _f(o)
-    return o
+    return jsonable(truth)
 
 
 def write_truth(path, truth: dict) -> None:
@@ -137,4 +122,4 @@ def write_truth(path, truth: dict) -> None:
     from ..io.base import atomic_write
 
     with atomic_write(Path(path), "w") as fh:
-        json.dump(_jsonable(truth), fh, indent=1, allow_nan=False)
+        json.dump(jsonable(truth), fh, indent=1, allow_nan=False)
