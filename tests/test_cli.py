@@ -104,6 +104,10 @@ def test_formats_lists_readers(capsys):
     assert code == 0
     for name in ("npz", "seanet", "ping360"):
         assert name in out
+    # the forward-looking sonar's frame formats too, under their own heading
+    fls = out.split("forward-looking sonar frames")[1]
+    for name in ("oculus", "image", "rosbag", "fls-npz"):
+        assert f"  {name} " in fls
 
 
 def test_truncated_recording_gives_what_is_readable_and_one_warning(tmp_path, capsys):

@@ -122,6 +122,9 @@ def test_model_file_errors(tmp_path):
         load_model(p)
     with pytest.raises(InputError, match="no such"):
         load_model(tmp_path / "none.json")
+    p.write_text(json.dumps({"format": "sonarkit-fls-model"}))         # nothing learned
+    with pytest.raises(InputError, match="holds no background, interference or ground"):
+        load_model(p)
 
 
 # ------------------------------------------------------------------------------------------ CLI
@@ -504,3 +507,79 @@ def test_cli_classify_modem_mask_choice(simdir, tmp_path, capsys):
                         "--modem-mask", "none"], capsys)
     assert code == 2 and err.strip().splitlines() == [
         "sonarkit: error: --modem-mask must be pattern or document, not 'none'"]
+
+
+def test_cli_classify_a_folder_skips_an_unreadable_file_with_one_warning(tmp_path, capsys):
+    """A damaged picture in a folder does not stop the others: they are classified and the skipped
+    file is named in one warning; a folder of nothing readable is one error, and no output."""
+    import cv2
+
+    d = tmp_path / "frames"
+    d.mkdir()
+    rng = np.random.default_rng(4)
+    for k in range(2):
+        cv2.imwrite(str(d / f"f{k}.png"), (rng.random((160, 100)) * 200 + 20).astype(np.uint8))
+    (d / "broken.png").write_bytes(rng.integers(0, 256, 3000, dtype=np.uint8).tobytes())
+    code, _, err = run(["fls", "classify", str(d), "--out", str(tmp_path / "o"), "--no-images"], capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "o" / "frames.json").read_text())
+    assert sorted(r["source"] for r in doc["frames"]) == ["f0.png", "f1.png"]
+    skip = [ln for ln in err.splitlines() if "skipped" in ln]
+    assert len(skip) == 1 and "1 of 3 frame files" in skip[0] and "broken.png" in skip[0]
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.png").write_bytes(b"not a picture")
+    code, _, err = run(["fls", "classify", str(bad), "--out", str(tmp_path / "o2")], capsys)
+    assert one_line_error(code, err) and "no readable frame file" in err
+    assert not (tmp_path / "o2").exists()
+
+
+def test_cli_classify_refuses_an_input_folder_as_output_before_reading(tmp_path, capsys):
+    import cv2
+
+    d = tmp_path / "frames"
+    d.mkdir()
+    cv2.imwrite(str(d / "f0.png"), (np.random.default_rng(1).random((160, 100)) * 200 + 20).astype(np.uint8))
+    code, _, err = run(["fls", "classify", str(d), "--out", str(d)], capsys)
+    assert one_line_error(code, err) and "is also an input folder" in err
+    assert sorted(p.name for p in d.iterdir()) == ["f0.png"]
+    f = tmp_path / "file"
+    f.write_text("x")
+    code, _, err = run(["fls", "classify", str(d), "--out", str(f)], capsys)
+    assert one_line_error(code, err) and "exists and is not a folder" in err     # before the no-sidecar warning
+
+
+def test_cli_classify_chooses_a_bag_topic_and_takes_a_sidecar(tmp_path, capsys):
+    pytest.importorskip("rosbags")
+    from test_io_fls import write_sonar_bag
+
+    bag = tmp_path / "two.bag"
+    write_sonar_bag(bag, n=2, ros1=True, image_topic=True)
+    # a second sonar topic: the bag's reader cannot choose
+    from sonarkit.io.fls_rosbag import sonar_typestore
+    from test_io_fls import _sonar_msg
+
+    bag2 = tmp_path / "twosonar.bag"
+    from rosbags.rosbag1 import Writer
+    ts = sonar_typestore()
+    t = "marine_acoustic_msgs/msg/ProjectedSonarImage"
+    with Writer(bag2) as w:
+        c1, c2 = w.add_connection("/a", t, typestore=ts), w.add_connection("/b", t, typestore=ts)
+        for i, c in enumerate((c1, c2, c1)):
+            w.write(c, 1000 + i, ts.serialize_ros1(_sonar_msg(ts, seed=i)[0], t))
+    code, _, err = run(["fls", "classify", str(bag2), "--out", str(tmp_path / "o0")], capsys)
+    assert one_line_error(code, err) and "choose one with --topic" in err
+    code, _, err = run(["fls", "classify", str(bag2), "--topic", "/a", "--out", str(tmp_path / "o1"),
+                        "--no-images"], capsys)
+    assert code == 0, err
+    assert len(json.loads((tmp_path / "o1" / "frames.json").read_text())["frames"]) == 2
+    side = tmp_path / "g.json"
+    side.write_text(json.dumps({"layout": "polar", "fov_deg": 30, "range_max_m": 2}))
+    code, _, err = run(["fls", "classify", str(bag), "--topic", "/camera", "--sidecar", str(side), "--out",
+                        str(tmp_path / "o2"), "--no-images"], capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "o2" / "frames.json").read_text())
+    assert [r["units"] for r in doc["frames"]] == ["m", "m"] and "pixel units" not in err
+    code, _, err = run(["fls", "classify", str(bag), "--sidecar", str(tmp_path / "none.json"), "--out",
+                        str(tmp_path / "o3")], capsys)
+    assert one_line_error(code, err) and "no such sidecar" in err and not (tmp_path / "o3").exists()

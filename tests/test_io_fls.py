@@ -272,6 +272,11 @@ def test_read_frames_detects_and_walks_folders(tmp_path):
     empty.mkdir()
     with pytest.raises(InputError, match="no FLS frame files"):
         list(read_frames(empty))
+    # a cut-short .npz is named as such, not as another format's file
+    data = (d / "d.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[:len(data) // 2])
+    with pytest.raises(FormatError, match="cut.npz: a damaged or truncated .npz archive"):
+        list(read_frames(tmp_path / "cut.npz"))
 
 
 def test_read_frames_oculus_sample():
@@ -444,3 +449,19 @@ def test_real_aris_fans_agree_with_their_sidecars():
     import cv2
     f = measure_fan(cv2.imread(str(folder / "marine-debris-aris3k-1022.png"), cv2.IMREAD_GRAYSCALE))
     assert abs(f["fov_deg"] - 24.4) < 0.5 and abs(f["apex_px"][1] - 748.2) < 5
+
+
+def test_rosbag_image_topic_geometry_from_a_sidecar_beside_the_bag(tmp_path):
+    """An Image topic's geometry as a picture's: BAG.json beside the bag, else the folder's
+    geometry.json (ProjectedSonarImage topics carry their own)."""
+    pytest.importorskip("rosbags")
+    path = tmp_path / "s.bag"
+    write_sonar_bag(path, ros1=True, image_topic=True)
+    (tmp_path / "geometry.json").write_text(json.dumps({"layout": "polar", "fov_deg": 20, "range_max_m": 3}))
+    im = list(read_frames(path, topic="/camera"))
+    assert im[0].units == "m" and math.degrees(im[0].fov) == pytest.approx(20, abs=2)
+    (tmp_path / "s.bag.json").write_text(json.dumps({"layout": "polar", "fov_deg": 40, "range_max_m": 3}))
+    im = list(read_frames(path, topic="/camera"))
+    assert math.degrees(im[0].fov) == pytest.approx(40, abs=3)
+    son = list(read_frames(path, topic="/sonar"))                      # its own geometry
+    assert son[0].polar.shape == (16, 40) and son[0].ranges[0] == pytest.approx(0.05, abs=1e-6)

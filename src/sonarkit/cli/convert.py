@@ -10,12 +10,28 @@ import typer
 from .common import InputError, check_choice, check_out_dir, echo
 
 
+#: the forward-looking sonar frame formats (``sonarkit fls classify`` / ``train`` read them; not
+#: beam formats, so ``convert`` does not take them)
+FLS_FORMATS = (
+    ("oculus", "r ", ".oculus, .raw", "Blue Print Oculus SimplePingResult v1 / v2 messages (network capture)"),
+    ("image", "r ", ".png, .jpg, .tif, .bmp", "FLS frames as pictures, geometry from FRAME.png.json / geometry.json "
+                                              "(--sidecar)"),
+    ("rosbag", "r ", ".bag, ROS 2 folder", "ROS bags: marine_acoustic_msgs/ProjectedSonarImage, sensor_msgs/Image "
+                                           "(--topic; pip install 'sonarkit[ros]')"),
+    ("fls-npz", "rw", ".npz", "sonarkit's own FLS frame stack (polar frames, bearings, ranges, extras)"),
+)
+
+
 def formats_cmd():
     """List the recording formats sonarkit reads and writes."""
     from ..io.base import formats
 
+    typer.echo("MSIS beams (msis corners / live, segment, convert):")
     for name, f in sorted(formats().items()):
-        typer.echo(f"{name:12s} {'rw' if f.write else 'r '}  {', '.join(f.extensions):24s} {f.description}")
+        typer.echo(f"  {name:12s} {'rw' if f.write else 'r '}  {', '.join(f.extensions):24s} {f.description}")
+    typer.echo("forward-looking sonar frames (fls classify / train):")
+    for name, rw, ext, desc in FLS_FORMATS:
+        typer.echo(f"  {name:12s} {rw}  {ext:24s} {desc}")
 
 
 def output_format(output: Path, to: Optional[str]) -> str:

@@ -12,21 +12,29 @@ from typing import List, Optional
 
 import typer
 
-from .common import InputError, Staged, check_choice, echo, progress_bar
+from .common import InputError, Staged, check_choice, check_out_dir, echo, progress_bar
 
 fls_app = typer.Typer(no_args_is_help=True,
                       help="Forward-looking sonar (document E): background, interference, ground and obstacles.")
 
 
-def _frames_of(inputs: List[Path]):
-    """Every frame of every input (files or folders), lazily, with one-line errors."""
+def _frames_of(inputs: List[Path], topic: Optional[str] = None, sidecar: Optional[Path] = None):
+    """Every frame of every input (files or folders), lazily, with one-line errors. ``topic``: a ROS
+    bag's topic; ``sidecar``: the geometry of every picture (and ROS bag Image topic) read."""
     from ..io.fls import read_frames
 
+    opts = {}
+    if topic is not None:
+        opts["topic"] = topic
+    if sidecar is not None:
+        if not Path(sidecar).is_file():
+            raise InputError(f"{sidecar}: no such sidecar file")
+        opts["sidecar"] = Path(sidecar)
     for p in inputs:
         p = Path(p)
         if not p.exists():
             raise InputError(f"{p}: no such file or folder")
-        yield from read_frames(p)
+        yield from read_frames(p, **opts)
 
 
 def _labels_of(path: Path):
@@ -159,13 +167,13 @@ def _score_boxes(frame, result, boxes: list) -> dict:
 
 def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = None, boxes: Optional[Path] = None,
                  images: bool = True, say=echo, obstacles: str = "evidence", whole_objects: bool = False,
-                 modem_mask: str = "pattern") -> dict:
+                 modem_mask: str = "pattern", topic: Optional[str] = None, sidecar: Optional[Path] = None) -> dict:
     """Classify every frame of ``inputs``; ``out/frames.json`` and a label PNG per frame.
     ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence);
     ``whole_objects``: grow the evidence detector's obstacles at a coarser scale
     (``ObstacleParams.grow_coarse`` 3); ``modem_mask``: pattern (the modem's periodic pattern taken
     out, ``ClassifyParams.modem_destripe``) | document (its pixels between the background's 3
-    sigma and the modem level)."""
+    sigma and the modem level); ``topic``, ``sidecar``: see :func:`_frames_of`."""
     import dataclasses
 
     from ..fls.model import default_model, load_model
@@ -182,6 +190,11 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
 
     if not inputs:
         raise InputError("give at least one recording, image or folder")
+    check_out_dir(out)                  # before any input is read: a bad --out fails at once
+    for p in inputs:
+        if Path(p).is_dir() and Path(out).exists() and Path(p).resolve() == Path(out).resolve():
+            raise InputError(f"{out}: is also an input folder; its label PNGs would be read as frames by the next "
+                             "run: give --out another folder")
     model = load_model(model_path) if model_path is not None else default_model()
     boxes_doc = None
     if boxes is not None:
@@ -193,7 +206,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             raise InputError(f"{boxes}: not a JSON boxes file ({exc.__class__.__name__})") from None
         if not isinstance(boxes_doc, dict) or not isinstance(boxes_doc.get("frames"), dict):
             raise InputError(f"{boxes}: needs {{\"frames\": {{\"FRAME.png\": [{{\"x\", \"y\", \"w\", \"h\"}}]}}}}")
-    frames = list(_frames_of(inputs))
+    frames = list(_frames_of(inputs, topic=topic, sidecar=sidecar))
     if not frames:
         raise InputError(f"{inputs[0]}: no frames")
     tiny = [f for f in frames if min(f.polar.shape) < 2]
@@ -342,10 +355,14 @@ def fls_classify(
                                                                    "obstacles under it are seen; ~8 ms) | document "
                                                                    "(its pixels between the background's 3 sigma "
                                                                    "and the modem level, hiding what lies under)"),
+    topic: Optional[str] = typer.Option(None, "--topic", help="the ROS bag topic to read (when a bag holds several)"),
+    sidecar: Optional[Path] = typer.Option(None, "--sidecar", help="geometry JSON for every picture and ROS bag "
+                                                                   "Image topic read (default: FRAME.png.json, "
+                                                                   "BAG.json or the folder's geometry.json)"),
 ):
     """Per frame: background, modem, pulse, ground and obstacles; frames.json and a label PNG (document E's Fig. 31 colours)."""
     run_classify(inputs, out, model_path=model, boxes=boxes, images=images, obstacles=obstacles,
-                 whole_objects=whole_objects, modem_mask=modem_mask)
+                 whole_objects=whole_objects, modem_mask=modem_mask, topic=topic, sidecar=sidecar)
 
 
 @fls_app.command("evaluate")

@@ -92,7 +92,11 @@ def load_model(path) -> FLSModel:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not JSON (line {exc.lineno}: {exc.msg})") from None
-    return FLSModel.from_dict(d, str(path))
+    m = FLSModel.from_dict(d, str(path))
+    if m.background is None and m.interference is None and m.ground is None:
+        raise InputError(f"{path}: the model holds no background, interference or ground model (nothing learned; "
+                         "make one with `sonarkit fls train`)")
+    return m
 
 
 def default_model() -> FLSModel:

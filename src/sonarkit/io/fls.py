@@ -18,6 +18,7 @@ Options go to the reader that takes them (``sidecar``, ``n_beams``, ``n_bins`` f
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Iterator
 
@@ -35,6 +36,17 @@ FRAME_EXTENSIONS = IMAGE_EXTENSIONS + OCULUS_EXTENSIONS + NPZ_EXTENSIONS + BAG_E
 _OPTIONS = {"image": {"sidecar", "n_beams", "n_bins", "warn"}, "rosbag": {"topic", "sidecar"},
             "oculus": set(), "npz": set()}
 _ALL = set().union(*_OPTIONS.values())
+
+
+def _zip_directory(p: Path) -> bool:
+    """Whether the zip archive ``p`` has its central directory (a cut-short archive has not)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(p):
+            return True
+    except (zipfile.BadZipFile, OSError, ValueError):
+        return False
 
 
 def detect(path) -> str:
@@ -64,6 +76,9 @@ def detect(path) -> str:
         return "image"
     if is_rosbag(p):
         return "rosbag"
+    if head[:4] == b"PK\x03\x04" and not _zip_directory(p):
+        raise FormatError(f"{p}: a damaged or truncated .npz archive (its zip directory, at the end, is missing: "
+                          "cut short?)")
     if ext in NPZ_EXTENSIONS:
         raise FormatError(f"{p}: not a sonarkit FLS file (no 'sonarkit-fls' marker)")
     raise FormatError(f"{p}: not an FLS recording sonarkit reads (Oculus capture, image, .npz, ROS bag)")
@@ -117,5 +132,19 @@ def read_frames(path, **options) -> Iterator[FLSFrame]:
     files = frame_files(p)
     if not files:
         raise InputError(f"{p}: no FLS frame files ({', '.join(FRAME_EXTENSIONS)}) in the folder")
+    # one unreadable file in a folder (a damaged picture, a stray file) does not stop the others:
+    # they are read and the skipped ones named in one warning; none readable is an error
+    skipped = []
+    n_read = 0
     for f in files:
-        yield from _read_one(f, detect(f), options)
+        try:
+            for fr in _read_one(f, detect(f), options):
+                n_read += 1
+                yield fr
+        except InputError as exc:
+            skipped.append((f, str(exc)))
+    if skipped and not n_read:
+        raise InputError(f"{p}: no readable frame file ({len(skipped)} tried; the first: {skipped[0][1]})")
+    if skipped:
+        warnings.warn(f"{p}: {len(skipped)} of {len(files)} frame files skipped, unreadable (the first: "
+                      f"{skipped[0][1]})")

@@ -24,10 +24,12 @@ Two message types are read:
 
 * ``sensor_msgs/msg/Image`` (mono8, mono16, 8UC1, 16UC1, 32FC1, rgb8, bgr8, rgba8, bgra8): a
   picture without geometry, read like an image file (:mod:`sonarkit.io.fls_image`): a
-  ``sidecar=`` (path or dict) gives its geometry, otherwise pixel units and one
-  :class:`~sonarkit.io.fls_image.NoGeometryWarning`.
+  ``sidecar=`` (path or dict) gives its geometry, else ``BAG.json`` beside the bag (``x.bag.json``;
+  a ROS 2 bag folder ``x`` has ``x.json`` beside it) or ``geometry.json`` in the bag's folder,
+  otherwise pixel units and one :class:`~sonarkit.io.fls_image.NoGeometryWarning`.
 
-With several candidate topics, pass ``topic=``; sonar topics are preferred over image topics.
+With several candidate topics, pass ``topic=`` (``--topic`` on the command line); sonar topics are
+preferred over image topics.
 A message that cannot be decoded ends the reading with one
 :class:`~sonarkit.core.TruncatedDataWarning` naming the file and the message; a file that is not
 a bag is a :class:`~sonarkit.core.FormatError`.
@@ -143,10 +145,16 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
     bag = _bag_path(path)
     ts = sonar_typestore()
     geometry = None
+    from .fls_image import load_sidecar, parse_sidecar
     if sidecar is not None:
-        from .fls_image import load_sidecar, parse_sidecar
         geometry = parse_sidecar(sidecar, f"{path.name} (sidecar given)") if isinstance(sidecar, dict) \
             else load_sidecar(sidecar)
+    else:
+        # an Image topic's geometry, as a picture's: BAG.json beside the bag, or its folder's geometry.json
+        for cand in (path.with_name(path.name + ".json"), path.with_name("geometry.json")):
+            if cand.is_file():
+                geometry = load_sidecar(cand)
+                break
     try:
         reader = AnyReader([bag], default_typestore=ts)
         reader.open()
@@ -166,7 +174,7 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
             raise FormatError(f"{path}: no sensor_msgs/Image or ProjectedSonarImage topic in the bag")
         topics = sorted({c.topic for c in conns})
         if len(topics) > 1:
-            raise InputError(f"{path}: several sonar topics ({', '.join(topics)}); choose one with topic=")
+            raise InputError(f"{path}: several sonar topics ({', '.join(topics)}); choose one with --topic (topic= in Python)")
         yield from _messages(path, reader, conns, geometry)
     finally:
         try:
