@@ -78,10 +78,14 @@ def test_live_interrupted(sig, code, word, tmp_path):
     wait_for(lambda: jsonl.exists() and jsonl.read_text().count("\n") >= 1, "scan line", proc)
     proc.send_signal(sig)
     try:
-        _, err = proc.communicate(timeout=60)
+        # wait with the pipe still open (communicate() would close it and let the receiving
+        # thread's read end): the exit must not hang or abort on the thread blocked in it
+        proc.wait(timeout=60)
+        err = proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
+        proc.stdin.close()
     assert proc.returncode == code, err.decode()[-2000:]         # (what it printed, if it failed)
     assert err.decode().strip().splitlines() == [f"sonarkit: {word}"]
     lines = jsonl.read_text().splitlines()                    # what was written stays, whole lines

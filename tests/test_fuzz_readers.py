@@ -184,6 +184,10 @@ def test_numba_compiles_without_a_cache_when_nothing_is_writable(tmp_path):
                     raise PermissionError(13, "refused", str(p))
                 return real(p, *a, **k)
             os.makedirs = refuse
+            import tempfile
+            def no_tmp():                 # no usable temporary folder at all (every candidate read-only)
+                raise FileNotFoundError(2, "No usable temporary directory found")
+            tempfile.gettempdir = no_tmp
             import numpy as np, sonarkit
             from sonarkit.msis.segment import segment_beams
             from sonarkit.core import PolarImage, SensorSettings, bin_ranges

@@ -42,7 +42,11 @@ def _ensure_numba_cache_dir() -> None:
     import tempfile
 
     uid = os.getuid() if hasattr(os, "getuid") else "user"
-    for root in (tempfile.gettempdir(), "/dev/shm"):
+    try:
+        tmp = tempfile.gettempdir()
+    except OSError:                       # no usable temporary folder at all: the next ones, or no cache
+        tmp = None
+    for root in (r for r in (tmp, "/dev/shm") if r):
         folder = os.path.join(root, f"sonarkit-numba-cache-{uid}")
         try:
             os.makedirs(folder, mode=0o700, exist_ok=True)

@@ -31,6 +31,7 @@ held back). What was dropped is reported in one warning at the end.
 from __future__ import annotations
 
 import dataclasses
+import os
 import queue
 import socket
 import sys
@@ -198,8 +199,14 @@ def open_source(spec: str, idle_timeout_s: Optional[float] = 10.0) -> ByteSource
     form, an unknown host, a refused connection or a port that cannot be bound raise
     :class:`InputError` here, before any output is made."""
     if spec == "-":
-        stdin = sys.stdin.buffer
-        return ByteSource("stdin", lambda n: stdin.read1(n), lambda: None, idle_timeout_s)
+        # the file descriptor itself, not sys.stdin's buffered reader: the receiving thread blocked
+        # in a read then holds no buffer lock, so an interrupt's exit cannot hang or abort on it
+        # ("Fatal Python error: _enter_buffered_busy" at shutdown)
+        try:
+            fd = sys.stdin.fileno()
+        except (AttributeError, OSError, ValueError):
+            raise InputError("-: standard input is not readable here") from None
+        return ByteSource("stdin", lambda n: os.read(fd, n), lambda: None, idle_timeout_s)
     u = urlparse(spec)
     if u.scheme not in SCHEMES:
         raise InputError(f"{spec}: not a live source (tcp://HOST:PORT, udp://HOST:PORT, serial:///dev/..., or -)")
