@@ -367,3 +367,25 @@ def test_sim_msis_echo_options_reach_the_truth(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         _main(["sim", "msis", "--out", str(tmp_path / "t"), "--echo", "glass"])
     assert e.value.code == 2 and "--echo" in capsys.readouterr().err
+
+
+def test_corners_keep_partial_keeps_the_cut_sweep(tmp_path, capsys):
+    """One and a half sweeps of the real Ping360 sample: the half sweep is dropped and counted by
+    default, and kept (``"complete": false``) with --keep-partial."""
+    from conftest import real_file
+
+    from sonarkit.io.base import read_beams, write_beams
+
+    beams = list(read_beams(real_file("ping360", "sector-201-251grad.ping360.bin")))
+    rec = tmp_path / "cut.npz"
+    write_beams(rec, beams[:75], format="npz")
+    code, _, err = run(["msis", "corners", str(rec), "--out", str(tmp_path / "a"), "--plots", "0"], capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "a" / "corners.json").read_text())
+    assert len(doc["scans"]) == 1 and doc["n_partial_scans_dropped"] == 1
+    code, _, err = run(["msis", "corners", str(rec), "--out", str(tmp_path / "b"), "--plots", "0", "--keep-partial"],
+                       capsys)
+    assert code == 0, err
+    doc = json.loads((tmp_path / "b" / "corners.json").read_text())
+    assert [s["complete"] for s in doc["scans"]] == [True, False]
+    assert doc["n_partial_scans_dropped"] == 0 and doc["scans"][-1]["n_beams"] == 24

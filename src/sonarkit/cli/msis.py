@@ -29,7 +29,8 @@ FRAMES = ("first", "middle", "last")
 def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, frame: str = "middle",
                 object_db: Optional[float] = None, blanking_m: Optional[float] = None,
                 db_per_count: Optional[float] = None, window: Optional[int] = None,
-                max_span_m: Optional[float] = None, angles: Optional[str] = None, level: Optional[str] = None):
+                max_span_m: Optional[float] = None, angles: Optional[str] = None, level: Optional[str] = None,
+                keep_partial: bool = False):
     """The chain's parameters from the options (``None``: the library's default, so that the
     default method, segmentation and levels are defined once, in :mod:`sonarkit.msis`), checked
     with one-line errors. ``object_db`` given without ``level`` means the fixed level (the user
@@ -81,7 +82,7 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
         walls.update(angle_min_deg=a_min, angle_max_deg=a_max)
     params = replace(p, method=method, frame=frame, segment=replace(p.segment, **seg),
                      corners=replace(p.corners, **corners), walls=replace(p.walls, **walls))
-    return params, ScanParams(mode=scan_mode)
+    return params, ScanParams(mode=scan_mode, keep_partial=keep_partial)
 
 
 def _want_plot(plots: int, n_done: int) -> bool:
@@ -99,10 +100,11 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
                 say: Callable = echo, object_db: Optional[float] = None, blanking_m: Optional[float] = None,
                 db_per_count: Optional[float] = None, window: Optional[int] = None,
                 max_span_m: Optional[float] = None, angles: Optional[str] = None,
-                level: Optional[str] = None) -> dict:
+                level: Optional[str] = None, keep_partial: bool = False) -> dict:
     """Corners and walls of every scan of a recording into ``out`` (staged: corners.json,
     corners.csv, the first ``plots`` scans' PNGs and an overview PNG; ``plots`` -1: every scan,
-    0: no PNG). Returns the corners.json document."""
+    0: no PNG; ``keep_partial``: partial turns and sweeps too, ``"complete": false``). Returns the
+    corners.json document."""
     import itertools
 
     from ..core.pose import PoseTrack
@@ -112,7 +114,7 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
     from ..msis.scans import ScanAssembler
 
     params, scan_params = msis_params(method, segment, scan_mode, frame, object_db, blanking_m, db_per_count,
-                                      window, max_span_m, angles, level)
+                                      window, max_span_m, angles, level, keep_partial=keep_partial)
     _check_plots(plots)
     check_out_dir(out)
     track = PoseTrack.from_csv(pose) if pose is not None else None
@@ -272,11 +274,13 @@ def msis_corners(
     max_span: Optional[float] = typer.Option(None, "--max-span", help="window distance threshold on dis(i, j), m (default 2.5)"),
     angles: Optional[str] = typer.Option(None, "--angles", help="corner angle band MIN:MAX, degrees (document A: 70:120)"),
     plots: int = typer.Option(DEFAULT_PLOTS, "--plots", help="a PNG for each of the first N scans, plus overview.png (-1: every scan; 0: no PNG)"),
+    keep_partial: bool = typer.Option(False, "--keep-partial", help="keep partial turns and sweeps too (\"complete\": false; default: dropped and counted)"),
 ):
     """Corners (and walls) of every scan of an MSIS recording -> DIR/corners.json, corners.csv, PNGs."""
     run_corners(input=input, out=out, format=format, pose=pose, method=method, frame=frame, segment=segment,
                 scan_mode=scan_mode, plots=plots, object_db=object_db, blanking_m=blanking,
-                db_per_count=db_per_count, window=window, max_span_m=max_span, angles=angles, level=level)
+                db_per_count=db_per_count, window=window, max_span_m=max_span, angles=angles, level=level,
+                keep_partial=keep_partial)
 
 
 @msis_app.command("live")

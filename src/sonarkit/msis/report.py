@@ -42,6 +42,7 @@ def scan_record(scan: PolarImage, f: ScanFeatures) -> dict:
         "n_beams": f.n_beams,
         "n_returns": len(f.returns),
         "kind": scan.metadata.get("kind"),
+        "complete": bool(scan.metadata.get("complete", True)),
         "ref_pose": None if f.ref_pose is None else [round(float(v), 5) for v in f.ref_pose],
         "corners": [corner_record(scan, c) for c in f.corners],
         "walls": [w.to_dict() for w in f.walls],

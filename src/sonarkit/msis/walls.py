@@ -28,8 +28,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ..core.jit import njit
 
+from ..core.geometry import wrap_pi
+from ..core.jit import njit
 from .corners import Corner, intersection_cov, line_offset_var
 
 
@@ -510,7 +511,7 @@ def _bearing_span(W: Wall) -> tuple[float, float]:
     """The bearings (radians) of a wall's two ends seen from the sonar, in clockwise order."""
     b0 = math.atan2(W.y0, W.x0)
     b1 = math.atan2(W.y1, W.x1)
-    if ((b1 - b0 + math.pi) % (2 * math.pi)) - math.pi < 0:
+    if float(wrap_pi(b1 - b0)) < 0:
         b0, b1 = b1, b0
     return b0, b1
 
