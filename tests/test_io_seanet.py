@@ -564,6 +564,29 @@ def test_spliced_sentences_with_bad_checksums_are_not_trusted(tmp_path):
         seanet.read(p)
 
 
+def test_a_spliced_packet_framed_by_chance_is_still_recovered(tmp_path):
+    """A sentence spliced into a packet whose byte at the declared end happens to be a line feed:
+    the packet looks framed, but the whole sentence inside gives it away and it is taken out (it
+    came back with the sentence in its bins, the rest shifted: 6 of 325 spliced real packets)."""
+    beams = synthetic_beams(n=3, n_bins=100)
+    clean = tmp_path / "c.seanet"
+    seanet.write(clean, beams, kind="stream")
+    data = bytearray(clean.read_bytes())
+    size = 145
+    s = _nmea(b"GPHDT,12.5,T")
+    pk = bytearray(data[size:2 * size])
+    pk[size - 1 - len(s)] = 0x0A                 # the bin that the sentence pushes to the declared end
+    data[size:2 * size] = pk
+    clean.write_bytes(bytes(data))
+    spliced = bytes(pk[:60]) + s + bytes(pk[60:])
+    assert spliced[size - 1] == 0x0A                                   # framed by chance
+    p = tmp_path / "s.seanet"
+    p.write_bytes(bytes(data[:size]) + spliced + bytes(data[2 * size:]))
+    with pytest.warns(TruncatedDataWarning, match=r"1 packet\(s\) recovered by taking out 18 bytes"):
+        got = list(seanet.read(p))
+    assert_same_beams(read_all(clean), got, times=False)
+
+
 def test_spliced_packet_missing_a_byte_is_dropped(tmp_path):
     beams = synthetic_beams(n=3, n_bins=100)
     clean = tmp_path / "c.seanet"

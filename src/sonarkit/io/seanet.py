@@ -565,8 +565,11 @@ def _read_stream(path: Path, dec: _Decoder, chunk: int, fh=None) -> Iterator[Bea
             n = len(buf)
             j = buf.find(b"@", i)
             status = _packet_at(buf, j, n) if j >= 0 else None
+            # framed, but with a whole NMEA sentence inside: spliced, its terminator where the
+            # length says by chance (the byte there happened to be a line feed)
+            suspect = status is not None and status > 0 and _holds_sentence(buf, j, status)
             need_more = status is None or status in (0, -2) or (
-                status == -3 and n - j < _declared_total(buf, j) + _MAX_SPLICE)
+                (status == -3 or suspect) and n - j < _declared_total(buf, j) + _MAX_SPLICE)
             if need_more and not eof:
                 keep = j if j >= 0 else n
                 more = fh.read(chunk)
@@ -580,7 +583,7 @@ def _read_stream(path: Path, dec: _Decoder, chunk: int, fh=None) -> Iterator[Bea
                 continue
             if status is None:
                 break
-            if status == -3:
+            if status == -3 or suspect:
                 got = _recover_spliced(buf, j, n)
                 if got is not None:
                     pkt, consumed, removed = got
@@ -596,8 +599,9 @@ def _read_stream(path: Path, dec: _Decoder, chunk: int, fh=None) -> Iterator[Bea
                     trunc_at = -1
                     i = j + consumed
                     continue
-                st.corrupt += 1
-                st.note(base + j, n_ok)
+                if status == -3:
+                    st.corrupt += 1
+                    st.note(base + j, n_ok)
             if status < 0 or status == 0:
                 if status in (0, -2) and trunc_at < 0:
                     trunc_at = base + j
@@ -667,6 +671,7 @@ class _SkipStats:
 
 _MAX_SPLICE = 1024                 # bytes of spliced sentences looked for inside one packet
 _NMEA = re.compile(rb"[$!][A-Z][A-Z0-9]{1,5},[\x20-\x7e]{0,90}?\*([0-9A-Fa-f]{2})\r?\n")
+_NMEA_END = re.compile(rb"\*[0-9A-Fa-f]{2}\r?\n")
 
 
 def _declared_total(buf, j: int) -> int:
@@ -680,6 +685,19 @@ def _nmea_ok(m) -> bool:
     for c in body[1:star]:
         cs ^= c
     return cs == int(m.group(1), 16)
+
+
+def _holds_sentence(buf, j: int, total: int) -> bool:
+    """Whether the packet ``buf[j:j + total]`` holds a whole NMEA sentence with a valid checksum
+    in its body (a spliced one: bins cannot plausibly spell one)."""
+    if _NMEA_END.search(buf, j + 7, j + total) is None:     # the cheap test first: no sentence's end
+        return False
+    m = _NMEA.search(buf, j + 7, j + total)
+    while m is not None:
+        if _nmea_ok(m):
+            return True
+        m = _NMEA.search(buf, m.start() + 1, j + total)
+    return False
 
 
 def _recover_spliced(buf, j: int, n: int):
@@ -718,6 +736,10 @@ def _recover_spliced(buf, j: int, n: int):
             continue
         f = _head_data_fields(pkt, 0, total)
         if f is None or _PKT_HEAD + f[-1] + 1 != total or f[6] != 31 + f[-1]:
+            continue
+        # framed by chance (the byte at the declared end happened to be a line feed) with another
+        # whole sentence still inside: take that one out too
+        if any(_nmea_ok(m2) for m2 in _NMEA.finditer(pkt, 7)):
             continue
         return pkt, p + rest, removed
     return None
