@@ -583,3 +583,68 @@ def test_cli_classify_chooses_a_bag_topic_and_takes_a_sidecar(tmp_path, capsys):
     code, _, err = run(["fls", "classify", str(bag), "--sidecar", str(tmp_path / "none.json"), "--out",
                         str(tmp_path / "o3")], capsys)
     assert one_line_error(code, err) and "no such sidecar" in err and not (tmp_path / "o3").exists()
+
+
+def test_observed_outline_follows_a_run_of_bed_not_a_speck():
+    from sonarkit.fls.pipeline import observed_outline
+
+    nb, nr = 6, 400                              # runs of 12 bins (3 % of the range), half observed
+    valid = np.ones((nb, nr), bool)
+    obs = np.zeros((nb, nr), bool)
+    obs[:, 5] = True                             # a speck of speckle on every bearing
+    obs[0:3, 140:] = True                        # the bed from bin 140 on bearings 0-2
+    obs[0:3, 200:220] = False                    # a dim gap in it: still the bed
+    obs[3, 70:74] = True                         # four cells: no run
+    out, seen = observed_outline(obs, valid)
+    assert out[0:3, 140:].all() and not out[0:3, :140].any()
+    assert not out[3:].any() and seen.all()
+    # the cells an interference model claimed are unknown: a bearing mostly claimed is not seen,
+    # and the run is judged on the known cells only
+    known = valid.copy()
+    known[4, :] = False
+    known[1, 130:140] = False
+    obs[1, 136:140] = True                       # claimed cells do not count, observed or not
+    out, seen = observed_outline(obs, valid, known=known)
+    assert not seen[4] and seen[:4].all() and out[1, 140:].all() and not out[1, :140].any()
+
+
+def test_self_check_agrees_with_a_good_fit_and_says_unassessed_when_blind(tmp_path, capsys):
+    """With the site's background (as the evaluation has it), the self-check of frames whose fit the
+    evaluation scores excellent is mostly good or excellent (the old reference, the patchy observed
+    pixels themselves, called nearly all of them unacceptable); with every bearing claimed by
+    interference there is nothing to judge by: unassessed, not unacceptable."""
+    import dataclasses
+
+    from sonarkit.eval.fls import _site_backgrounds, load_sim_set
+    from sonarkit.fls.model import default_model
+    from sonarkit.core.fls import fan_to_cartesian
+    from sonarkit.fls.pipeline import ClassifyParams, _outline_code, _self_check
+
+    code, _, err = run(["sim", "fls", "--out", str(tmp_path / "s"), "--frames", "8", "--seed", "8", "--site", "FF",
+                        "--modem-rate", "0", "--pulse-rate", "0"], capsys)
+    assert code == 0, err
+    ss = load_sim_set(tmp_path / "s")
+    bg = _site_backgrounds(ss.background)
+    model = default_model()
+    new, old = [], []
+    for f, t in zip(ss.frames, ss.truth):
+        b = bg[t["site"]].for_bearings(f.bearings, f.ranges)
+        new.append(classify_frame(f, model, background=b).ground_class)
+        old.append(classify_frame(f, model, ClassifyParams(self_check="pixels"), background=b).ground_class)
+    good = sum(c in ("excellent", "good") for c in new)
+    assert good >= 5 and good > sum(c in ("excellent", "good") for c in old), (new, old)
+    # every bearing claimed by interference: unassessed
+    f, t = ss.frames[0], ss.truth[0]
+    r = classify_frame(f, model, background=bg[t["site"]].for_bearings(f.bearings, f.ranges))
+    valid = f.polar > 0
+    code = _outline_code(valid, valid, np.zeros_like(valid))             # nothing known: all claimed
+    cart = fan_to_cartesian(f, code, ClassifyParams().cart_height_px, "nearest").image
+    assert math.isnan(_self_check(r.fit, r.ground_mask, code, cart, ClassifyParams()))
+    # the same masks with everything known and the fitted ground observed: judged, and good
+    code = _outline_code(r.ground_mask, valid, None)
+    cart = fan_to_cartesian(f, code, ClassifyParams().cart_height_px, "nearest").image
+    assert _self_check(r.fit, r.ground_mask, code, cart, ClassifyParams()) < 500
+    with pytest.raises(ValueError, match="self_check"):
+        ClassifyParams(self_check="other")
+    with pytest.raises(ValueError, match="min_seen"):
+        dataclasses.replace(ClassifyParams(), self_check_min_seen=2.0)

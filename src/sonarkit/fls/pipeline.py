@@ -21,8 +21,17 @@ scores, ``I(x, y) = max_i p_i(x, y)`` (:func:`mixture`).
 
 Beyond the document: the self-check fit score. The document scores the ground fit against an
 annotated ground; a frame being classified has none, so ``ground_fit_score`` is the document's ``e``
-against the frame's own *observed* ground: the pixels above the background's 3 sigma that no noise
-model explained, in the Cartesian image (the evaluation scores against the true ground instead).
+against the frame's own *observed* ground, outlined as an annotator outlines it
+(:func:`observed_outline`: per bearing, from where a run of pixels above the background's 3 sigma
+that no noise model explained begins, to the far range), in the Cartesian image, on the bearings
+that can show the bed. Where an interference model claims most of a bearing (a modem frame), that
+bearing is left out; when the fit's bearings are mostly such, or the outline holds under 30 % of
+the fitted ground (the background model explains the bed's echo, as a frame's own background
+estimated where the bed fills every bearing can), the score is NaN and the class
+``"unassessed"``. (Until the fifth session of 2026-12-24 the reference was the observed pixels
+themselves, patchy where the outline is whole: on simulated seed 53 it called 147 of the 192
+frames the evaluation scores excellent "unacceptable"; ``self_check="pixels"`` keeps it.) The
+evaluation scores against the true ground instead.
 """
 
 from __future__ import annotations
@@ -42,7 +51,7 @@ from .obstacles import LocalParams, ObstacleParams, obstacle_stage
 from .interference import DestripeParams
 
 __all__ = ["ClassifyParams", "FrameResult", "classify_frame", "mixture", "frame_background", "background_params_for",
-           "row_median_iqr", "model_applies"]
+           "row_median_iqr", "model_applies", "observed_outline"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +77,11 @@ class ClassifyParams:
         bearing is then not taken for the water (on the second simulator, :mod:`sonarkit.sim.seabed`,
         the ground was good or excellent in 12.5 % of the frames with the median, see the README);
         elsewhere ``background.robust_level`` (the median) stands.
+    self_check, self_check_min_seen, self_check_min_observed: the reference of the self-check
+        score (module docstring): ``"outline"`` (ours, the default: the outline of the observed
+        ground, judged where at least ``self_check_min_seen`` of the fit's bearings can show the
+        bed and the outline holds at least ``self_check_min_observed`` of the fitted ground there,
+        else unassessed) or ``"pixels"`` (the observed pixels themselves, the earlier rule).
     pulse_nadir_share: the seabed's nadir line (:func:`~sonarkit.fls.ground.nadir_line`: lit on
         this share of the bearings' blocks, thinner than ``edge.nadir_max_m``, dark water before it)
         is left out of the pulse's code score (ours, issue 9; 0: off). Its side-lobe echo is one
@@ -109,10 +123,19 @@ class ClassifyParams:
     ground_bright_k: float = 4.0
     min_score: float = 0.5
     ground_background: str = "lowest_mode"
+    self_check: str = "outline"
+    self_check_min_seen: float = 0.5
+    self_check_min_observed: float = 0.3
     pulse_nadir_share: float = 0.9
     modem_destripe: bool = True
     destripe: DestripeParams = field(default_factory=DestripeParams)
     modem_margin: float = 0.5
+
+    def __post_init__(self):
+        if self.self_check not in ("outline", "pixels"):
+            raise ValueError(f"ClassifyParams.self_check must be 'outline' or 'pixels', not {self.self_check!r}")
+        if not (0.0 <= self.self_check_min_seen <= 1.0 and 0.0 <= self.self_check_min_observed <= 1.0):
+            raise ValueError("ClassifyParams.self_check_min_seen and self_check_min_observed must be within 0..1")
 
 
 @dataclass
@@ -170,6 +193,110 @@ def _mixture_fast(p_bg, p_modem, p_pulse, p_ground):
         lut[code] = level[code]
     return lut[lab], lab
 
+
+
+def observed_outline(observed: np.ndarray, valid: np.ndarray, known: Optional[np.ndarray] = None,
+                     window_frac: float = 0.03, fill: float = 0.5, min_known: float = 0.5):
+    """The ground an annotator would outline from the frame's own observed pixels (ours, for the
+    self-check score): per bearing, from the first range bin where at least ``fill`` of the known
+    cells of the next ``window_frac`` of the bins are observed (a run of bed, not a speck of
+    speckle; a window needs a quarter of its cells known), from the run's first observed cell to
+    the far range, inside the fan. ``known``: the cells no interference model claimed (default:
+    every valid cell). Returns ``(outline, seen)``: the outline (n_beams, n_bins) and, per
+    bearing, whether at least ``min_known`` of its valid cells are known (the bearings the check
+    can judge)."""
+    code = _outline_code(observed, valid, known, window_frac, fill, min_known)
+    return (code & 4) > 0, (code & 8).any(axis=1)
+
+
+def _outline_code(observed, valid, known, window_frac=0.03, fill=0.5, min_known=0.5) -> np.ndarray:
+    """One uint8 image of the masks the ground stage remaps (one nearest-neighbour remap for all):
+    bit 0 valid, bit 1 observed, bit 2 the observed outline (:func:`observed_outline`), bit 3 the
+    valid cells of a bearing the self-check can judge."""
+    val = np.ascontiguousarray(valid, dtype=np.bool_)
+    obs = np.ascontiguousarray(observed, dtype=np.bool_)
+    kn = val if known is None else np.ascontiguousarray(known, dtype=np.bool_)
+    nr = obs.shape[1]
+    w = max(3, int(round(window_frac * nr)))
+    return _outline_code_nb(obs, val, kn, w, float(fill), float(min_known))
+
+
+@njit(cache=True)
+def _outline_code_nb(obs, val, kn, w, fill, min_known):
+    nb, nr = obs.shape
+    code = np.zeros((nb, nr), np.uint8)
+    for i in range(nb):
+        n_val = 0
+        n_kn = 0
+        for j in range(nr):
+            if val[i, j]:
+                code[i, j] = 1
+                n_val += 1
+                if kn[i, j]:
+                    n_kn += 1
+                if obs[i, j]:
+                    code[i, j] |= 2
+        if n_val > 0 and n_kn >= min_known * n_val:
+            for j in range(nr):
+                if val[i, j]:
+                    code[i, j] |= 8
+        if nr <= w:
+            continue
+        # the first window of w bins whose known cells are at least a quarter of it and at least
+        # ``fill`` of them observed
+        ro = 0
+        rk = 0
+        for j in range(w):
+            if val[i, j] and kn[i, j]:
+                rk += 1
+                if obs[i, j]:
+                    ro += 1
+        start = -1
+        for j in range(nr - w + 1):
+            if rk >= 0.25 * w and ro >= fill * rk:
+                start = j
+                break
+            if j + w < nr:
+                if val[i, j] and kn[i, j]:
+                    rk -= 1
+                    if obs[i, j]:
+                        ro -= 1
+                jj = j + w
+                if val[i, jj] and kn[i, jj]:
+                    rk += 1
+                    if obs[i, jj]:
+                        ro += 1
+        if start < 0:
+            continue
+        while start < nr and not (obs[i, start] and kn[i, start] and val[i, start]):
+            start += 1
+        for j in range(start, nr):
+            if val[i, j]:
+                code[i, j] |= 4
+    return code
+
+
+def _self_check(fit, gmask, code, cart_code, params) -> float:
+    """The self-check score (module docstring): the document's ``e`` of the fitted ground against
+    the outline of the frame's own observed ground (:func:`observed_outline`; ``code`` and its
+    Cartesian remap ``cart_code`` as :func:`_outline_code` makes them), on the bearings that can
+    show the bed (an interference model claimed under half of their cells); NaN (unassessed) when
+    those are under ``self_check_min_seen`` of the bearings the fit covers, or the outline holds
+    under ``self_check_min_observed`` of the fitted ground there."""
+    from .ground import ground_fit_score
+
+    seen = (code & 8).any(axis=1)
+    covered = gmask.any(axis=1)
+    if covered.any() and (seen & covered).sum() < params.self_check_min_seen * covered.sum():
+        return math.nan
+    judged = gmask & seen[:, None]
+    if judged.any() and np.count_nonzero(judged & ((code & 4) > 0)) < params.self_check_min_observed * judged.sum():
+        # the observed pixels show almost none of the fitted ground: the background model explains
+        # the bed's echo (a frame's own background, estimated where the bed fills every bearing),
+        # or there is no bed; either way there is nothing to judge the fit by
+        return math.nan
+    tmpl = np.asarray(fit.mask, bool) & ((cart_code & 8) > 0)
+    return float(ground_fit_score(tmpl, (cart_code & 4) > 0, water_side=params.ground.water_side))
 
 
 def _unexplained(valid, *masks):
@@ -434,11 +561,13 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     g_level = None
     if model.ground is not None and frame.units == "m" and applies:
         cart = fan_to_cartesian(frame, s, params.cart_height_px)
-        # both masks in one nearest-neighbour remap: 0 outside, 1 valid, 2 valid and observed
-        code = valid.view(np.uint8) + observed.view(np.uint8)
+        # the masks in one nearest-neighbour remap (bits: valid, observed, the self-check's outline
+        # of the observed ground and the bearings it can judge; see _outline_code)
+        known = _unexplained(valid, m_modem, m_pulse) if (m_modem is not None or m_pulse is not None) else None
+        code = _outline_code(observed, valid, known)
         cart_code = fan_to_cartesian(frame, code, params.cart_height_px, "nearest").image
-        cart_obs = cart_code > 1
-        cart_valid = cart_code > 0
+        cart_obs = (cart_code & 2) > 0
+        cart_valid = (cart_code & 1) > 0
         seeds = ground_seeds(cart_obs, params.ground.min_cluster_px)
         fit = fit_ground(cart, model.ground, seeds, params.ground, smoothed=True, valid=cart_valid)
         if params.refine_edge:
@@ -446,8 +575,12 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         if fit.accepted:
             gdict = fit.to_dict()
             gmask = ground_mask_polar(fit, frame) & valid
-            e_self = ground_fit_score(fit.mask, cart_obs, water_side=params.ground.water_side)
-            g_class = fit_class(e_self)
+            if params.self_check == "outline":
+                e_self = _self_check(fit, gmask, code, cart_code, params)
+                g_class = "unassessed" if math.isnan(e_self) else fit_class(e_self)
+            else:
+                e_self = ground_fit_score(fit.mask, cart_obs, water_side=params.ground.water_side)
+                g_class = fit_class(e_self)
             g_level = _ground_level(s, gmask, observed)       # per bearing, for the shadows' depth
     t["ground"] = time.perf_counter() - t0
 
