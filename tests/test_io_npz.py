@@ -61,7 +61,8 @@ def test_npz_is_lazy(tmp_path):
     with open(p, "r+b") as fh:
         fh.seek(at)
         fh.write(bytes(range(50)))
-    rest = list(it)
+    with pytest.warns(TruncatedDataWarning, match="fails its CRC"):     # the file changed under the reader
+        rest = list(it)
     assert len(rest) == 19
     np.testing.assert_array_equal(rest[14].intensities, np.arange(50))
     np.testing.assert_array_equal(rest[13].intensities, beams[14].intensities)
@@ -99,6 +100,29 @@ def test_truncated_file_gives_its_complete_rows_and_one_warning(tmp_path):
     q = tmp_path / "early.npz"
     q.write_bytes(data[:row0 // 2])
     assert "no beam is readable" in _one_line_error(q)
+
+
+def test_a_flipped_intensity_byte_fails_the_crc_with_one_warning(tmp_path):
+    """The zip's CRC of the memory-mapped intensities is checked as the rows are read: a damaged
+    byte gives every beam (the damaged one as stored) and one warning; a clean file none."""
+    import warnings
+
+    beams = make_beams(30)
+    p = tmp_path / "c.npz"
+    write_beams(p, beams)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(list(read_beams(p))) == 30
+    data = bytearray(p.read_bytes())
+    k = data.index(beams[12].intensities.tobytes()) + 7
+    data[k] ^= 0x40
+    q = tmp_path / "flip.npz"
+    q.write_bytes(bytes(data))
+    with pytest.warns(TruncatedDataWarning) as rec:
+        got = list(read_beams(q))
+    assert len(rec) == 1 and "fails its CRC" in str(rec[0].message) and "30 beams were read" in str(rec[0].message)
+    assert len(got) == 30 and got[12].intensities[7] == beams[12].intensities[7] ^ 0x40
+    assert all(np.array_equal(a.intensities, b.intensities) for i, (a, b) in enumerate(zip(beams, got)) if i != 12)
 
 
 def test_huge_header_shape_is_refused_before_any_allocation(tmp_path):

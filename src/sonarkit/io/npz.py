@@ -252,7 +252,7 @@ def _intensities(path: Path, fh, m: _Member, size: int):
         arr = _small_array(path, fh, m, "biuf")
         if arr.ndim != 2:
             raise FormatError(f"{path}: sonarkit .npz intensities are not 2-D")
-        return arr, arr.shape[0], arr.shape[0]
+        return arr, arr.shape[0], arr.shape[0], None                       # (inflating checked its CRC)
     if m.method != zipfile.ZIP_STORED:
         raise FormatError(f"{path}: member {m.name} uses zip compression method {m.method}")
     fh.seek(m.start)
@@ -273,10 +273,13 @@ def _intensities(path: Path, fh, m: _Member, size: int):
     else:
         rows = have // row if row else n
     if rows == 0 or row == 0:
-        return np.zeros((rows, nb), dtype=dtype), rows, n
+        return np.zeros((rows, nb), dtype=dtype), rows, n, None
     mm = np.memmap(path, dtype=dtype, mode="r", offset=m.start + hl,
                    shape=(rows, nb) if rows < n else (n, nb), order="F" if fortran else "C")
-    return mm, rows, n
+    # the member's CRC, checked as its rows are read (a whole, C-ordered member only: a truncated
+    # one has no CRC to hold to, a column-major one is not read row by row)
+    crc = (zlib.crc32(head[:hl]), m.crc, m.start) if rows == n and not fortran and hl + need == m.csize else None
+    return mm, rows, n, crc
 
 
 _SETTINGS_NUMBERS = ("range_m", "gain", "step_deg", "frequency_hz", "beam_width_deg")
@@ -319,7 +322,9 @@ def read(path, **_ignored) -> Iterator[Beam]:
 
     The file is checked when ``read`` is called: every member's header is checked against the
     file's size before anything is allocated, the small members against their CRC, and a wrong
-    or inconsistent file raises :class:`~sonarkit.core.FormatError` naming it at once. A
+    or inconsistent file raises :class:`~sonarkit.core.FormatError` naming it at once; the
+    intensities' CRC is checked as their rows are read (a mismatch: every beam returned, then one
+    :class:`~sonarkit.core.TruncatedDataWarning`). A
     truncated file (no central directory) is read from its members' local headers: the complete
     rows of ``intensities`` are returned and one :class:`~sonarkit.core.TruncatedDataWarning`
     names the byte offset. Only regular files are read (the archive is memory-mapped).
@@ -371,7 +376,7 @@ def _open(path: Path):
         if stext is not None and stext.shape != ():
             raise FormatError(f"{path}: sonarkit .npz settings member is not one string")
         base_settings = _settings(path, str(stext[()])) if stext is not None else SensorSettings()
-        intens, rows, n_rows = _intensities(path, fh, members["intensities.npy"], size)
+        intens, rows, n_rows, crc = _intensities(path, fh, members["intensities.npy"], size)
     if rows < n_rows and problem is None:
         problem = (size, "file ends inside member intensities.npy")
     n = len(bearings) if bearings.ndim == 1 else -1
@@ -385,13 +390,16 @@ def _open(path: Path):
         raise FormatError(f"{path}: sonarkit .npz n_bins does not fit the stored intensities")
     if n and not (np.isfinite(r0).all() and np.isfinite(dr).all() and (dr > 0).all()):
         raise FormatError(f"{path}: sonarkit .npz range_start / bin_length are not finite and positive")
-    return path, base_settings, bearings, times, n_bins, r0, dr, ib, poses, gains, intens, rows, problem
+    return path, base_settings, bearings, times, n_bins, r0, dr, ib, poses, gains, intens, rows, problem, crc
 
 
 def _beams(path, base_settings, bearings, times, n_bins, r0, dr, ib, poses, gains, intens, rows,
-           problem) -> Iterator[Beam]:
+           problem, crc=None) -> Iterator[Beam]:
     cache_settings = {}
+    running = crc[0] if crc is not None else 0
     for i in range(rows):
+        if crc is not None:
+            running = zlib.crc32(intens[i], running)
         nb = int(n_bins[i])
         g = None if gains is None or math.isnan(gains[i]) else float(gains[i])
         s = cache_settings.get(g)
@@ -416,6 +424,9 @@ def _beams(path, base_settings, bearings, times, n_bins, r0, dr, ib, poses, gain
         if rows < len(bearings):
             what += f" (row {rows} of {len(bearings)})"
         warn_truncated(path, offset, what, rows)
+    elif crc is not None and running != crc[1]:
+        warn_truncated(path, crc[2], "member intensities.npy fails its CRC (some intensity bytes are damaged; "
+                                     "every beam was returned)", rows)
 
 
 def write(path, beams: Iterable[Beam], metadata: dict | None = None, **_ignored) -> None:
