@@ -484,10 +484,21 @@ def test_cli_sim_fls_other_sonar(tmp_path, capsys):
     doc = json.loads((tmp_path / "c" / "frames.json").read_text())
     assert [r["model_applies"] for r in doc["frames"]] == [False] * 3
     assert not list((tmp_path / "c").glob("*.png"))
-    for bad in (["--beams", "4"], ["--fov", "200"], ["--range", "nan"]):
+    for bad in (["--beams", "4"], ["--fov", "200"], ["--range", "nan"], ["--previews", "-1"]):
         code, _, err = run(["sim", "fls", "--out", str(tmp_path / "x"), "--frames", "2", *bad], capsys)
         assert one_line_error(code, err), bad
     assert not (tmp_path / "x").exists()
+    # the first frames as pictures: the Cartesian (fan) image beside its true classes
+    import cv2
+
+    pv = sorted(p.name for p in out.glob("preview_*.png"))
+    assert pv == ["preview_0000.png", "preview_0001.png", "preview_0002.png"]          # 3 frames, at most 4
+    img = cv2.imread(str(out / pv[0]))
+    assert img is not None and img.shape[1] > 2 * img.shape[0] * 0.9                  # two fans side by side
+    code, _, err = run(["sim", "fls", "--out", str(tmp_path / "np"), "--frames", "2", "--beams", "64", "--bins", "64",
+                        "--background-frames", "0", "--previews", "0"], capsys)
+    assert code == 0, err
+    assert (tmp_path / "np" / "frames.npz").exists() and not list((tmp_path / "np").glob("preview_*.png"))
 
 
 def test_cli_classify_modem_mask_choice(simdir, tmp_path, capsys):

@@ -235,7 +235,7 @@ def _fls_demo(folder: Path, real: Optional[Path], seed: int, say, stage: str, ou
         bg = t["labels"] == LABELS["background"]
         agree.append(float((r.labels[bg] == LABELS["background"]).mean()) if bg.any() else float("nan"))
         flags.append(f"modem {t['modem']}/{r.modem}, pulse {t['pulse']}/{r.pulse}")
-        _save_frame_png(folder / f"sim_{i}.png", f, r)
+        _save_frame_png(folder / f"sim_{i}.png", f, r.labels)
     doc = {"sim": f"{len(frames)} simulated frames, true background labelled background "
                   f"{100 * np.nanmean(agree):.0f} %; (true/found) " + "; ".join(flags)}
     if real is not None:

@@ -112,9 +112,9 @@ def _label_rgb(labels):
     return lut[labels]
 
 
-def _save_frame_png(path: Path, frame, result) -> None:
-    """The frame and its classes (document E, Fig. 31 colours) side by side, fan view when the frame
-    has metric geometry, polar otherwise."""
+def _save_frame_png(path: Path, frame, labels) -> None:
+    """The frame and its classes (``labels``, a polar label image; document E, Fig. 31 colours)
+    side by side, fan view when the frame has metric geometry, polar otherwise."""
     import numpy as np
 
     import cv2
@@ -123,10 +123,10 @@ def _save_frame_png(path: Path, frame, result) -> None:
 
     if frame.units == "m":
         img = fan_to_cartesian(frame).image
-        lab = fan_to_cartesian(frame, result.labels, interpolation="nearest").image.astype(np.uint8)
+        lab = fan_to_cartesian(frame, labels, interpolation="nearest").image.astype(np.uint8)
         lab[img == 0] = LABELS["none"]
     else:
-        img, lab = frame.polar, result.labels
+        img, lab = frame.polar, labels
     lo, hi = np.percentile(img[img > 0], [1, 99.5]) if (img > 0).any() else (0.0, 1.0)
     g = np.clip((img - lo) / max(hi - lo, 1e-9) * 255, 0, 255).astype(np.uint8)
     left = np.repeat(g[:, :, None], 3, axis=2)
@@ -276,7 +276,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             rows.append(row)
             if images:
                 stem = Path(f.source).stem.replace(".", "_") or "frame"
-                _save_frame_png(stage / f"frame_{n:04d}_{stem}_{f.index:04d}.png", f, res)
+                _save_frame_png(stage / f"frame_{n:04d}_{stem}_{f.index:04d}.png", f, res.labels)
             bar.update(task, completed=n + 1)
         doc = {"frames": rows, "model": str(model_path) if model_path else "shipped",
                "background": "model" if model.background is not None else "estimated from the input frames"}

@@ -260,10 +260,13 @@ def sim_echo(
 def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str] = None, vary: bool = True,
                 modem_rate: float = 0.07, pulse_rate: float = 0.01, exact: bool = False, kind: str = "scene",
                 background_frames: int = 12, beams: int = 1024, bins: int = 461, fov: float = 95.0,
-                range_max: float = 90.0, vbeam: float = 15.0, tilt: float = 5.0, say=echo) -> Path:
+                range_max: float = 90.0, vbeam: float = 15.0, tilt: float = 5.0, previews: int = 4,
+                say=echo) -> Path:
     """Write ``out/frames.npz`` (frames, labels, obstacle ids) and ``out/truth.json``, and
     ``background_frames`` object-free frames per site of the same sessions in ``out/background/``
-    (staged). ``beams`` ... ``tilt``: the sonar (default the BlueView-like one of document E)."""
+    (staged), and ``previews`` PNGs of the first frames, ``out/preview_NNNN.png`` (the Cartesian
+    image beside its true classes). ``beams`` ... ``tilt``: the sonar (default the BlueView-like
+    one of document E)."""
     from ..sim.fls import write_sim_fls
     from ..sim.fls_params import SITE_NAMES, SensorParams, site_key
     from .common import progress_bar
@@ -281,6 +284,8 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
 
     if frames < 1:
         raise InputError("--frames must be at least 1")
+    if previews < 0:
+        raise InputError("--previews must not be negative")
     if background_frames < 0:
         raise InputError("--background-frames must not be negative")
     if seed < 0:
@@ -299,7 +304,12 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
         task = bar.add_task("simulating", total=frames)
         info = write_sim_fls(stage, n_frames=frames, seed=seed, site=site, vary=vary, modem_rate=modem_rate,
                              pulse_rate=pulse_rate, kind=kind, exact_rates=exact, write_ids=True, sensor=sensor,
-                             progress=lambda i, n: bar.update(task, completed=i))
+                             progress=lambda i, n: bar.update(task, completed=i), keep_first=previews)
+        if previews:
+            from .fls import _save_frame_png
+
+            for k, (f, lab) in enumerate(info.pop("first", [])):
+                _save_frame_png(stage / f"preview_{k:04d}.png", f, lab)
         if background_frames and kind == "scene":
             # object-free frames of the same sessions (document E, Sec. III.A tests the background
             # model on such frames): background_frames per site, in background/
@@ -333,9 +343,11 @@ def sim_fls(
     range_max: float = typer.Option(90.0, "--range", help="maximum range, metres"),
     vbeam: float = typer.Option(15.0, "--vbeam", help="vertical beam width, degrees"),
     tilt: float = typer.Option(5.0, "--tilt", help="down tilt of the sonar, degrees (plus 1 degree pitch)"),
+    previews: int = typer.Option(4, "--previews", help="PNGs of the first N frames: the Cartesian image beside its "
+                                                       "true classes (0: none)"),
 ):
     """FLS frames (document E's four sites, ground, obstacles, modem / pulse interference) with per-pixel truth;
     a BlueView-like sonar (95 degrees, 90 m, 1024 x 461) unless told otherwise."""
     run_sim_fls(out, frames=frames, seed=seed, site=site, vary=vary, modem_rate=modem_rate, pulse_rate=pulse_rate,
                 exact=exact, kind=kind, background_frames=background_frames, beams=beams, bins=bins, fov=fov,
-                range_max=range_max, vbeam=vbeam, tilt=tilt)
+                range_max=range_max, vbeam=vbeam, tilt=tilt, previews=previews)

@@ -232,13 +232,14 @@ def truth_to_json(t: dict) -> dict:
 def write_sim_fls(out_dir, n_frames: int = 100, seed: int = 0, site: Optional[str] = None, vary: bool = True,
                   modem_rate: float = 0.07, pulse_rate: float = 0.01, kind: str = "scene",
                   exact_rates: bool = False, write_ids: bool = False, sensor: Optional[SensorParams] = None,
-                  progress: Optional[Callable[[int, int], None]] = None) -> dict:
+                  progress: Optional[Callable[[int, int], None]] = None, keep_first: int = 0) -> dict:
     """Simulate a set and write ``out_dir/frames.npz`` (sonarkit-fls, extra ``labels``; and
     ``obstacle_ids`` and ``ground_visible`` when ``write_ids``) and ``out_dir/truth.json``
     (``{"simulator", "seed", "labels", "frames": [per frame truth]}``), each through a temporary
     file renamed into place.
     ``sensor``: the sonar (:class:`SensorParams`; default the BlueView-like one). Returns
-    ``{"frames": path, "truth": path, "n_frames", "n_modem", "n_pulse"}``."""
+    ``{"frames": path, "truth": path, "n_frames", "n_modem", "n_pulse"}``, and with ``keep_first``
+    ``"first"``: the first ``keep_first`` frames with their label images, ``[(frame, labels)]``."""
     from ..io.base import atomic_write
     from ..io.fls_npz import write_fls_npz
 
@@ -260,5 +261,8 @@ def write_sim_fls(out_dir, n_frames: int = 100, seed: int = 0, site: Optional[st
            "frames": [truth_to_json(t) for t in truths]}
     with atomic_write(tpath, "w") as fh:
         json.dump(doc, fh, indent=1, allow_nan=False)
-    return {"frames": str(fpath), "truth": str(tpath), "n_frames": len(frames),
+    info = {"frames": str(fpath), "truth": str(tpath), "n_frames": len(frames),
             "n_modem": int(sum(t["modem"] for t in truths)), "n_pulse": int(sum(t["pulse"] for t in truths))}
+    if keep_first > 0:
+        info["first"] = [(f, t["labels"]) for f, t in zip(frames[:keep_first], truths[:keep_first])]
+    return info
