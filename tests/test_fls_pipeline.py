@@ -491,14 +491,17 @@ def test_cli_sim_fls_other_sonar(tmp_path, capsys):
     # the first frames as pictures: the Cartesian (fan) image beside its true classes
     import cv2
 
-    pv = sorted(p.name for p in out.glob("preview_*.png"))
+    pv = sorted(p.name for p in (out / "previews").glob("preview_*.png"))
     assert pv == ["preview_0000.png", "preview_0001.png", "preview_0002.png"]          # 3 frames, at most 4
-    img = cv2.imread(str(out / pv[0]))
+    img = cv2.imread(str(out / "previews" / pv[0]))
     assert img is not None and img.shape[1] > 2 * img.shape[0] * 0.9                  # two fans side by side
     code, _, err = run(["sim", "fls", "--out", str(tmp_path / "np"), "--frames", "2", "--beams", "64", "--bins", "64",
                         "--background-frames", "0", "--previews", "0"], capsys)
     assert code == 0, err
-    assert (tmp_path / "np" / "frames.npz").exists() and not list((tmp_path / "np").glob("preview_*.png"))
+    assert (tmp_path / "np" / "frames.npz").exists() and not (tmp_path / "np" / "previews").exists()
+    # the previews in a folder of their own: the set's folder read as frames is its frames only
+    from sonarkit.io.fls import read_frames
+    assert sum(1 for _ in read_frames(out)) == 3
 
 
 def test_cli_classify_modem_mask_choice(simdir, tmp_path, capsys):
@@ -654,8 +657,34 @@ def test_self_check_agrees_with_a_good_fit_and_says_unassessed_when_blind(tmp_pa
     # the same masks with everything known and the fitted ground observed: judged, and good
     code = _outline_code(r.ground_mask, valid, None)
     cart = fan_to_cartesian(f, code, ClassifyParams().cart_height_px, "nearest").image
-    assert _self_check(r.fit, r.ground_mask, code, cart, ClassifyParams()) < 500
+    e_all = _self_check(r.fit, r.ground_mask, code, cart, ClassifyParams())
+    assert e_all < 500
+    # half the bearings mostly claimed by interference (their near 60 %): not judged, and their
+    # outline beyond does not count against the fit either
+    known = valid.copy()
+    nb, nr = valid.shape
+    known[: nb // 2, : int(0.6 * nr)] = False
+    code = _outline_code(r.ground_mask, valid, known)
+    assert (code[: nb // 2] & 4).any() and not (code[: nb // 2] & 8).any()
+    cart = fan_to_cartesian(f, code, ClassifyParams().cart_height_px, "nearest").image
+    assert _self_check(r.fit, r.ground_mask, code, cart, ClassifyParams()) <= e_all + 50
     with pytest.raises(ValueError, match="self_check"):
         ClassifyParams(self_check="other")
     with pytest.raises(ValueError, match="min_seen"):
         dataclasses.replace(ClassifyParams(), self_check_min_seen=2.0)
+
+
+def test_cli_train_skips_an_unreadable_file_of_a_folder_and_checks_a_sidecar_once(simdir, tmp_path, capsys):
+    import shutil
+
+    d = tmp_path / "set"
+    d.mkdir()
+    shutil.copy(simdir / "train" / "frames.npz", d / "a.npz")
+    (d / "b.png").write_bytes(b"not a picture")
+    code, out, err = run(["fls", "train", str(d), "--out", str(tmp_path / "m.json")], capsys)
+    assert code == 0, err
+    assert err.count("skipped, unreadable") == 1 and "b.png" in err and (tmp_path / "m.json").exists()
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"layout": "x"}))
+    code, _, err = run(["fls", "classify", str(d), "--sidecar", str(bad), "--out", str(tmp_path / "o")], capsys)
+    assert one_line_error(code, err) and "bad.json" in err and "layout" in err and "skipped" not in err

@@ -465,3 +465,16 @@ def test_rosbag_image_topic_geometry_from_a_sidecar_beside_the_bag(tmp_path):
     assert math.degrees(im[0].fov) == pytest.approx(40, abs=3)
     son = list(read_frames(path, topic="/sonar"))                      # its own geometry
     assert son[0].polar.shape == (16, 40) and son[0].ranges[0] == pytest.approx(0.05, abs=1e-6)
+
+
+def test_rosbag_sonar_topic_ignores_a_sidecar_meant_for_pictures(tmp_path):
+    """A ProjectedSonarImage topic carries its own geometry: an unrelated (even invalid)
+    geometry.json beside the bag, meant for the folder's pictures, is not read for it."""
+    pytest.importorskip("rosbags")
+    path = tmp_path / "s.bag"
+    write_sonar_bag(path, ros1=True)
+    (tmp_path / "geometry.json").write_text(json.dumps({"layout": "neither"}))
+    assert len(list(read_frames(path))) == 3
+    write_sonar_bag(tmp_path / "i.bag", ros1=True, image_topic=True)
+    with pytest.raises(InputError, match="layout"):                  # but the Image topic needs it
+        list(read_frames(tmp_path / "i.bag", topic="/camera"))

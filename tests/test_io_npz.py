@@ -120,7 +120,7 @@ def test_a_flipped_intensity_byte_fails_the_crc_with_one_warning(tmp_path):
     q.write_bytes(bytes(data))
     with pytest.warns(TruncatedDataWarning) as rec:
         got = list(read_beams(q))
-    assert len(rec) == 1 and "fails its CRC" in str(rec[0].message) and "30 beams were read" in str(rec[0].message)
+    assert len(rec) == 1 and "fails its CRC" in str(rec[0].message) and "all 30 beams were returned" in str(rec[0].message)
     assert len(got) == 30 and got[12].intensities[7] == beams[12].intensities[7] ^ 0x40
     assert all(np.array_equal(a.intensities, b.intensities) for i, (a, b) in enumerate(zip(beams, got)) if i != 12)
 

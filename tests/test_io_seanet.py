@@ -587,6 +587,24 @@ def test_a_spliced_packet_framed_by_chance_is_still_recovered(tmp_path):
     assert_same_beams(read_all(clean), got, times=False)
 
 
+def test_a_whole_sentence_in_good_bins_is_left_alone(tmp_path):
+    """Bins that happen to spell a valid NMEA sentence in a well-framed packet, with the next
+    packet's byte where a recovery would end being a line feed: the packet is kept as framed
+    (the next packet follows it), and no recovery mixes the two (a review's case)."""
+    beams = synthetic_beams(n=4, n_bins=100)
+    for b in beams:
+        b.intensities[:] = np.clip(b.intensities, 11, 255)
+    s = _nmea(b"GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,")
+    beams[1].intensities[20:20 + len(s)] = np.frombuffer(s, np.uint8)
+    beams[2].intensities[len(s) - 1 - seanet._PKT_HEAD] = 10
+    p = tmp_path / "b.seanet"
+    seanet.write(p, beams, kind="stream")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = list(seanet.read(p))
+    assert len(got) == 4 and all(np.array_equal(a.intensities, b.intensities) for a, b in zip(beams, got))
+
+
 def test_spliced_packet_missing_a_byte_is_dropped(tmp_path):
     beams = synthetic_beams(n=3, n_bins=100)
     clean = tmp_path / "c.seanet"

@@ -27,8 +27,11 @@ def _frames_of(inputs: List[Path], topic: Optional[str] = None, sidecar: Optiona
     if topic is not None:
         opts["topic"] = topic
     if sidecar is not None:
+        from ..io.fls_image import load_sidecar
+
         if not Path(sidecar).is_file():
             raise InputError(f"{sidecar}: no such sidecar file")
+        load_sidecar(sidecar)            # checked once: a bad sidecar is its own error, not every file's
         opts["sidecar"] = Path(sidecar)
     for p in inputs:
         p = Path(p)
@@ -58,22 +61,35 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
     from ..io.fls import detect, frame_files
 
     frames, labels, unlabelled = [], [], []
-    files = []
+    files = []                           # (file, its folder when it came from one)
     for p in inputs:
         p = Path(p)
         # a folder of frame files (e.g. `sonarkit sim fls`'s output) is its files, each with its own
         # labels; a ROS bag folder is one recording; an empty folder: read_frames' error
-        files += (frame_files(p) or [p]) if detect(p) == "folder" else [p]
-    for p in files:
-        fr = list(_frames_of([p]))
+        if detect(p) == "folder" and frame_files(p):
+            files += [(f, p) for f in frame_files(p)]
+        else:
+            files.append((p, None))
+    skipped = {}
+    for p, folder in files:
+        try:
+            fr = list(_frames_of([p]))
+        except InputError as exc:
+            if folder is None:
+                raise
+            skipped.setdefault(folder, []).append(str(exc))   # as classify does: the others are read
+            continue
         lab = _labels_of(p)
         if lab is not None and len(lab) == len(fr):
             frames += fr
             labels += list(lab)
         else:
             unlabelled += fr
+    for folder, errs in skipped.items():
+        warnings.warn(f"{folder}: {len(errs)} frame file(s) skipped, unreadable (the first: {errs[0]})")
     if not frames and not unlabelled:
-        raise InputError(f"{inputs[0]}: no frames")
+        raise InputError(f"{inputs[0]}: no frames" + (f" (every file unreadable; the first: "
+                                                      f"{next(iter(skipped.values()))[0]})" if skipped else ""))
     out = Path(out)
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: is a folder; give the model's file name (e.g. model.json)")

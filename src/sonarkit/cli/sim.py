@@ -264,8 +264,8 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
                 say=echo) -> Path:
     """Write ``out/frames.npz`` (frames, labels, obstacle ids) and ``out/truth.json``, and
     ``background_frames`` object-free frames per site of the same sessions in ``out/background/``
-    (staged), and ``previews`` PNGs of the first frames, ``out/preview_NNNN.png`` (the Cartesian
-    image beside its true classes). ``beams`` ... ``tilt``: the sonar (default the BlueView-like
+    (staged), and ``previews`` PNGs of the first frames, ``out/previews/preview_NNNN.png`` (the
+    Cartesian image beside its true classes). ``beams`` ... ``tilt``: the sonar (default the BlueView-like
     one of document E)."""
     from ..sim.fls import write_sim_fls
     from ..sim.fls_params import SITE_NAMES, SensorParams, site_key
@@ -308,8 +308,12 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
         if previews:
             from .fls import _save_frame_png
 
-            for k, (f, lab) in enumerate(info.pop("first", [])):
-                _save_frame_png(stage / f"preview_{k:04d}.png", f, lab)
+            first = info.pop("first", [])
+            if first:
+                # in a folder of their own: the set's folder is read as frames by fls classify / train
+                (stage / "previews").mkdir()
+                for k, (f, lab) in enumerate(first):
+                    _save_frame_png(stage / "previews" / f"preview_{k:04d}.png", f, lab)
         if background_frames and kind == "scene":
             # object-free frames of the same sessions (document E, Sec. III.A tests the background
             # model on such frames): background_frames per site, in background/

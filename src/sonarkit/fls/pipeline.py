@@ -240,7 +240,7 @@ def _outline_code_nb(obs, val, kn, w, fill, min_known):
             for j in range(nr):
                 if val[i, j]:
                     code[i, j] |= 8
-        if nr <= w:
+        if nr < w:
             continue
         # the first window of w bins whose known cells are at least a quarter of it and at least
         # ``fill`` of them observed
@@ -287,7 +287,7 @@ def _self_check(fit, gmask, code, cart_code, params) -> float:
 
     seen = (code & 8).any(axis=1)
     covered = gmask.any(axis=1)
-    if covered.any() and (seen & covered).sum() < params.self_check_min_seen * covered.sum():
+    if not (seen & covered).any() or (seen & covered).sum() < params.self_check_min_seen * covered.sum():
         return math.nan
     judged = gmask & seen[:, None]
     if judged.any() and np.count_nonzero(judged & ((code & 4) > 0)) < params.self_check_min_observed * judged.sum():
@@ -295,8 +295,9 @@ def _self_check(fit, gmask, code, cart_code, params) -> float:
         # the bed's echo (a frame's own background, estimated where the bed fills every bearing),
         # or there is no bed; either way there is nothing to judge the fit by
         return math.nan
-    tmpl = np.asarray(fit.mask, bool) & ((cart_code & 8) > 0)
-    return float(ground_fit_score(tmpl, (cart_code & 4) > 0, water_side=params.ground.water_side))
+    judged_cart = (cart_code & 8) > 0
+    tmpl = np.asarray(fit.mask, bool) & judged_cart
+    return float(ground_fit_score(tmpl, ((cart_code & 4) > 0) & judged_cart, water_side=params.ground.water_side))
 
 
 def _unexplained(valid, *masks):

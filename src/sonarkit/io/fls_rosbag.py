@@ -149,12 +149,6 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
     if sidecar is not None:
         geometry = parse_sidecar(sidecar, f"{path.name} (sidecar given)") if isinstance(sidecar, dict) \
             else load_sidecar(sidecar)
-    else:
-        # an Image topic's geometry, as a picture's: BAG.json beside the bag, or its folder's geometry.json
-        for cand in (path.with_name(path.name + ".json"), path.with_name("geometry.json")):
-            if cand.is_file():
-                geometry = load_sidecar(cand)
-                break
     try:
         reader = AnyReader([bag], default_typestore=ts)
         reader.open()
@@ -175,6 +169,13 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
         topics = sorted({c.topic for c in conns})
         if len(topics) > 1:
             raise InputError(f"{path}: several sonar topics ({', '.join(topics)}); choose one with --topic (topic= in Python)")
+        if geometry is None and not sonar:
+            # an Image topic's geometry, as a picture's: BAG.json beside the bag, or its folder's
+            # geometry.json (a ProjectedSonarImage topic carries its own; no sidecar is read for it)
+            for cand in (path.with_name(path.name + ".json"), path.with_name("geometry.json")):
+                if cand.is_file():
+                    geometry = load_sidecar(cand)
+                    break
         yield from _messages(path, reader, conns, geometry)
     finally:
         try:

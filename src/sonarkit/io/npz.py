@@ -43,6 +43,7 @@ import io
 import json
 import math
 import struct
+import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -51,7 +52,7 @@ from typing import Iterable, Iterator, Optional
 
 import numpy as np
 
-from ..core.errors import FormatError, InputError
+from ..core.errors import FormatError, InputError, TruncatedDataWarning
 from ..core.model import Beam, SensorSettings, bin_ranges, settings_dict
 from .base import Format, atomic_write, regular_file, register, warn_truncated
 
@@ -397,9 +398,10 @@ def _beams(path, base_settings, bearings, times, n_bins, r0, dr, ib, poses, gain
            problem, crc=None) -> Iterator[Beam]:
     cache_settings = {}
     running = crc[0] if crc is not None else 0
+    rows_view = intens.view(np.ndarray) if crc is not None else intens      # (a memmap's row slices are slow)
     for i in range(rows):
         if crc is not None:
-            running = zlib.crc32(intens[i], running)
+            running = zlib.crc32(rows_view[i], running)
         nb = int(n_bins[i])
         g = None if gains is None or math.isnan(gains[i]) else float(gains[i])
         s = cache_settings.get(g)
@@ -425,8 +427,9 @@ def _beams(path, base_settings, bearings, times, n_bins, r0, dr, ib, poses, gain
             what += f" (row {rows} of {len(bearings)})"
         warn_truncated(path, offset, what, rows)
     elif crc is not None and running != crc[1]:
-        warn_truncated(path, crc[2], "member intensities.npy fails its CRC (some intensity bytes are damaged; "
-                                     "every beam was returned)", rows)
+        warnings.warn(TruncatedDataWarning(
+            f"{path}: member intensities.npy (from byte {crc[2]}) fails its CRC: some intensity bytes are "
+            f"damaged; all {rows} beams were returned"), stacklevel=2)
 
 
 def write(path, beams: Iterable[Beam], metadata: dict | None = None, **_ignored) -> None:

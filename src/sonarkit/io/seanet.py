@@ -567,9 +567,9 @@ def _read_stream(path: Path, dec: _Decoder, chunk: int, fh=None) -> Iterator[Bea
             status = _packet_at(buf, j, n) if j >= 0 else None
             # framed, but with a whole NMEA sentence inside: spliced, its terminator where the
             # length says by chance (the byte there happened to be a line feed)
-            suspect = status is not None and status > 0 and _holds_sentence(buf, j, status)
+            holds = status is not None and status > 0 and _holds_sentence(buf, j, status)
             need_more = status is None or status in (0, -2) or (
-                (status == -3 or suspect) and n - j < _declared_total(buf, j) + _MAX_SPLICE)
+                (status == -3 or holds) and n - j < _declared_total(buf, j) + _MAX_SPLICE)
             if need_more and not eof:
                 keep = j if j >= 0 else n
                 more = fh.read(chunk)
@@ -583,6 +583,7 @@ def _read_stream(path: Path, dec: _Decoder, chunk: int, fh=None) -> Iterator[Bea
                 continue
             if status is None:
                 break
+            suspect = holds and not _next_is_packet(buf, j + status, n)
             if status == -3 or suspect:
                 got = _recover_spliced(buf, j, n)
                 if got is not None:
@@ -687,6 +688,21 @@ def _nmea_ok(m) -> bool:
     return cs == int(m.group(1), 16)
 
 
+def _next_is_packet(buf, k: int, n: int) -> bool:
+    """Whether a packet's header starts at ``buf[k]`` once any whole NMEA sentences there are
+    skipped (a UDP hub logs them between packets too), or the data end there."""
+    for _ in range(8):
+        if k >= n:
+            return True
+        m = _NMEA.match(buf, k)
+        if m is None or not _nmea_ok(m):
+            break
+        k = m.end()
+    if k >= n:
+        return True
+    return buf[k] == 0x40 and _packet_at(buf, k, n) != -1
+
+
 def _holds_sentence(buf, j: int, total: int) -> bool:
     """Whether the packet ``buf[j:j + total]`` holds a whole NMEA sentence with a valid checksum
     in its body (a spliced one: bins cannot plausibly spell one)."""
@@ -737,9 +753,9 @@ def _recover_spliced(buf, j: int, n: int):
         f = _head_data_fields(pkt, 0, total)
         if f is None or _PKT_HEAD + f[-1] + 1 != total or f[6] != 31 + f[-1]:
             continue
-        # framed by chance (the byte at the declared end happened to be a line feed) with another
-        # whole sentence still inside: take that one out too
-        if any(_nmea_ok(m2) for m2 in _NMEA.finditer(pkt, 7)):
+        # framed by chance (a line feed where the declared end falls) is no recovery: what follows
+        # must be the next packet, after any sentences between packets, or the end of the data
+        if not _next_is_packet(buf, j + p + rest, n):
             continue
         return pkt, p + rest, removed
     return None
