@@ -272,11 +272,38 @@ def test_read_frames_detects_and_walks_folders(tmp_path):
     empty.mkdir()
     with pytest.raises(InputError, match="no FLS frame files"):
         list(read_frames(empty))
-    # a cut-short .npz is named as such, not as another format's file
-    data = (d / "d.npz").read_bytes()
+    # a cut-short archive that is no FLS file is named as such, not as another format's file
+    from sonarkit.io.base import write_beams
+    from test_io_npz import make_beams
+
+    write_beams(tmp_path / "beams.npz", make_beams(20))
+    data = (tmp_path / "beams.npz").read_bytes()
     (tmp_path / "cut.npz").write_bytes(data[:len(data) // 2])
     with pytest.raises(FormatError, match="cut.npz: a damaged or truncated .npz archive"):
         list(read_frames(tmp_path / "cut.npz"))
+
+
+def test_a_cut_short_fls_npz_gives_its_whole_frames_and_one_warning(tmp_path):
+    frames = [_frame(seed=s) for s in range(5)]
+    p = tmp_path / "f.npz"
+    write_fls_npz(p, frames, extras={"labels": np.zeros((5,) + frames[0].polar.shape, np.uint8)})
+    data = p.read_bytes()
+    fb = frames[0].polar.size * 4
+    start = data.index(np.asarray(frames[0].polar, np.float32).tobytes())
+    for keep, extra in ((0, 10), (2, 0), (3, 17), (5, 0)):
+        q = tmp_path / f"cut{keep}_{extra}.npz"
+        q.write_bytes(data[:start + keep * fb + extra])
+        with pytest.warns(TruncatedDataWarning) as rec:
+            got = list(read_frames(q))
+        assert len(rec) == 1 and f"{keep} frame(s) read" in str(rec[0].message)
+        assert len(got) == keep and all(np.array_equal(a.polar, b.polar) for a, b in zip(frames, got))
+        assert all(np.allclose(g.bearings, frames[0].bearings) for g in got)
+    # cut before the geometry: nothing is readable, one line
+    for cut, msg in ((200, "damaged or truncated .npz archive"), (start - 40, "no frame is readable")):
+        q = tmp_path / f"early{cut}.npz"
+        q.write_bytes(data[:cut])
+        with pytest.raises(FormatError, match=msg):
+            list(read_frames(q))
 
 
 def test_read_frames_oculus_sample():

@@ -7,19 +7,22 @@ per-frame arrays the writer was given (``labels`` (F, n_beams, n_bins) uint8 of 
 ground truth, ...), which :func:`read_fls_npz_extras` returns.
 
 Reading never unpickles, checks each member's size against the file's before loading it, and
-refuses inconsistent shapes with one line naming the file.
+refuses inconsistent shapes with one line naming the file. The small members are written first,
+then the frames, then the extras: a cut-short file gives its whole frames (found from the
+members' local headers) and one warning.
 """
 
 from __future__ import annotations
 
 import json
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..core.errors import FormatError, InputError
+from ..core.errors import FormatError, InputError, TruncatedDataWarning
 from ..core.fls import FLSFrame, InputGeometry
 from .base import atomic_write, check_npz_archive, jsonable_extras
 
@@ -40,10 +43,12 @@ def write_fls_npz(path, frames: Sequence[FLSFrame], extras: dict | None = None, 
             raise InputError(f"{path}: frames of different shapes cannot share one file")
     m = {"units": f0.units, "source": f0.source, "frame_extra": [jsonable_extras(f.extra) for f in frames],
          **(meta or {})}
-    arrays = {"format": np.array(MAGIC), "polar": np.stack([f.polar for f in frames]).astype(np.float32),
-              "bearings": f0.bearings, "ranges": f0.ranges,
+    # the small members first, then the frames, then the extras: a truncated file keeps its
+    # geometry and its whole frames (read back from the members' local headers)
+    arrays = {"format": np.array(MAGIC), "bearings": f0.bearings, "ranges": f0.ranges,
               "time_s": np.array([f.time_s for f in frames], dtype=float),
-              "meta": np.array(json.dumps(m, default=str))}
+              "meta": np.array(json.dumps(m, default=str)),
+              "polar": np.stack([f.polar for f in frames]).astype(np.float32)}
     for k, v in (extras or {}).items():
         v = np.asarray(v)
         if v.shape[:1] != (len(frames),):
@@ -53,15 +58,91 @@ def write_fls_npz(path, frames: Sequence[FLSFrame], extras: dict | None = None, 
         np.savez(fh, **arrays)
 
 
+_MEMBERS = frozenset({"format.npy", "bearings.npy", "ranges.npy", "time_s.npy", "meta.npy", "polar.npy"})
+
+
 def is_fls_npz(path) -> bool:
+    """Whether ``path`` is a ``sonarkit-fls`` archive (a cut-short one too: its first member, the
+    format tag, found from its local header)."""
     try:
         with zipfile.ZipFile(path) as z:
             if "format.npy" not in z.namelist():
                 return False
         with np.load(path, allow_pickle=False) as z:
             return str(z["format"]) == MAGIC
+    except zipfile.BadZipFile:
+        return _truncated_tag(Path(path))
     except Exception:
         return False
+
+
+def _truncated_tag(path: Path) -> bool:
+    from .npz import _from_local_headers, _small_array
+
+    try:
+        with open(path, "rb") as fh:
+            members, _ = _from_local_headers(fh, path.stat().st_size, _MEMBERS)
+            if "format.npy" not in members:
+                return False
+            tag = _small_array(path, fh, members["format.npy"], "US")
+        return tag.shape == () and str(tag[()]) == MAGIC
+    except Exception:
+        return False
+
+
+def _read_truncated(path: Path) -> Iterator[FLSFrame]:
+    """The whole frames of a cut-short ``sonarkit-fls`` archive (no central directory), from its
+    members' local headers, then one warning; the geometry written after the frames (files of
+    sonarkit before 2026-12-24's fifth session) leaves nothing readable: one error."""
+    from .npz import _from_local_headers, _npy_header, _small_array
+
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        members, problem = _from_local_headers(fh, size, _MEMBERS)
+        missing = [n for n in ("format.npy", "bearings.npy", "ranges.npy", "polar.npy") if n not in members]
+        if missing:
+            at = f" at byte {problem[0]}" if problem else ""
+            raise FormatError(f"{path}: a damaged or truncated .npz archive{at}, before its member {missing[0]}: "
+                              "no frame is readable")
+        tag = _small_array(path, fh, members["format.npy"], "US")
+        if tag.shape != () or str(tag[()]) != MAGIC:
+            raise FormatError(f"{path}: not a sonarkit FLS file (no '{MAGIC}' marker)")
+        bearings = _small_array(path, fh, members["bearings.npy"], "f").astype(float)
+        ranges = _small_array(path, fh, members["ranges.npy"], "f").astype(float)
+        t = _small_array(path, fh, members["time_s.npy"], "f") if "time_s.npy" in members else None
+        meta = {}
+        if "meta.npy" in members:
+            mt = _small_array(path, fh, members["meta.npy"], "US")
+            try:
+                meta = json.loads(str(mt[()]))
+            except (ValueError, IndexError):
+                meta = {}
+        m = members["polar.npy"]
+        fh.seek(m.start)
+        head = fh.read(min(m.avail, 4096))
+        try:
+            shape, fortran, dtype, hl = _npy_header(path, m, head)
+        except FormatError:
+            if m.avail >= min(m.csize, 4096):
+                raise
+            raise FormatError(f"{path}: a truncated .npz archive, cut inside the frames' header at byte "
+                              f"{m.start + m.avail}: no frame is readable") from None
+        if len(shape) != 3 or fortran or dtype.kind != "f" or shape[1:] != (len(bearings), len(ranges)):
+            raise FormatError(f"{path}: polar {dtype} {shape} does not fit bearings {bearings.shape} and "
+                              f"ranges {ranges.shape}")
+        fbytes = shape[1] * shape[2] * dtype.itemsize
+        k = min(shape[0], max(m.avail - hl, 0) // fbytes) if fbytes else 0
+        fh.seek(m.start + hl)
+        polar = np.frombuffer(fh.read(k * fbytes), dtype=dtype).reshape((k,) + shape[1:]) if k else \
+            np.zeros((0,) + shape[1:], dtype)
+    if not isinstance(meta, dict):
+        meta = {}
+    if t is None or t.shape != (shape[0],):
+        t = np.full(shape[0], np.nan)
+    yield from _frames(path, polar, bearings, ranges, t, meta)
+    where = problem[0] if problem else size
+    what = f"file ends inside the frames ({k} of {shape[0]} whole)" if k < shape[0] else "file ends after the frames"
+    warnings.warn(TruncatedDataWarning(f"{path}: {what} at byte {where}; {k} frame(s) read"), stacklevel=2)
 
 
 def _load(path: Path):
@@ -74,8 +155,12 @@ def _load(path: Path):
 
 
 def read_fls_npz(path) -> Iterator[FLSFrame]:
-    """The frames of a ``sonarkit-fls`` file."""
+    """The frames of a ``sonarkit-fls`` file (of a cut-short one, its whole frames and one
+    :class:`~sonarkit.core.TruncatedDataWarning`)."""
     path = Path(path)
+    if path.is_file() and not _has_directory(path) and _truncated_tag(path):
+        yield from _read_truncated(path)
+        return
     z = _load(path)
     try:
         if "format" not in z.files or str(z["format"]) != MAGIC:
@@ -97,11 +182,23 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
         z.close()
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     z.close()
+    yield from _frames(path, polar, bearings, ranges, t, meta)
+
+
+def _has_directory(path: Path) -> bool:
+    try:
+        with zipfile.ZipFile(path):
+            return True
+    except (zipfile.BadZipFile, OSError, ValueError):
+        return False
+
+
+def _frames(path: Path, polar, bearings, ranges, t, meta) -> Iterator[FLSFrame]:
     if len(bearings) > 1 and np.any(np.diff(bearings) <= 0):
         raise FormatError(f"{path}: bearings are not strictly ascending")
     fx = meta.get("frame_extra") if isinstance(meta.get("frame_extra"), list) else []
     units = str(meta.get("units", "m"))
-    for i in range(F):
+    for i in range(polar.shape[0]):
         extra = fx[i] if i < len(fx) and isinstance(fx[i], dict) else {}
         yield FLSFrame(polar=polar[i], bearings=bearings, ranges=ranges, time_s=float(t[i]), index=i,
                        source=path.name, units=units,
@@ -109,8 +206,11 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
 
 
 def read_fls_npz_extras(path) -> dict:
-    """The per-frame extra arrays (``labels``, ...) and the meta of a ``sonarkit-fls`` file."""
+    """The per-frame extra arrays (``labels``, ...) and the meta of a ``sonarkit-fls`` file (of a
+    cut-short one none: they are written after the frames)."""
     path = Path(path)
+    if path.is_file() and not _has_directory(path) and _truncated_tag(path):
+        return {"meta": {}}
     z = _load(path)
     try:
         F = z["polar"].shape[0] if "polar" in z.files else 0

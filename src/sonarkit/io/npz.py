@@ -145,9 +145,10 @@ def _from_central_directory(fh, size: int) -> Optional[dict]:
     return members
 
 
-def _from_local_headers(fh, size: int) -> tuple[dict, Optional[tuple[int, str]]]:
-    """Our members found by walking the local headers from the start (a truncated archive has
-    no central directory). Returns the members and (offset, what) of the first problem."""
+def _from_local_headers(fh, size: int, names: frozenset = _OURS) -> tuple[dict, Optional[tuple[int, str]]]:
+    """Our members (``names``: the beam file's by default; the FLS frame file reuses this) found
+    by walking the local headers from the start (a truncated archive has no central directory).
+    Returns the members and (offset, what) of the first problem."""
     members: dict = {}
     p = 0
     while True:
@@ -164,18 +165,18 @@ def _from_local_headers(fh, size: int) -> tuple[dict, Optional[tuple[int, str]]]
             return members, (p, "corrupt zip member header")
         name, method, flags, crc, csize, usize, start = loc
         if flags & 0x08 and csize == 0:
-            return members, (p, f"zip member {_label(name)} without sizes (streamed archive)")
+            return members, (p, f"zip member {_label(name, names)} without sizes (streamed archive)")
         avail = min(csize, size - start)
-        if name in _OURS and name not in members:
+        if name in names and name not in members:
             members[name] = _Member(name, method, start, csize, usize, crc, avail)
         if avail < csize:
-            return members, (size, f"file ends inside member {_label(name)}")
+            return members, (size, f"file ends inside member {_label(name, names)}")
         p = start + csize + (16 if flags & 0x08 else 0)
 
 
-def _label(name: str) -> str:
+def _label(name: str, names: frozenset = _OURS) -> str:
     """A member's name for a message: ours as it is, any other (maybe corrupt) one summarised."""
-    return name if name in _OURS else "of another name"
+    return name if name in names else "of another name"
 
 
 def _npy_header(path: Path, m: _Member, head: bytes):
