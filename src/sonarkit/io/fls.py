@@ -38,20 +38,9 @@ _OPTIONS = {"image": {"sidecar", "n_beams", "n_bins", "warn"}, "rosbag": {"topic
 _ALL = set().union(*_OPTIONS.values())
 
 
-def _zip_directory(p: Path) -> bool:
-    """Whether the zip archive ``p`` has its central directory (a cut-short archive has not)."""
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(p):
-            return True
-    except (zipfile.BadZipFile, OSError, ValueError):
-        return False
-
-
 def detect(path) -> str:
     """``"oculus"``, ``"npz"``, ``"image"``, ``"rosbag"`` or ``"folder"`` for ``path``."""
-    from .fls_npz import is_fls_npz
+    from .fls_npz import has_zip_directory, is_fls_npz
     from .fls_rosbag import is_rosbag
     from .oculus import sniff_oculus
 
@@ -76,7 +65,7 @@ def detect(path) -> str:
         return "image"
     if is_rosbag(p):
         return "rosbag"
-    if head[:4] == b"PK\x03\x04" and not _zip_directory(p):
+    if head[:4] == b"PK\x03\x04" and not has_zip_directory(p):
         raise FormatError(f"{p}: a damaged or truncated .npz archive (its zip directory, at the end, is missing: "
                           "cut short?)")
     if ext in NPZ_EXTENSIONS:

@@ -158,7 +158,7 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
     """The frames of a ``sonarkit-fls`` file (of a cut-short one, its whole frames and one
     :class:`~sonarkit.core.TruncatedDataWarning`)."""
     path = Path(path)
-    if path.is_file() and not _has_directory(path) and _truncated_tag(path):
+    if path.is_file() and not has_zip_directory(path) and _truncated_tag(path):
         yield from _read_truncated(path)
         return
     z = _load(path)
@@ -185,7 +185,8 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
     yield from _frames(path, polar, bearings, ranges, t, meta)
 
 
-def _has_directory(path: Path) -> bool:
+def has_zip_directory(path: Path) -> bool:
+    """Whether the zip archive ``path`` has its central directory (a cut-short one has not)."""
     try:
         with zipfile.ZipFile(path):
             return True
@@ -209,7 +210,7 @@ def read_fls_npz_extras(path) -> dict:
     """The per-frame extra arrays (``labels``, ...) and the meta of a ``sonarkit-fls`` file (of a
     cut-short one none: they are written after the frames)."""
     path = Path(path)
-    if path.is_file() and not _has_directory(path) and _truncated_tag(path):
+    if path.is_file() and not has_zip_directory(path) and _truncated_tag(path):
         return {"meta": {}}
     z = _load(path)
     try:
