@@ -502,6 +502,13 @@ def test_cli_sim_fls_other_sonar(tmp_path, capsys):
     # the previews in a folder of their own: the set's folder read as frames is its frames only
     from sonarkit.io.fls import read_frames
     assert sum(1 for _ in read_frames(out)) == 3
+    # a later run into the same folder replaces them (an earlier run's stale top-level ones too)
+    (out / "preview_0009.png").write_bytes((out / "previews" / "preview_0000.png").read_bytes())
+    code, _, err = run(["sim", "fls", "--out", str(out), "--frames", "2", "--beams", "64", "--bins", "64",
+                        "--background-frames", "0", "--previews", "1"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in (out / "previews").iterdir()) == ["preview_0000.png"]
+    assert not list(out.glob("preview_*.png"))
 
 
 def test_cli_classify_modem_mask_choice(simdir, tmp_path, capsys):
@@ -684,6 +691,11 @@ def test_cli_train_skips_an_unreadable_file_of_a_folder_and_checks_a_sidecar_onc
     code, out, err = run(["fls", "train", str(d), "--out", str(tmp_path / "m.json")], capsys)
     assert code == 0, err
     assert err.count("skipped, unreadable") == 1 and "b.png" in err and (tmp_path / "m.json").exists()
+    e = tmp_path / "junk"
+    e.mkdir()
+    (e / "x.png").write_bytes(b"no")
+    code, _, err = run(["fls", "train", str(d), str(e), "--out", str(tmp_path / "m2.json")], capsys)
+    assert one_line_error(code, err) and "junk: no readable frame file" in err and not (tmp_path / "m2.json").exists()
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"layout": "x"}))
     code, _, err = run(["fls", "classify", str(d), "--sidecar", str(bad), "--out", str(tmp_path / "o")], capsys)

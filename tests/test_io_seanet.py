@@ -605,6 +605,29 @@ def test_a_whole_sentence_in_good_bins_is_left_alone(tmp_path):
     assert len(got) == 4 and all(np.array_equal(a.intensities, b.intensities) for a, b in zip(beams, got))
 
 
+@pytest.mark.parametrize("cut, after", [(-1, b""), (60, b"\x00\x00"), (60, b"$GPZDA,1*00\r\n"), (-1, b"$GPHD")])
+def test_spliced_packet_before_its_terminator_or_followed_by_garbage_is_recovered(tmp_path, cut, after):
+    """A sentence spliced just before a packet's final line feed, and a spliced packet followed by
+    garbage (two NULs, a sentence with a bad checksum, a cut-off one) rather than the next packet:
+    recovered (a second review's cases)."""
+    beams = synthetic_beams(n=4, n_bins=100)
+    for b in beams:
+        b.intensities[:] = np.clip(b.intensities, 11, 255)
+    clean = tmp_path / "c.seanet"
+    seanet.write(clean, beams, kind="stream")
+    data = clean.read_bytes()
+    size = 145
+    pk = data[size:2 * size]
+    k = len(pk) - 1 if cut < 0 else cut
+    spliced = pk[:k] + _nmea(b"GPHDT,12.5,T") + pk[k:] + after
+    p = tmp_path / "s.seanet"
+    p.write_bytes(data[:size] + spliced + data[2 * size:])
+    for chunk in (1 << 16, 64, 150, 333):
+        with pytest.warns(TruncatedDataWarning, match=r"1 packet\(s\) recovered"):
+            got = list(seanet.read(p, chunk_size=chunk))
+        assert_same_beams(read_all(clean), got, times=False)
+
+
 def test_spliced_packet_missing_a_byte_is_dropped(tmp_path):
     beams = synthetic_beams(n=3, n_bins=100)
     clean = tmp_path / "c.seanet"

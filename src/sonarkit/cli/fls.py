@@ -85,11 +85,18 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
             labels += list(lab)
         else:
             unlabelled += fr
+    n_files = {}
+    for _, folder in files:
+        if folder is not None:
+            n_files[folder] = n_files.get(folder, 0) + 1
     for folder, errs in skipped.items():
-        warnings.warn(f"{folder}: {len(errs)} frame file(s) skipped, unreadable (the first: {errs[0]})")
+        if len(errs) == n_files[folder]:           # as classify: a folder of nothing readable is an error
+            raise InputError(f"{folder}: no readable frame file ({len(errs)} tried; the first: {errs[0]})")
+    for folder, errs in skipped.items():
+        warnings.warn(f"{folder}: {len(errs)} of {n_files[folder]} frame files skipped, unreadable (the first: "
+                      f"{errs[0]})")
     if not frames and not unlabelled:
-        raise InputError(f"{inputs[0]}: no frames" + (f" (every file unreadable; the first: "
-                                                      f"{next(iter(skipped.values()))[0]})" if skipped else ""))
+        raise InputError(f"{inputs[0]}: no frames")
     out = Path(out)
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: is a folder; give the model's file name (e.g. model.json)")

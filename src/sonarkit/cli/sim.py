@@ -300,7 +300,9 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
             site = site_key(site)
         except (KeyError, ValueError):
             raise InputError(f"--site {site!r}: one of {', '.join(SITE_NAMES)} or FF, LC, PC, SD") from None
-    with Staged(out, replace=()) as stage, progress_bar() as bar:
+    # this run's previews replace an earlier run's (and the top-level ones sonarkit wrote before
+    # they had a folder, which classify would read as frames)
+    with Staged(out, replace=("previews/preview_*.png", "preview_*.png")) as stage, progress_bar() as bar:
         task = bar.add_task("simulating", total=frames)
         info = write_sim_fls(stage, n_frames=frames, seed=seed, site=site, vary=vary, modem_rate=modem_rate,
                              pulse_rate=pulse_rate, kind=kind, exact_rates=exact, write_ids=True, sensor=sensor,

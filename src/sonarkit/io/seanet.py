@@ -690,12 +690,13 @@ def _nmea_ok(m) -> bool:
 
 def _next_is_packet(buf, k: int, n: int) -> bool:
     """Whether a packet's header starts at ``buf[k]`` once any whole NMEA sentences there are
-    skipped (a UDP hub logs them between packets too), or the data end there."""
-    for _ in range(8):
-        if k >= n:
-            return True
+    skipped (a UDP hub logs them between packets too), or the data end there (in a sentence cut
+    off by the end of the data too: it cannot be told)."""
+    while k < n:
         m = _NMEA.match(buf, k)
         if m is None or not _nmea_ok(m):
+            if buf[k] in b"$!" and buf.find(b"\n", k, n) < 0:
+                return True
             break
         k = m.end()
     if k >= n:
@@ -734,31 +735,35 @@ def _recover_spliced(buf, j: int, n: int):
     pieces = []
     p = 7                           # never inside the '@', hex and binary lengths
     removed = 0
+    fallback = None
     for _ in range(8):
         m = _NMEA.search(window, p)
-        if m is None or m.start() - removed >= total - 1 or not _nmea_ok(m):
-            return None
+        # a sentence may start anywhere up to the terminator's place (spliced just before it)
+        if m is None or m.start() - removed > total - 1 or not _nmea_ok(m):
+            break
         pieces.append(window[p:m.start()])
         removed += m.end() - m.start()
         p = m.end()
         have = sum(len(x) for x in pieces)
         if 7 + have >= total:
-            return None
+            break
         rest = total - 7 - have
         if p + rest > len(window):
-            return None
+            break
         pkt = window[:7] + b"".join(pieces) + window[p:p + rest]
         if pkt[-1] != 0x0A or _packet_at(pkt, 0, len(pkt)) != total:
             continue
         f = _head_data_fields(pkt, 0, total)
         if f is None or _PKT_HEAD + f[-1] + 1 != total or f[6] != 31 + f[-1]:
             continue
-        # framed by chance (a line feed where the declared end falls) is no recovery: what follows
-        # must be the next packet, after any sentences between packets, or the end of the data
-        if not _next_is_packet(buf, j + p + rest, n):
-            continue
-        return pkt, p + rest, removed
-    return None
+        # a candidate the next packet follows (after any sentences between packets) is taken at
+        # once; one framed by chance (a line feed where its declared end falls) is taken only
+        # when no later one is (garbage may follow a packet in a stream)
+        if _next_is_packet(buf, j + p + rest, n):
+            return pkt, p + rest, removed
+        if fallback is None:
+            fallback = (pkt, p + rest, removed)
+    return fallback
 
 
 # --------------------------------------------------------------------------------------------
