@@ -628,6 +628,29 @@ def test_spliced_packet_before_its_terminator_or_followed_by_garbage_is_recovere
         assert_same_beams(read_all(clean), got, times=False)
 
 
+@pytest.mark.parametrize("after", [b"x" * 65 + b"\n" + b"x" * 134, b"\x00" * 10, b"$GPGGA,1,2,3,4*00" + b"x" * 47 + b"\r\n"])
+def test_a_good_packet_spelling_a_sentence_followed_by_garbage_is_kept(tmp_path, after):
+    """A well-framed packet whose bins spell a valid sentence, followed by garbage rather than the
+    next packet: kept as framed, not re-read without the 'sentence' (a third review's cases)."""
+    beams = synthetic_beams(n=4, n_bins=100)
+    for b in beams:
+        b.intensities[:] = np.clip(b.intensities, 11, 255)
+    s = _nmea(b"GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,")
+    beams[1].intensities[20:20 + len(s)] = np.frombuffer(s, np.uint8)
+    if len(after) < len(s):           # a re-reading without the 'sentence' would end on a line feed
+        beams[2].intensities[len(s) - 1 - len(after) - seanet._PKT_HEAD] = 10
+    clean = tmp_path / "c.seanet"
+    seanet.write(clean, beams, kind="stream")
+    data = clean.read_bytes()
+    size = 145
+    p = tmp_path / "g.seanet"
+    p.write_bytes(data[:2 * size] + after + data[2 * size:])
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        got = list(seanet.read(p))
+    assert_same_beams(read_all(clean), got, times=False)
+
+
 def test_spliced_packet_missing_a_byte_is_dropped(tmp_path):
     beams = synthetic_beams(n=3, n_bins=100)
     clean = tmp_path / "c.seanet"

@@ -585,7 +585,9 @@ def _read_stream(path: Path, dec: _Decoder, chunk: int, fh=None) -> Iterator[Bea
                 break
             suspect = holds and not _next_is_packet(buf, j + status, n)
             if status == -3 or suspect:
-                got = _recover_spliced(buf, j, n)
+                # a framed packet is re-read only when the next packet follows the re-reading: its
+                # bins might spell a sentence (never seen, but possible) and garbage follow it
+                got = _recover_spliced(buf, j, n, must_be_followed=suspect)
                 if got is not None:
                     pkt, consumed, removed = got
                     f = _head_data_fields(pkt, 0, len(pkt))
@@ -673,6 +675,7 @@ class _SkipStats:
 _MAX_SPLICE = 1024                 # bytes of spliced sentences looked for inside one packet
 _NMEA = re.compile(rb"[$!][A-Z][A-Z0-9]{1,5},[\x20-\x7e]{0,90}?\*([0-9A-Fa-f]{2})\r?\n")
 _NMEA_END = re.compile(rb"\*[0-9A-Fa-f]{2}\r?\n")
+_LINE = re.compile(rb"[$!][A-Z][\x20-\x7e]{1,120}?\r?\n")
 
 
 def _declared_total(buf, j: int) -> int:
@@ -693,8 +696,9 @@ def _next_is_packet(buf, k: int, n: int) -> bool:
     skipped (a UDP hub logs them between packets too), or the data end there (in a sentence cut
     off by the end of the data too: it cannot be told)."""
     while k < n:
-        m = _NMEA.match(buf, k)
-        if m is None or not _nmea_ok(m):
+        # any sentence-like line (a bad checksum too): what a hub logs between packets
+        m = _LINE.match(buf, k)
+        if m is None:
             if buf[k] in b"$!" and buf.find(b"\n", k, n) < 0:
                 return True
             break
@@ -717,7 +721,7 @@ def _holds_sentence(buf, j: int, total: int) -> bool:
     return False
 
 
-def _recover_spliced(buf, j: int, n: int):
+def _recover_spliced(buf, j: int, n: int, must_be_followed: bool = False):
     """The packet at ``j`` with spliced NMEA sentences taken out, or None.
 
     ``_packet_at`` found a valid header (hex and binary lengths agree) but no terminator where
@@ -761,7 +765,7 @@ def _recover_spliced(buf, j: int, n: int):
         # when no later one is (garbage may follow a packet in a stream)
         if _next_is_packet(buf, j + p + rest, n):
             return pkt, p + rest, removed
-        if fallback is None:
+        if fallback is None and not must_be_followed:
             fallback = (pkt, p + rest, removed)
     return fallback
 
