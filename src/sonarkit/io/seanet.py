@@ -692,9 +692,9 @@ def _nmea_ok(m) -> bool:
 
 
 def _next_is_packet(buf, k: int, n: int) -> bool:
-    """Whether a packet's header starts at ``buf[k]`` once any whole NMEA sentences there are
-    skipped (a UDP hub logs them between packets too), or the data end there (in a sentence cut
-    off by the end of the data too: it cannot be told)."""
+    """Whether a packet's header starts at ``buf[k]`` once any sentence-like lines there are
+    skipped (a UDP hub logs sentences between packets too; their checksum is not asked), or the
+    data end there (in a sentence cut off by the end of the data too: it cannot be told)."""
     while k < n:
         # any sentence-like line (a bad checksum too): what a hub logs between packets
         m = _LINE.match(buf, k)
@@ -725,11 +725,14 @@ def _recover_spliced(buf, j: int, n: int, must_be_followed: bool = False):
     """The packet at ``j`` with spliced NMEA sentences taken out, or None.
 
     ``_packet_at`` found a valid header (hex and binary lengths agree) but no terminator where
-    the length says. Whole sentences with a valid NMEA checksum are taken out of the packet
-    body one by one (up to 8, within ``_MAX_SPLICE`` bytes); the packet is accepted only when
-    it is then exactly framed: terminator at its declared end, an mtHeadData whose tx node is
-    repeated, whose byte count is ``31 + Dbytes`` and whose bins end just before the
-    terminator. Returns (packet bytes, bytes consumed from ``buf``, bytes taken out).
+    the length says, or a framed packet holds a whole sentence and no packet follows it. Whole
+    sentences with a valid NMEA checksum are taken out of the packet body one by one (up to 8,
+    within ``_MAX_SPLICE`` bytes); a candidate must then be exactly framed: terminator at its
+    declared end, an mtHeadData whose tx node is repeated, whose byte count is ``31 + Dbytes``
+    and whose bins end just before the terminator. The first candidate the next packet follows
+    (:func:`_next_is_packet`) is taken; failing that the first framed one, unless
+    ``must_be_followed`` (a framed packet re-read). Returns (packet bytes, bytes consumed from
+    ``buf``, bytes taken out).
     """
     total = _declared_total(buf, j)
     if total < _PKT_HEAD + 1:
