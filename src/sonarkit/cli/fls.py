@@ -7,6 +7,7 @@ import json
 import math
 import time
 import warnings
+from collections import Counter
 from pathlib import Path
 from typing import List, Optional
 
@@ -85,10 +86,7 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
             labels += list(lab)
         else:
             unlabelled += fr
-    n_files = {}
-    for _, folder in files:
-        if folder is not None:
-            n_files[folder] = n_files.get(folder, 0) + 1
+    n_files = Counter(folder for _, folder in files if folder is not None)
     for folder, errs in skipped.items():
         if len(errs) == n_files[folder]:           # as classify: a folder of nothing readable is an error
             raise InputError(f"{folder}: no readable frame file ({len(errs)} tried; the first: {errs[0]})")

@@ -285,11 +285,11 @@ def _self_check(fit, gmask, code, cart_code, params) -> float:
     under ``self_check_min_observed`` of the fitted ground there."""
     from .ground import ground_fit_score
 
-    seen = (code & 8).any(axis=1)
     covered = gmask.any(axis=1)
-    if not (seen & covered).any() or (seen & covered).sum() < params.self_check_min_seen * covered.sum():
+    n_seen = np.count_nonzero((code & 8).any(axis=1) & covered)
+    if n_seen == 0 or n_seen < params.self_check_min_seen * covered.sum():
         return math.nan
-    judged = gmask & seen[:, None]
+    judged = gmask & (code & 8).any(axis=1)[:, None]
     if judged.any() and np.count_nonzero(judged & ((code & 4) > 0)) < params.self_check_min_observed * judged.sum():
         # the observed pixels show almost none of the fitted ground: the background model explains
         # the bed's echo (a frame's own background, estimated where the bed fills every bearing),
@@ -564,8 +564,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         cart = fan_to_cartesian(frame, s, params.cart_height_px)
         # the masks in one nearest-neighbour remap (bits: valid, observed, the self-check's outline
         # of the observed ground and the bearings it can judge; see _outline_code)
-        known = _unexplained(valid, m_modem, m_pulse) if (m_modem is not None or m_pulse is not None) else None
-        code = _outline_code(observed, valid, known)
+        code = _outline_code(observed, valid, _unexplained(valid, m_modem, m_pulse))
         cart_code = fan_to_cartesian(frame, code, params.cart_height_px, "nearest").image
         cart_obs = (cart_code & 2) > 0
         cart_valid = (cart_code & 1) > 0
