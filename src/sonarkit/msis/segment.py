@@ -357,6 +357,93 @@ def _segment_spreads(img, first_bin, scale, n_seg, q_lo, q_hi):
 
 
 @njit(cache=True)
+def _row_and_segment_quantiles_u8(img, first_bin, n_seg, q_lo, q_hi):
+    """:func:`_row_quantiles_u8` and :func:`_segment_spreads` (``scale`` 1) of 8-bit data in one
+    pass: each segment's 256-bin histogram is filled, read, then emptied into the row's (so the
+    row's quantiles come from the same counts). ``(lo, hi, spreads)``; ``spreads`` is
+    ``(n, 0)`` when ``n_seg < 1``."""
+    n, m = img.shape
+    cnt = m - first_bin
+    if n_seg < 1 or cnt <= 0:
+        lo, hi = _row_quantiles_u8(img, first_bin, q_lo, q_hi)
+        return lo, hi, np.zeros((n, 0))
+    lo = np.zeros(n)
+    hi = np.zeros(n)
+    out = np.zeros((n, n_seg))
+    k_lo = int(q_lo * (cnt - 1))
+    k_hi = int(q_hi * (cnt - 1))
+    seg = cnt // n_seg
+    hist = np.zeros(256, np.int64)
+    row = np.zeros(256, np.int64)
+    for i in range(n):
+        for g in range(n_seg):
+            a = first_bin + g * seg
+            b = m if g == n_seg - 1 else a + seg
+            for j in range(a, b):
+                hist[img[i, j]] += 1
+            c = b - a
+            s_lo, s_hi = _hist_quantiles(hist, int(q_lo * (c - 1)), int(q_hi * (c - 1)))
+            out[i, g] = s_hi - s_lo
+            for j in range(a, b):
+                v = img[i, j]
+                row[v] += hist[v]
+                hist[v] = 0
+        lo[i], hi[i] = _hist_quantiles(row, k_lo, k_hi)
+        row[:] = 0
+    return lo, hi, out
+
+
+@njit(cache=True)
+def _strided_col_medians(img, step, lo, hi, floor):
+    """``np.median(img[::step, lo:hi].astype(float32) - floor[::step, None], axis=0)`` (float32,
+    ``floor`` float32 per row; a column holding NaN gives NaN, as numpy's does). The rows are
+    sorted column by column in parallel by odd-even transposition (``rows`` rounds of min / max
+    across the whole row, which vectorises): fast for the few dozen rows of an ``n // 32`` step."""
+    n = img.shape[0]
+    rows = (n + step - 1) // step
+    w = max(hi - lo, 0)
+    T = np.empty((rows, w), np.float32)
+    bad = np.zeros(w, np.bool_)
+    for t in range(rows):
+        f = floor[t * step]
+        for j in range(w):
+            v = np.float32(img[t * step, lo + j]) - f
+            T[t, j] = v
+            if v != v:
+                bad[j] = True
+    for r in range(rows):
+        for t in range(r % 2, rows - 1, 2):
+            a = T[t]
+            b = T[t + 1]
+            for j in range(w):
+                x = a[j]
+                y = b[j]
+                a[j] = min(x, y)
+                b[j] = max(x, y)
+    out = np.empty(w, np.float32)
+    k = rows // 2
+    for j in range(w):
+        if bad[j] or rows == 0:
+            out[j] = np.nan
+        elif rows % 2:
+            out[j] = T[k, j]
+        else:
+            out[j] = (T[k - 1, j] + T[k, j]) / np.float32(2.0)
+    return out
+
+
+def _col_medians_over_floor(img: np.ndarray, step: int, lo: int, hi: int, floor) -> np.ndarray:
+    """The median over every ``step``-th beam of each range bin ``lo:hi`` of value less the
+    beam's ``floor`` (None: 0), in float32 as numpy computes it (numpy itself beyond 128 rows,
+    where the compiled sort's rows-squared work stops paying)."""
+    if (img.shape[0] + step - 1) // max(step, 1) > 128:
+        f = 0.0 if floor is None else np.asarray(floor, dtype=np.float32)[::step, None]
+        return np.median(img[::step, lo:hi].astype(np.float32) - f, axis=0)
+    f = np.zeros(img.shape[0], np.float32) if floor is None else np.ascontiguousarray(floor, dtype=np.float32)
+    return _strided_col_medians(img, int(step), int(lo), int(hi), f)
+
+
+@njit(cache=True)
 def _row_quantiles(img, first_bin, scale, q_lo, q_hi):
     """Per row, the ``q_lo`` and ``q_hi`` quantiles of ``img[i, first_bin:] * scale`` (0..256),
     from a 257-bin histogram (one pass a row; resolution one count of 256)."""
@@ -393,8 +480,7 @@ def ringing_end(scan: PolarImage, params: SegmentParams = SegmentParams(), noise
     step = max(1, img.shape[0] // 32)
     floor, thr = noise if noise is not None else noise_levels(scan, params)
     spread = float(np.median(thr - floor)) / max(params.noise_k, 1e-9)
-    sub = img[::step, lo:hi].astype(np.float32) - floor[::step, None].astype(np.float32)
-    excess = np.median(sub, axis=0)
+    excess = _col_medians_over_floor(img, step, lo, hi, floor)
     below = np.nonzero(excess <= spread)[0]
     if len(below) == 0:
         return cap
@@ -466,8 +552,7 @@ def _ring_zones(img: np.ndarray, start: int, floor: np.ndarray, spread: float, m
     if m - start < 2 or n < 8:
         return []
     step = max(1, n // 32)
-    sub = img[::step, start:].astype(np.float32) - np.asarray(floor, dtype=np.float32)[::step, None]
-    on = np.median(sub, axis=0) > spread
+    on = _col_medians_over_floor(img, step, start, m, floor) > spread
     return _runs(on, start, m, pad, min_bins) if on.any() else []
 
 
@@ -479,9 +564,32 @@ def floor_rule_applies(scan: PolarImage, params: SegmentParams) -> bool:
         return False
     if scan.n_beams < params.dering_min_beams:
         return False
-    b = np.unwrap(np.asarray(scan.bearings, dtype=float))
-    cover = float(np.ptp(b)) + (float(np.median(np.abs(np.diff(b)))) if len(b) > 1 else 0.0)
-    return math.degrees(cover) >= params.ring_min_coverage_deg
+    return math.degrees(_unwrapped_cover(np.ascontiguousarray(scan.bearings, dtype=np.float64))) \
+        >= params.ring_min_coverage_deg
+
+
+@njit(cache=True)
+def _unwrapped_cover(bearings):
+    """The span of ``np.unwrap(bearings)`` plus the median of its absolute steps (radians), with
+    numpy's unwrap rule and its sequential sum of corrections."""
+    n = len(bearings)
+    if n == 0:
+        return 0.0
+    u = np.empty(n)
+    u[0] = bearings[0]
+    corr = 0.0
+    for t in range(1, n):
+        d = bearings[t] - bearings[t - 1]
+        dd = (d + math.pi) % (2 * math.pi) - math.pi
+        if dd == -math.pi and d > 0:
+            dd = math.pi
+        if abs(d) >= math.pi:
+            corr += dd - d
+        u[t] = bearings[t] + corr
+    span = u.max() - u.min()
+    if n < 2:
+        return span
+    return span + np.median(np.abs(u[1:] - u[:-1]))
 
 
 def floor_min_bins(scan: PolarImage, params: SegmentParams) -> int:
@@ -710,16 +818,26 @@ def mask_rings(scan: PolarImage, rings: list[tuple[float, float]], spare: Option
     return replace(scan, intensities=img)
 
 
-def _segment_median_spread(data, fb: int, scale: float, params: SegmentParams):
+def _n_spread_segments(data, fb: int, params: SegmentParams) -> int:
+    """How many range segments :func:`_segment_median_spread` takes: ``params.spread_segments``,
+    each of at least 32 bins beyond the blanking; 0 when the beams are too short for two."""
+    cnt = data.shape[1] - fb
+    k = int(min(params.spread_segments, cnt // 32)) if cnt > 0 else 0
+    return k if k > 1 and data.shape[0] > 0 else 0
+
+
+def _segment_median_spread(data, fb: int, scale: float, params: SegmentParams, spreads=None):
     """The median over beams and ``params.spread_segments`` range segments (of at least 32 bins,
     beyond the blanking) of each segment's 90th percentile less its median, histogram units; None
     when the beams are too short for two segments. ``data``: the stored values (uint8) or the
-    shifted values :func:`noise_levels` quantises with ``scale``."""
-    cnt = data.shape[1] - fb
-    k = int(min(params.spread_segments, cnt // 32)) if cnt > 0 else 0
-    if k <= 1 or data.shape[0] == 0:
+    shifted values :func:`noise_levels` quantises with ``scale``; ``spreads``: the segments'
+    spreads when already computed."""
+    k = _n_spread_segments(data, fb, params)
+    if k == 0:
         return None
-    return float(np.median(_segment_spreads(data, fb, float(scale), k, 0.5, 0.9)))
+    if spreads is None:
+        spreads = _segment_spreads(data, fb, float(scale), k, 0.5, 0.9)
+    return float(np.median(spreads))
 
 
 def _profile_zones(data, fb: int, scale: float, spread: float, min_bins: int, pad: int = 2, q: float = 0.2) -> list:
@@ -733,7 +851,10 @@ def _profile_zones(data, fb: int, scale: float, spread: float, min_bins: int, pa
     if m - fb < 8 or n < 8:
         return []
     step = max(1, n // 32)
-    prof = np.median(data[::step, fb:], axis=0).astype(np.float64) * scale
+    if data.dtype == np.uint8:        # halves of counts: exact in float32
+        prof = _col_medians_over_floor(data, step, fb, m, None).astype(np.float64) * scale
+    else:
+        prof = np.median(data[::step, fb:], axis=0).astype(np.float64) * scale
     on = prof > np.quantile(prof, q) + spread
     if not on.any():
         return []
@@ -788,13 +909,14 @@ def noise_levels(scan: PolarImage, params: SegmentParams = SegmentParams()) -> t
     if img.dtype == np.uint8:
         scale = 1.0
         data = np.ascontiguousarray(img)
-        q50, q90 = _row_quantiles_u8(data, fb, 0.5, 0.9)
+        q50, q90, spreads = _row_and_segment_quantiles_u8(data, fb, _n_spread_segments(data, fb, params), 0.5, 0.9)
     else:
+        spreads = None
         scale = 256.0 / full
         data = np.ascontiguousarray(img, dtype=np.float64) - lo_v if lo_v != 0.0 else np.ascontiguousarray(img)
         data = np.nan_to_num(data, nan=0.0) if data.dtype.kind == "f" else data
         q50, q90 = _row_quantiles(data, fb, scale, 0.5, 0.9)
-    seg = _segment_median_spread(data, fb, scale, params)
+    seg = _segment_median_spread(data, fb, scale, params, spreads)
     if seg is not None and len(q50) and floor_rule_applies(scan, params):
         # an echo from one range on every bearing (the tank's floor) is no noise: the floor and
         # spread from the other bins, as long as it leaves a fifth of the beam
