@@ -394,15 +394,15 @@ def _wall_frame(W: Wall):
 
 
 def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy) -> bool:
-    """Do the open segments a-b and c-d cross?"""
-    def orient(px, py, qx, qy, rx, ry):
-        return (qx - px) * (ry - py) - (qy - py) * (rx - px)
-
-    o1 = orient(ax, ay, bx, by, cx, cy)
-    o2 = orient(ax, ay, bx, by, dx, dy)
-    o3 = orient(cx, cy, dx, dy, ax, ay)
-    o4 = orient(cx, cy, dx, dy, bx, by)
-    return (o1 * o2 < 0) and (o3 * o4 < 0)
+    """Do the open segments a-b and c-d cross? (The four orientations written out: this runs
+    for every sight line and wall.)"""
+    o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+    if not o1 * o2 < 0:
+        return False
+    o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+    o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+    return o3 * o4 < 0
 
 
 def _extended(W: Wall, by: float) -> tuple:
