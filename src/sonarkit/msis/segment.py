@@ -373,7 +373,7 @@ def _row_and_segment_quantiles_u8(img, first_bin, n_seg, q_lo, q_hi):
     k_lo = int(q_lo * (cnt - 1))
     k_hi = int(q_hi * (cnt - 1))
     seg = cnt // n_seg
-    hist = np.zeros(256, np.int64)
+    hist = np.zeros(258, np.int64)       # as _segment_spreads' (an empty segment: 257)
     row = np.zeros(256, np.int64)
     for i in range(n):
         for g in range(n_seg):
@@ -434,12 +434,18 @@ def _strided_col_medians(img, step, lo, hi, floor):
 
 def _col_medians_over_floor(img: np.ndarray, step: int, lo: int, hi: int, floor) -> np.ndarray:
     """The median over every ``step``-th beam of each range bin ``lo:hi`` of value less the
-    beam's ``floor`` (None: 0), in float32 as numpy computes it (numpy itself beyond 128 rows,
-    where the compiled sort's rows-squared work stops paying)."""
-    if (img.shape[0] + step - 1) // max(step, 1) > 128:
-        f = 0.0 if floor is None else np.asarray(floor, dtype=np.float32)[::step, None]
+    beam's ``floor`` (None: 0), in float32 as numpy computes it. numpy itself beyond 128 rows
+    (where the compiled sort's rows-squared work stops paying), for values the kernel is not
+    compiled for (float16, byte-swapped, complex, ...), for a floor that is not one value per
+    beam (numpy broadcasts it or says why not) and for bins outside ``0..width``."""
+    n, m = img.shape
+    fl = None if floor is None else np.asarray(floor)
+    native = img.dtype.isnative and (img.dtype.kind in "biu" or img.dtype in (np.float32, np.float64))
+    if (n + step - 1) // max(step, 1) > 128 or not native or not 0 <= lo <= hi <= m \
+            or (fl is not None and (fl.shape != (n,) or fl.dtype.kind not in "biuf")):
+        f = 0.0 if fl is None else fl.astype(np.float32)[::step, None]
         return np.median(img[::step, lo:hi].astype(np.float32) - f, axis=0)
-    f = np.zeros(img.shape[0], np.float32) if floor is None else np.ascontiguousarray(floor, dtype=np.float32)
+    f = np.zeros(n, np.float32) if fl is None else np.ascontiguousarray(fl, dtype=np.float32)
     return _strided_col_medians(img, int(step), int(lo), int(hi), f)
 
 
@@ -529,7 +535,8 @@ def _dering_zone(img: np.ndarray, lo: int, hi: int, floor: np.ndarray, spread: f
     k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
     kfac = params.noise_k / max(params.dering_k, 1e-9)
     if img.dtype == np.uint8:                      # by counting, in one compiled pass
-        _dering_u8(img, lo, hi, np.ascontiguousarray(floor, dtype=np.float32), k50, k75, float(spread), float(kfac))
+        fl = np.broadcast_to(np.asarray(floor, dtype=np.float32), (n,))     # one floor a beam, or says why not
+        _dering_u8(img, lo, hi, np.ascontiguousarray(fl), k50, k75, float(spread), float(kfac))
         return
     zone = img[:, lo:hi]
     part = np.partition(zone, (k50, k75), axis=0)   # one partial sort for both order statistics
@@ -563,6 +570,8 @@ def floor_rule_applies(scan: PolarImage, params: SegmentParams) -> bool:
     if not (params.dering_rings and params.dering and params.level == "noise" and params.auto_blanking):
         return False
     if scan.n_beams < params.dering_min_beams:
+        return False
+    if len(scan.bearings) == 0:
         return False
     return math.degrees(_unwrapped_cover(np.ascontiguousarray(scan.bearings, dtype=np.float64))) \
         >= params.ring_min_coverage_deg
