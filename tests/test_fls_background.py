@@ -322,3 +322,81 @@ def test_range_profile_round_trip_and_carried_to_other_ranges():
     del bad["mu_p"]
     with pytest.raises(ValueError):
         BackgroundModel.from_dict(bad)
+
+
+def _stacked_fit_oracle(frames, masks, params, smoothed):
+    """The background fit as it was written before it streamed: every frame stacked, one
+    np.histogram a bearing over all frames (the code it replaced)."""
+    from sonarkit.fls.background import _fill, _gauss_fit_hist, _profile_of_sample
+
+    stack = np.stack([np.asarray(f, np.float32) for f in frames])
+    if not smoothed:
+        stack = np.stack([smooth(s) for s in stack])
+    valid = stack > 0
+    if masks is not None:
+        valid &= ~np.asarray(masks, bool)
+
+    def rows(prof=None):
+        top = stack.max(axis=0) if prof is None else stack.max(axis=0) / prof[None, :]
+        edges = np.linspace(0.0, float(max(top.max(), 1.0)), params.hist_bins + 1)
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        mu, sg = np.empty(stack.shape[1]), np.empty(stack.shape[1])
+        for i in range(stack.shape[1]):
+            row = stack[:, i, :] if prof is None else stack[:, i, :] / prof[None, :]
+            v = row[valid[:, i, :]]
+            if v.size < 3:
+                mu[i] = sg[i] = np.nan
+                continue
+            mu[i], sg[i] = _gauss_fit_hist(np.histogram(v, bins=edges)[0].astype(float), centres)
+        return _fill(mu, sg, params)
+
+    fs = slice(None, None, max(1, stack.shape[0] // 16))
+    bs = slice(None, None, max(1, stack.shape[1] // 256))
+    prof = _profile_of_sample(np.where(valid[fs, bs], stack[fs, bs], np.nan).astype(np.float32)) \
+        if params.range_profile and stack.shape[2] >= 8 else None
+    return rows(), (rows(prof) if prof is not None else None), prof
+
+
+@pytest.mark.parametrize("F,nb,smoothed,profile", [(1, 40, True, True), (5, 300, False, True), (37, 64, True, False),
+                                                   (20, 520, True, True)])
+def test_the_streamed_fit_equals_the_stacked_one(F, nb, smoothed, profile):
+    from sonarkit.fls.background import BackgroundParams
+
+    rng = np.random.default_rng(F + nb)
+    frames, _, _ = _columns(rng, nb=nb, nr=120, F=F)
+    frames[:, :, :9] = 0                                   # the border
+    frames *= np.linspace(2.0, 0.6, 120)[None, None, :].astype(np.float32)   # a range profile
+    masks = rng.random(frames.shape) < 0.1
+    params = BackgroundParams(range_profile=profile)
+    (mu, sg), prow, prof = _stacked_fit_oracle(frames, masks, params, smoothed)
+    for given in (frames, list(frames)):                   # an array, and a sequence of frames
+        m = fit_background(given, masks=list(masks), params=params, smoothed=smoothed)
+        np.testing.assert_array_equal(m.mu, mu)
+        np.testing.assert_array_equal(m.sigma, sg)
+        assert (m.profile is None) == (prof is None)
+        if prof is not None:
+            np.testing.assert_array_equal(m.profile, prof.astype(float))
+            np.testing.assert_array_equal(m.mu_p, prow[0])
+            np.testing.assert_array_equal(m.sigma_p, prow[1])
+
+
+def test_the_streamed_fit_reads_a_lazy_sequence_once_a_pass():
+    class Lazy:
+        def __init__(self, frames):
+            self.frames, self.reads = frames, 0
+
+        def __len__(self):
+            return len(self.frames)
+
+        def __getitem__(self, k):
+            self.reads += 1
+            return self.frames[k].copy()
+
+    rng = np.random.default_rng(4)
+    frames, mu, _ = _columns(rng, nb=32, nr=100, F=6)
+    lazy = Lazy(frames)
+    m = fit_background(lazy, smoothed=True)
+    assert lazy.reads == 2 * 6 + 1                         # two passes, and the first frame for its shape
+    np.testing.assert_array_equal(m.mu, fit_background(frames, smoothed=True).mu)
+    with pytest.raises(ValueError):
+        fit_background(frames, masks=[np.zeros(frames.shape[1:], bool)] * 5, smoothed=True)

@@ -700,3 +700,25 @@ def test_cli_train_skips_an_unreadable_file_of_a_folder_and_checks_a_sidecar_onc
     bad.write_text(json.dumps({"layout": "x"}))
     code, _, err = run(["fls", "classify", str(d), "--sidecar", str(bad), "--out", str(tmp_path / "o")], capsys)
     assert one_line_error(code, err) and "bad.json" in err and "layout" in err and "skipped" not in err
+
+
+def test_training_memory_grows_with_the_frames_far_less_than_the_frames_do():
+    # the frames are smoothed where they are used and the background streams: a longer training set
+    # costs little beyond the input itself (the code before held three copies of every frame)
+    import tracemalloc
+
+    from sonarkit.sim.fls_params import SensorParams
+
+    frames, truths = simulate_set(96, seed=21, modem_rate=0.3, pulse_rate=0.3, exact_rates=True,
+                                  sensor=SensorParams(n_beams=256, n_bins=160))
+    labels = [t["labels"] for t in truths]
+    train_model(frames[:2], labels[:2])                       # compile and warm up first
+    peaks, sizes = [], []
+    for n in (32, 96):            # both beyond the background's profile sample (at most 31 frames)
+        sizes.append(sum(f.polar.nbytes for f in frames[:n]) + sum(lab.nbytes for lab in labels[:n]))
+        tracemalloc.start()
+        train_model(frames[:n], labels[:n])
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    growth = (peaks[1] - peaks[0]) / (sizes[1] - sizes[0])
+    assert growth < 0.5, f"training memory grew by {growth:.2f} bytes per input byte ({peaks}, {sizes})"

@@ -232,61 +232,135 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
         document. ``smoothed``: the frames are already smoothed (else :func:`smooth` is applied).
         ``ranges``: the frames' range bins (for carrying the range profile to other frames; taken
         from the frames when they are :class:`FLSFrame`).
+
+    The frames are read one at a time, twice (the levels' span and the range profile's sample,
+    then the histograms), so ``frames`` and ``masks`` may be lazy sequences (``len`` and indexing)
+    and a long training set needs the memory of a few frames, not of all of them.
     """
-    stack = _stack(frames)
-    f0 = frames[0] if not isinstance(frames, np.ndarray) else None
+    if isinstance(frames, np.ndarray) and frames.ndim != 3:
+        raise ValueError("background frames: a (F, n_beams, n_bins) array or a sequence of frames")
+    F = len(frames)
+    if F == 0:
+        raise ValueError("no frames to fit a background to")
+    if masks is not None and len(masks) != F:
+        raise ValueError(f"{len(masks)} masks for {F} background frames")
+    first = frames[0]
+    f0 = first if not isinstance(frames, np.ndarray) else None
     if bearings is None:
         bearings = getattr(f0, "bearings", None)
     if ranges is None:
         ranges = getattr(f0, "ranges", None)
-    F, nb, nr = stack.shape
+    shape = np.shape(getattr(first, "polar", first))
+    if len(shape) != 2:
+        raise ValueError("background frames must be 2-D (n_beams, n_bins)")
+    nb, nr = shape
+    del first
+
+    def frame(k):
+        f = frames[k]
+        a = np.asarray(getattr(f, "polar", f), dtype=np.float32)
+        if a.shape != shape:
+            raise ValueError("background frames must share one shape")
+        s = a if smoothed else smooth(a)
+        v = s > 0
+        if masks is not None:
+            v &= ~np.asarray(masks[k], dtype=bool).reshape(s.shape)
+        return s, v
+
     if bearings is None:
         bearings = np.linspace(-0.5, 0.5, nb)
-    if not smoothed:
-        stack = np.stack([smooth(s) for s in stack])
-    valid = stack > 0
-    if masks is not None:
-        valid &= ~np.asarray(masks, dtype=bool).reshape(stack.shape)
-    mu, sigma = _fit_rows(stack, valid, params)
-    prof = _range_profile(stack, valid) if params.range_profile and nr >= 8 else None
+    want_prof = bool(params.range_profile and nr >= 8)
+    # pass 1: every pixel's maximum over the frames (the histograms' span) and the profile's sample
+    # (at most 16 frames, at most 256 bearings of each)
+    top = None
+    f_step, b_step = max(1, F // 16), max(1, nb // 256)
+    sample = []
+    for k in range(F):
+        s, v = frame(k)
+        top = s.copy() if top is None else np.maximum(top, s)
+        if want_prof and k % f_step == 0:
+            sample.append(np.where(v[::b_step], s[::b_step], np.nan).astype(np.float32))
+    prof = _profile_of_sample(np.stack(sample)) if want_prof else None
+    edges = _edges(top, params)
+    edges_p = _edges(top / prof[None, :], params) if prof is not None else None
+    # pass 2: each bearing's histogram, frame by frame (np.histogram's bins)
+    counts = np.zeros((nb, params.hist_bins), np.int64)
+    counts_p = np.zeros((nb, params.hist_bins), np.int64) if prof is not None else None
+    none = np.ones(1, np.float32)
+    for k in range(F):
+        s, v = frame(k)
+        _hist_rows_nb(s, v, edges, none, False, counts)
+        if prof is not None:
+            _hist_rows_nb(s, v, edges_p, prof, True, counts_p)
+    mu, sigma = _fit_counts(counts, edges, params)
     mu_p = sigma_p = pr = None
     if prof is not None:
-        mu_p, sigma_p = _fit_rows(stack, valid, params, prof)
+        mu_p, sigma_p = _fit_counts(counts_p, edges_p, params)
         if ranges is not None and len(ranges) == nr:
             pr = np.asarray(ranges, dtype=float)
     return BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "histogram",
                            None if prof is None else prof.astype(float), pr, mu_p, sigma_p)
 
 
-def _fit_rows(stack, valid, params, prof=None):
-    """The per-bearing Gaussian fitted to each bearing's histogram (of the valid pixels; of the
-    frames divided by ``prof`` along the range when given), one bearing's pixels at a time."""
-    F, nb, nr = stack.shape
-    top = stack.max(axis=0) if prof is None else stack.max(axis=0) / prof[None, :]
+def _edges(top: np.ndarray, params: BackgroundParams) -> np.ndarray:
+    """The histograms' bin edges: ``params.hist_bins`` from 0 to the frames' brightest pixel (at
+    least 1)."""
     hi = float(max(top.max(), 1.0))
-    edges = np.linspace(0.0, hi, params.hist_bins + 1)
+    return np.linspace(0.0, hi, params.hist_bins + 1)
+
+
+@njit(cache=True)
+def _hist_rows_nb(s, v, edges, prof, use_prof, counts):
+    """Adds to ``counts`` (n_rows, n_bins) each row's histogram of the values of ``s`` where ``v``
+    (divided by ``prof`` along the row in float32, as numpy divides two float32 arrays, when
+    ``use_prof``), in ``np.histogram``'s bins: ``edges[k] <= x < edges[k + 1]``, the last bin
+    closed, the comparisons in float64."""
+    nb, nr = s.shape
+    n = len(edges) - 1
+    e0 = edges[0]
+    e1 = edges[n]
+    scale = n / (e1 - e0) if e1 > e0 else 0.0
+    for i in range(nb):
+        for j in range(nr):
+            if not v[i, j]:
+                continue
+            x = np.float64(s[i, j])
+            if use_prof:
+                x = np.float64(np.float32(x / np.float64(prof[j])))
+            if not (x >= e0 and x <= e1):
+                continue
+            k = int((x - e0) * scale)
+            if k > n - 1:
+                k = n - 1
+            if k < 0:
+                k = 0
+            while k > 0 and x < edges[k]:
+                k -= 1
+            while k < n - 1 and x >= edges[k + 1]:
+                k += 1
+            counts[i, k] += 1
+
+
+def _fit_counts(counts: np.ndarray, edges: np.ndarray, params: BackgroundParams):
+    """The per-bearing Gaussian fitted to each bearing's histogram ``counts[i]`` (fewer than 3
+    pixels: none, filled from the neighbours)."""
     centres = 0.5 * (edges[1:] + edges[:-1])
+    nb = counts.shape[0]
     mu = np.empty(nb)
     sigma = np.empty(nb)
     for i in range(nb):
-        row = stack[:, i, :] if prof is None else stack[:, i, :] / prof[None, :]
-        v = row[valid[:, i, :]]
-        if v.size < 3:
+        if counts[i].sum() < 3:
             mu[i] = sigma[i] = np.nan
             continue
-        counts, _ = np.histogram(v, bins=edges)
-        mu[i], sigma[i] = _gauss_fit_hist(counts.astype(float), centres)
+        mu[i], sigma[i] = _gauss_fit_hist(counts[i].astype(float), centres)
     return _fill(mu, sigma, params)
 
 
-def _range_profile(stack: np.ndarray, valid: np.ndarray) -> Optional[np.ndarray]:
-    """Per range bin, the median over the frames' bearings (a sample of at most 16 frames and 256
-    bearings) of each valid pixel over its bearing's median along the range; scaled to 1 at its
-    median bin, floored at a twentieth. None when too few pixels are valid."""
-    # a sample is enough for a median per bin: at most 16 frames, at most 256 bearings of each
-    fs = slice(None, None, max(1, stack.shape[0] // 16))
-    bs = slice(None, None, max(1, stack.shape[1] // 256))
-    x = np.where(valid[fs, bs], stack[fs, bs], np.nan).astype(np.float32)
+def _profile_of_sample(x: np.ndarray) -> Optional[np.ndarray]:
+    """The background's range profile from a sample ``x`` of the frames (at most 16 frames and
+    256 bearings; NaN where not valid): per range bin, the median over the frames' bearings of
+    each valid pixel over its bearing's median along the range; scaled to 1 at its median bin,
+    floored at a twentieth. None when too few pixels are valid."""
     with warnings.catch_warnings():                                # all-NaN rows and columns: NaN
         warnings.simplefilter("ignore", RuntimeWarning)
         m = np.nanmedian(x, axis=2, keepdims=True)                 # per frame and bearing

@@ -346,26 +346,62 @@ class InterferenceModel:
 # helpers
 # ----------------------------------------------------------------------------------------------
 
-def _images(frames) -> list:
-    if isinstance(frames, np.ndarray) and frames.ndim == 2:
-        frames = [frames]
-    return [np.asarray(getattr(f, "polar", f), dtype=np.float32) for f in frames]
+class _Images:
+    """Frames as float32 images (smoothed on the way when ``smooth``), read one at a time on
+    each access: the learners below pass over a training set without holding all of it."""
+
+    def __init__(self, frames, smooth: bool):
+        self.frames = [frames] if isinstance(frames, np.ndarray) and frames.ndim == 2 else frames
+        self.smooth = smooth
+
+    def __len__(self):
+        return len(self.frames)
+
+    def __getitem__(self, k):
+        f = self.frames[k]
+        im = np.asarray(getattr(f, "polar", f), dtype=np.float32)
+        if self.smooth:
+            from .background import smooth
+
+            im = smooth(im)
+        return im
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
 
 
 def _prepare(frames, labels, smoothed: bool):
-    imgs = _images(frames)
-    labs = [np.asarray(lab) for lab in (labels if not (isinstance(labels, np.ndarray) and labels.ndim == 2)
-                                        else [labels])]
+    """The learners' frames (lazy, see :class:`_Images`) and label images, checked to pair up."""
+    imgs = _Images(frames, not smoothed)
+    labs = labels if not (isinstance(labels, np.ndarray) and labels.ndim == 2) else [labels]
     if len(imgs) != len(labs):
         raise ValueError(f"{len(imgs)} frames but {len(labs)} label images")
-    for im, lab in zip(imgs, labs):
-        if im.shape != lab.shape:
+    shape_of = getattr(imgs.frames, "frame_shape", None)        # a lazy sequence's, without computing it
+    for k in range(len(imgs)):
+        if callable(shape_of):
+            shp = shape_of(k)
+        else:
+            f = imgs.frames[k]
+            shp = np.shape(getattr(f, "polar", f))
+        if shp != np.shape(labs[k]):
             raise ValueError("a label image must have its frame's shape")
-    if not smoothed:
-        from .background import smooth
+    return imgs, _Labels(labs)
 
-        imgs = [smooth(im) for im in imgs]
-    return imgs, labs
+
+class _Labels:
+    """Label images as arrays, one at a time on each access."""
+
+    def __init__(self, labs):
+        self.labs = labs
+
+    def __len__(self):
+        return len(self.labs)
+
+    def __getitem__(self, k):
+        return np.asarray(self.labs[k])
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
 
 
 def part_rows(n_beams: int, part: str, n_rows: int) -> tuple:

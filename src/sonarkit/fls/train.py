@@ -29,7 +29,8 @@ out and the model never reports it.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Optional, Sequence
+from collections.abc import Sequence
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -159,6 +160,37 @@ def joint_thresholds(top, bottom, greater_top: bool, greater_bottom: bool, truth
     return ta, tb, float(tpr[i, j]), float(fpr[i, j])
 
 
+class _Smoothed(Sequence):
+    """The frames' smoothed images (:func:`~sonarkit.fls.background.smooth`), computed on each
+    access."""
+
+    def __init__(self, frames):
+        self.frames = frames
+
+    def __len__(self):
+        return len(self.frames)
+
+    def __getitem__(self, k):
+        return smooth(self.frames[k].polar)
+
+    def frame_shape(self, k):
+        """The shape of frame ``k`` (without smoothing it)."""
+        return self.frames[k].polar.shape
+
+
+class _NotBackground(Sequence):
+    """Per frame, the pixels its label image does not mark background, computed on each access."""
+
+    def __init__(self, labels):
+        self.labels = labels
+
+    def __len__(self):
+        return len(self.labels)
+
+    def __getitem__(self, k):
+        return np.asarray(self.labels[k]) != LABELS["background"]
+
+
 def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params: TrainParams = TrainParams(),
                 progress: Optional[Callable[[int, int], None]] = None) -> FLSModel:
     """Learn an :class:`~sonarkit.fls.model.FLSModel` from annotated polar frames (see the module
@@ -167,30 +199,32 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
     from .interference import (InterferenceModel, PulseTemplates, learn_modem_levels, learn_modem_template,
                                learn_pulse_templates, part_rows)
 
-    frames = list(frames)
-    labels = [np.asarray(lab) for lab in labels]
-    if not frames or len(frames) != len(labels):
+    frames = frames if isinstance(frames, Sequence) else list(frames)
+    labels = labels if isinstance(labels, Sequence) else list(labels)
+    if not len(frames) or len(frames) != len(labels):
         raise ValueError("train_model: one label image per frame, at least one frame")
     shape = frames[0].polar.shape
-    if any(f.polar.shape != shape for f in frames) or any(lab.shape != shape for lab in labels):
+    if any(f.polar.shape != shape for f in frames) or any(np.shape(lab) != shape for lab in labels):
         raise ValueError("train_model: the frames and label images must share one shape")
     n = len(frames)
-    sm = []
-    for i, f in enumerate(frames):
-        sm.append(smooth(f.polar))
-        if progress:
-            progress(i + 1, 3 * n)
-    bgm = fit_background(sm, masks=[lab != LABELS["background"] for lab in labels], bearings=frames[0].bearings,
-                         params=params.background, smoothed=True, ranges=frames[0].ranges)
-
-    has_modem = [bool((lab == LABELS["modem"]).sum() >= params.min_part_pixels) for lab in labels]
+    # the frames are smoothed where they are used, one at a time (a 5 x 5 Gaussian costs a
+    # fraction of a millisecond): the training set is held once, as given, not three times over
+    sm = _Smoothed(frames)
+    has_modem, has_top, has_bot, n_ground = [], [], [], []
     nb = shape[0]
     pp = InterferenceModel().pulse_params
     rows = pp.rows_for(nb)
     top_r, bot_r = part_rows(nb, "top", rows), part_rows(nb, "bottom", rows)
-    pl = [lab == LABELS["pulse"] for lab in labels]
-    has_top = [bool(m[top_r[0]:top_r[1]].sum() >= params.min_part_pixels) for m in pl]
-    has_bot = [bool(m[bot_r[0]:bot_r[1]].sum() >= params.min_part_pixels) for m in pl]
+    for i, lab in enumerate(labels):
+        lab = np.asarray(lab)
+        has_modem.append(bool((lab == LABELS["modem"]).sum() >= params.min_part_pixels))
+        has_top.append(bool((lab[top_r[0]:top_r[1]] == LABELS["pulse"]).sum() >= params.min_part_pixels))
+        has_bot.append(bool((lab[bot_r[0]:bot_r[1]] == LABELS["pulse"]).sum() >= params.min_part_pixels))
+        n_ground.append(int((lab == LABELS["ground"]).sum()))
+        if progress:
+            progress(i + 1, 3 * n)
+    bgm = fit_background(sm, masks=_NotBackground(labels), bearings=frames[0].bearings,
+                         params=params.background, smoothed=True, ranges=frames[0].ranges)
 
     def _try(fn, *a, **k):
         try:
@@ -206,14 +240,12 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
     inter = InterferenceModel(pulse=pulse if pulse is not None else PulseTemplates(None, None), modem=modem,
                               modem_levels=levels)
 
-    carts, masks = [], []
-    for i, (f, lab) in enumerate(zip(frames, labels)):
-        g = lab == LABELS["ground"]
-        if g.sum() < 300:
-            continue
-        carts.append(fan_to_cartesian(f, sm[i], params.cart_height_px))
-        masks.append(fan_to_cartesian(f, g.astype(np.uint8), params.cart_height_px, "nearest").image > 0)
-    ground = _try(learn_ground_template, carts, masks, shape=params.ground_shape, smoothed=True) if carts else None
+    # the ground's frames, each drawn in Cartesian coordinates as the learner reaches it
+    g_idx = [i for i in range(n) if n_ground[i] >= 300]
+    carts = (fan_to_cartesian(frames[i], sm[i], params.cart_height_px) for i in g_idx)
+    masks = (fan_to_cartesian(frames[i], (np.asarray(labels[i]) == LABELS["ground"]).astype(np.uint8),
+                              params.cart_height_px, "nearest").image > 0 for i in g_idx)
+    ground = _try(learn_ground_template, carts, masks, shape=params.ground_shape, smoothed=True) if g_idx else None
     if progress:
         progress(2 * n, 3 * n)
 
@@ -223,7 +255,8 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
 
     cols = {"modem": {}, "pulse": {}}
     edge = _replace(EdgeParams(), nadir_max_m=params.nadir_max_m)
-    for i, s in enumerate(sm):
+    for i in range(n):
+        s = sm[i]
         # the pulse's code score leaves out the seabed's nadir line, as classify_frame does
         # (ClassifyParams.pulse_nadir_share), so that the thresholds fit its scores
         excl = None
@@ -272,7 +305,7 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
         tables["pulse_frame"] = {"tpr": float(fire[pulse_truth].mean()) if pulse_truth.any() else float("nan"),
                                  "fpr": float(fire[~pulse_truth].mean()) if (~pulse_truth).any() else float("nan")}
     trained = {"n_frames": n, "n_modem": int(sum(has_modem)), "n_pulse_top": int(sum(has_top)),
-               "n_pulse_bottom": int(sum(has_bot)), "n_ground": len(carts), "shape": list(shape),
+               "n_pulse_bottom": int(sum(has_bot)), "n_ground": len(g_idx), "shape": list(shape),
                "range_max_m": float(frames[0].range_max), "fov_deg": float(np.degrees(frames[0].fov)),
                "units": frames[0].units,
                "roc_tables": tables}
