@@ -306,6 +306,45 @@ def test_a_cut_short_fls_npz_gives_its_whole_frames_and_one_warning(tmp_path):
             list(read_frames(q))
 
 
+def test_an_fls_npz_is_memory_mapped_copy_on_write_and_its_crc_checked(tmp_path):
+    import warnings
+
+    from sonarkit.io.fls_npz import read_fls_npz, read_fls_npz_extras
+
+    frames = [_frame(seed=s) for s in range(4)]
+    labels = np.arange(4 * 24 * 50).reshape(4, 24, 50).astype(np.uint8)
+    p = tmp_path / "f.npz"
+    write_fls_npz(p, frames, extras={"labels": labels})
+    data = p.read_bytes()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                       # an intact file: no warning
+        got = list(read_fls_npz(p))
+        ex = read_fls_npz_extras(p)
+    assert all(isinstance(g.polar.base, np.memmap) or isinstance(g.polar, np.memmap) for g in got)
+    assert all(np.array_equal(a.polar, b.polar) for a, b in zip(frames, got))
+    np.testing.assert_array_equal(ex["labels"], labels)
+    got[1].polar[3, 4] = -1.0                                # copy on write: the file keeps its bytes
+    assert p.read_bytes() == data and list(read_fls_npz(p))[1].polar[3, 4] == frames[1].polar[3, 4]
+    # a flipped byte inside the frames: every frame, then one warning naming the CRC
+    k = data.index(np.asarray(frames[2].polar, np.float32).tobytes()) + 101
+    bad = bytearray(data)
+    bad[k] ^= 0x10
+    q = tmp_path / "bad.npz"
+    q.write_bytes(bytes(bad))
+    with pytest.warns(TruncatedDataWarning, match="bad.npz: the frames fail their zip CRC") as rec:
+        got = list(read_fls_npz(q))
+    assert len(rec) == 1 and len(got) == 4
+    assert np.array_equal(got[0].polar, frames[0].polar) and not np.array_equal(got[2].polar, frames[2].polar)
+    # a flipped byte inside the labels: the extras come back, with one warning
+    k = data.index(labels.tobytes()) + 777
+    bad = bytearray(data)
+    bad[k] ^= 0x01
+    q.write_bytes(bytes(bad))
+    with pytest.warns(TruncatedDataWarning, match="its labels fail their zip CRC"):
+        ex = read_fls_npz_extras(q)
+    assert ex["labels"].shape == labels.shape and int((ex["labels"] != labels).sum()) == 1
+
+
 def test_read_frames_oculus_sample():
     frames = list(read_frames(real_file("oculus", "three_pings_8bit.raw")))
     assert len(frames) == 3 and frames[2].index == 2

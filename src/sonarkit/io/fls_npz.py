@@ -9,14 +9,20 @@ ground truth, ...), which :func:`read_fls_npz_extras` returns.
 Reading never unpickles, checks each member's size against the file's before loading it, and
 refuses inconsistent shapes with one line naming the file. The small members are written first,
 then the frames, then the extras: a cut-short file gives its whole frames (found from the
-members' local headers) and one warning.
+members' local headers) and one warning. The frames and the extras of a whole file are memory
+mapped (copy on write: a frame may be changed in memory, never on disk), so a long recording is
+not read into memory at once; the frames' zip CRC is checked as they are read (a damaged one:
+every frame, then one warning).
 """
 
 from __future__ import annotations
 
 import json
+import math
+import struct
 import warnings
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -145,6 +151,59 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
     warnings.warn(TruncatedDataWarning(f"{path}: {what} at byte {where}; {k} frame(s) read"), stacklevel=2)
 
 
+def _mapped(path: Path, name: str):
+    """The stored (uncompressed) member ``name`` (e.g. ``"polar.npy"``) of a whole archive as a
+    copy-on-write memory map, and ``(header bytes, zip CRC)`` to check it by; None when it cannot
+    be mapped (compressed, Fortran-ordered, object or empty dtype, a header that does not fit the
+    member or the file): the caller then loads it as numpy does."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            info = z.getinfo(name)
+    except (KeyError, zipfile.BadZipFile, OSError, ValueError):
+        return None
+    if info.compress_type != zipfile.ZIP_STORED:
+        return None
+    size = path.stat().st_size
+    fmt = np.lib.format
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(info.header_offset)
+            lh = fh.read(30)
+            if len(lh) < 30 or lh[:4] != b"PK\x03\x04":
+                return None
+            n_name, n_extra = struct.unpack("<HH", lh[26:30])
+            start = info.header_offset + 30 + n_name + n_extra
+            fh.seek(start)
+            version = fmt.read_magic(fh)
+            if version == (1, 0):
+                shape, fortran, dtype = fmt.read_array_header_1_0(fh)
+            elif version == (2, 0):
+                shape, fortran, dtype = fmt.read_array_header_2_0(fh)
+            else:
+                return None
+            data = fh.tell()
+            fh.seek(start)
+            head = fh.read(data - start)
+    except (OSError, ValueError, EOFError, struct.error):
+        return None
+    if fortran or dtype.hasobject or dtype.itemsize == 0 or not shape or 0 in shape:
+        return None
+    nbytes = math.prod(shape) * dtype.itemsize
+    if len(head) + nbytes != info.compress_size or data + nbytes > size:
+        return None                                  # checked against the member and the file first
+    mm = np.memmap(path, dtype=dtype, mode="c", offset=data, shape=tuple(shape))
+    return mm, (head, info.CRC)
+
+
+def _crc_ok(arr: np.ndarray, check: tuple) -> bool:
+    """Whether a mapped member's bytes (after its header's) give the zip CRC."""
+    head, crc = check
+    c = zlib.crc32(head)
+    for k in range(arr.shape[0]):
+        c = zlib.crc32(memoryview(np.ascontiguousarray(arr[k])).cast("B"), c)
+    return c == crc
+
+
 def _load(path: Path):
     check_npz_archive(path, "an FLS frames file", "sonarkit FLS file")
     try:
@@ -162,10 +221,12 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
         yield from _read_truncated(path)
         return
     z = _load(path)
+    check = None
     try:
         if "format" not in z.files or str(z["format"]) != MAGIC:
             raise FormatError(f"{path}: not a sonarkit FLS file (no '{MAGIC}' marker)")
-        polar = z["polar"]
+        mapped = _mapped(path, "polar.npy") if "polar" in z.files else None
+        polar, check = mapped if mapped is not None else (z["polar"], None)
         bearings = z["bearings"].astype(float)
         ranges = z["ranges"].astype(float)
         if polar.ndim != 3 or bearings.shape != polar.shape[1:2] or ranges.shape != polar.shape[2:3]:
@@ -182,7 +243,18 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
         z.close()
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     z.close()
-    yield from _frames(path, polar, bearings, ranges, t, meta)
+    if check is None:
+        yield from _frames(path, polar, bearings, ranges, t, meta)
+        return
+    # a mapped member: its CRC over the frames as they are read, a damaged one said once at the end
+    head, crc = check
+    c = zlib.crc32(head)
+    for i, f in enumerate(_frames(path, polar, bearings, ranges, t, meta)):
+        c = zlib.crc32(memoryview(np.ascontiguousarray(polar[i])).cast("B"), c)
+        yield f
+    if c != crc:
+        warnings.warn(TruncatedDataWarning(f"{path}: the frames fail their zip CRC (the file is damaged); "
+                                           f"{polar.shape[0]} frame(s) read as they are"), stacklevel=2)
 
 
 def has_zip_directory(path: Path) -> bool:
@@ -214,13 +286,21 @@ def read_fls_npz_extras(path) -> dict:
         return {"meta": {}}
     z = _load(path)
     try:
-        F = z["polar"].shape[0] if "polar" in z.files else 0
+        if "polar" in z.files:
+            mapped = _mapped(path, "polar.npy")
+            F = (mapped[0] if mapped is not None else z["polar"]).shape[0]
+        else:
+            F = 0
         out = {}
         for k in z.files:
             if k.startswith("x_"):
-                a = z[k]
+                mapped = _mapped(path, k + ".npy")
+                a = mapped[0] if mapped is not None else z[k]
                 if a.shape[:1] != (F,):
                     raise FormatError(f"{path}: {k[2:]} has {a.shape[:1]} entries for {F} frames")
+                if mapped is not None and not _crc_ok(a, mapped[1]):
+                    warnings.warn(TruncatedDataWarning(f"{path}: its {k[2:]} fail their zip CRC (the file is "
+                                                       "damaged); read as they are"), stacklevel=2)
                 out[k[2:]] = a
         out["meta"] = json.loads(str(z["meta"])) if "meta" in z.files else {}
     except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError) as exc:
