@@ -400,3 +400,16 @@ def test_the_streamed_fit_reads_a_lazy_sequence_once_a_pass():
     np.testing.assert_array_equal(m.mu, fit_background(frames, smoothed=True).mu)
     with pytest.raises(ValueError):
         fit_background(frames, masks=[np.zeros(frames.shape[1:], bool)] * 5, smoothed=True)
+
+
+def test_the_streamed_fit_takes_masks_as_the_stacked_fit_did():
+    rng = np.random.default_rng(6)
+    frames, _, _ = _columns(rng, nb=16, nr=40, F=3)
+    masks = rng.random(frames.shape) < 0.2
+    ref = fit_background(frames, masks=list(masks), smoothed=True)
+    for given in (masks, masks.reshape(3 * 16, 40), masks.reshape(-1)):     # any array of the frames' size
+        np.testing.assert_array_equal(fit_background(frames, masks=given, smoothed=True).mu, ref.mu)
+    one = fit_background(frames[:1], masks=masks[0], smoothed=True)        # one frame, a bare 2-D mask
+    np.testing.assert_array_equal(one.mu, fit_background(frames[:1], masks=[masks[0]], smoothed=True).mu)
+    with pytest.raises(ValueError):
+        fit_background(frames, masks=masks[:, :8], smoothed=True)

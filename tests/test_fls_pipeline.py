@@ -722,3 +722,24 @@ def test_training_memory_grows_with_the_frames_far_less_than_the_frames_do():
         tracemalloc.stop()
     growth = (peaks[1] - peaks[0]) / (sizes[1] - sizes[0])
     assert growth < 0.5, f"training memory grew by {growth:.2f} bytes per input byte ({peaks}, {sizes})"
+
+
+def test_the_learners_still_take_iterators_and_a_frames_fault_still_raises():
+    from dataclasses import replace as _replace
+
+    from sonarkit.fls.interference import learn_modem_template, learn_pulse_templates
+
+    frames, truths = simulate_set(6, seed=22, modem_rate=0.5, pulse_rate=0.5, exact_rates=True)
+    labels = [t["labels"] for t in truths]
+    a = learn_pulse_templates(frames, labels)
+    b = learn_pulse_templates((f for f in frames), iter(labels))          # generators, read once
+    for part in ("top", "bottom"):
+        ta, tb = getattr(a, part), getattr(b, part)
+        assert (ta is None) == (tb is None)
+        if ta is not None:
+            np.testing.assert_array_equal(ta.image, tb.image)
+    np.testing.assert_array_equal(learn_modem_template(iter(frames), iter(labels)).image,
+                                  learn_modem_template(frames, labels).image)
+    bad = [_replace(f, ranges=np.r_[np.nan, f.ranges[1:]]) for f in frames]
+    with pytest.raises(ValueError):                    # a frame's own fault, not "nothing to learn"
+        train_model(bad, labels)

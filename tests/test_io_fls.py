@@ -306,26 +306,33 @@ def test_a_cut_short_fls_npz_gives_its_whole_frames_and_one_warning(tmp_path):
             list(read_frames(q))
 
 
-def test_an_fls_npz_is_memory_mapped_copy_on_write_and_its_crc_checked(tmp_path):
+@pytest.mark.parametrize("mapped", [True, False])
+def test_an_fls_npz_is_read_or_memory_mapped_and_its_crc_checked(tmp_path, monkeypatch, mapped):
+    import itertools
     import warnings
 
+    from sonarkit.io import fls_npz
     from sonarkit.io.fls_npz import read_fls_npz, read_fls_npz_extras
 
+    monkeypatch.setattr(fls_npz, "MAP_MIN_BYTES", 0 if mapped else 1 << 40)
     frames = [_frame(seed=s) for s in range(4)]
     labels = np.arange(4 * 24 * 50).reshape(4, 24, 50).astype(np.uint8)
+    extras = {"labels": labels, "source_file": np.array(["ping_9.raw", "p_10.raw", "x", "ping_1000.raw"]),
+              "stamp": np.arange(4).astype("M8[s]"), "big_endian": np.arange(4, dtype=">f8")}
     p = tmp_path / "f.npz"
-    write_fls_npz(p, frames, extras={"labels": labels})
+    write_fls_npz(p, frames, extras=extras)
     data = p.read_bytes()
     with warnings.catch_warnings():
         warnings.simplefilter("error")                       # an intact file: no warning
         got = list(read_fls_npz(p))
         ex = read_fls_npz_extras(p)
-    assert all(isinstance(g.polar.base, np.memmap) or isinstance(g.polar, np.memmap) for g in got)
+    assert all(isinstance(g.polar.base, np.memmap) for g in got) == mapped
     assert all(np.array_equal(a.polar, b.polar) for a, b in zip(frames, got))
-    np.testing.assert_array_equal(ex["labels"], labels)
+    for k, v in extras.items():
+        np.testing.assert_array_equal(ex[k], v)
     got[1].polar[3, 4] = -1.0                                # copy on write: the file keeps its bytes
     assert p.read_bytes() == data and list(read_fls_npz(p))[1].polar[3, 4] == frames[1].polar[3, 4]
-    # a flipped byte inside the frames: every frame, then one warning naming the CRC
+    # a flipped byte inside the frames: every frame and one warning naming the CRC
     k = data.index(np.asarray(frames[2].polar, np.float32).tobytes()) + 101
     bad = bytearray(data)
     bad[k] ^= 0x10
@@ -335,6 +342,9 @@ def test_an_fls_npz_is_memory_mapped_copy_on_write_and_its_crc_checked(tmp_path)
         got = list(read_fls_npz(q))
     assert len(rec) == 1 and len(got) == 4
     assert np.array_equal(got[0].polar, frames[0].polar) and not np.array_equal(got[2].polar, frames[2].polar)
+    if not mapped:                                           # read whole: said before the first frame
+        with pytest.warns(TruncatedDataWarning, match="zip CRC"):
+            list(itertools.islice(read_fls_npz(q), 1))
     # a flipped byte inside the labels: the extras come back, with one warning
     k = data.index(labels.tobytes()) + 777
     bad = bytearray(data)
@@ -343,6 +353,18 @@ def test_an_fls_npz_is_memory_mapped_copy_on_write_and_its_crc_checked(tmp_path)
     with pytest.warns(TruncatedDataWarning, match="its labels fail their zip CRC"):
         ex = read_fls_npz_extras(q)
     assert ex["labels"].shape == labels.shape and int((ex["labels"] != labels).sum()) == 1
+
+
+def test_an_fls_npz_member_header_larger_than_its_member_is_one_error(tmp_path):
+    p = tmp_path / "f.npz"
+    write_fls_npz(p, [_frame(seed=s) for s in range(3)])
+    data = bytearray(p.read_bytes())
+    k = data.index(b"'shape': (3, 24, 50)")
+    data[k:k + 20] = b"'shape': (9, 24, 50)"                # the header claims 9 frames in a member of 3
+    q = tmp_path / "big.npz"
+    q.write_bytes(bytes(data))
+    with pytest.raises(FormatError, match="big.npz: member polar.npy holds 14400 bytes, not the 43200"):
+        list(read_frames(q))
 
 
 def test_read_frames_oculus_sample():

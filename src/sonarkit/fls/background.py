@@ -235,15 +235,14 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
 
     The frames are read one at a time, twice (the levels' span and the range profile's sample,
     then the histograms), so ``frames`` and ``masks`` may be lazy sequences (``len`` and indexing)
-    and a long training set needs the memory of a few frames, not of all of them.
+    and a long training set needs the memory of a few frames, not of all of them (plus two
+    ``(n_beams, hist_bins)`` int64 count tables: 4 MB at the defaults).
     """
     if isinstance(frames, np.ndarray) and frames.ndim != 3:
         raise ValueError("background frames: a (F, n_beams, n_bins) array or a sequence of frames")
     F = len(frames)
     if F == 0:
         raise ValueError("no frames to fit a background to")
-    if masks is not None and len(masks) != F:
-        raise ValueError(f"{len(masks)} masks for {F} background frames")
     first = frames[0]
     f0 = first if not isinstance(frames, np.ndarray) else None
     if bearings is None:
@@ -255,6 +254,9 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
         raise ValueError("background frames must be 2-D (n_beams, n_bins)")
     nb, nr = shape
     del first
+    if masks is not None and (isinstance(masks, np.ndarray) or np.ndim(masks) == 0 or len(masks) != F):
+        # one array (or anything else) of the frames' whole size, as np.asarray(...).reshape took it
+        masks = np.asarray(masks, dtype=bool).reshape((F, nb, nr))
 
     def frame(k):
         f = frames[k]

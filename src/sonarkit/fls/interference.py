@@ -372,6 +372,10 @@ class _Images:
 
 def _prepare(frames, labels, smoothed: bool):
     """The learners' frames (lazy, see :class:`_Images`) and label images, checked to pair up."""
+    if not (hasattr(frames, "__len__") and hasattr(frames, "__getitem__")):
+        frames = list(frames)                  # an iterator: read once, as the learners always did
+    if not (hasattr(labels, "__len__") and hasattr(labels, "__getitem__")):
+        labels = list(labels)
     imgs = _Images(frames, not smoothed)
     labs = labels if not (isinstance(labels, np.ndarray) and labels.ndim == 2) else [labels]
     if len(imgs) != len(labs):

@@ -160,6 +160,10 @@ def joint_thresholds(top, bottom, greater_top: bool, greater_bottom: bool, truth
     return ta, tb, float(tpr[i, j]), float(fpr[i, j])
 
 
+class _FrameError(Exception):
+    """A frame's own error, carried through a learner that takes ValueError for "nothing to learn"."""
+
+
 class _Smoothed(Sequence):
     """The frames' smoothed images (:func:`~sonarkit.fls.background.smooth`), computed on each
     access."""
@@ -242,10 +246,20 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
 
     # the ground's frames, each drawn in Cartesian coordinates as the learner reaches it
     g_idx = [i for i in range(n) if n_ground[i] >= 300]
-    carts = (fan_to_cartesian(frames[i], sm[i], params.cart_height_px) for i in g_idx)
-    masks = (fan_to_cartesian(frames[i], (np.asarray(labels[i]) == LABELS["ground"]).astype(np.uint8),
-                              params.cart_height_px, "nearest").image > 0 for i in g_idx)
-    ground = _try(learn_ground_template, carts, masks, shape=params.ground_shape, smoothed=True) if g_idx else None
+
+    def cart(i, img, mode="linear"):
+        try:
+            return fan_to_cartesian(frames[i], img, params.cart_height_px, mode)
+        except ValueError as exc:             # the frame's own fault: not "nothing to learn" (_try)
+            raise _FrameError(exc) from None
+
+    carts = (cart(i, sm[i]) for i in g_idx)
+    masks = (cart(i, (np.asarray(labels[i]) == LABELS["ground"]).astype(np.uint8), "nearest").image > 0
+             for i in g_idx)
+    try:
+        ground = _try(learn_ground_template, carts, masks, shape=params.ground_shape, smoothed=True) if g_idx else None
+    except _FrameError as exc:
+        raise exc.args[0] from None
     if progress:
         progress(2 * n, 3 * n)
 

@@ -9,10 +9,13 @@ ground truth, ...), which :func:`read_fls_npz_extras` returns.
 Reading never unpickles, checks each member's size against the file's before loading it, and
 refuses inconsistent shapes with one line naming the file. The small members are written first,
 then the frames, then the extras: a cut-short file gives its whole frames (found from the
-members' local headers) and one warning. The frames and the extras of a whole file are memory
+members' local headers) and one warning. Members of 64 MiB or more of a whole file are memory
 mapped (copy on write: a frame may be changed in memory, never on disk), so a long recording is
-not read into memory at once; the frames' zip CRC is checked as they are read (a damaged one:
-every frame, then one warning).
+not read into memory at once; their zip CRC is checked as the frames are read (a damaged member:
+every frame, then one warning; a reader that stops early has not checked the rest). Smaller
+members are read, and checked, whole. A mapped file must not be rewritten in place while it is
+read (replacing it, as ``sonarkit sim fls`` does, is safe): the frames would change under the
+reader, or the process would get SIGBUS.
 """
 
 from __future__ import annotations
@@ -151,15 +154,26 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
     warnings.warn(TruncatedDataWarning(f"{path}: {what} at byte {where}; {k} frame(s) read"), stacklevel=2)
 
 
-def _mapped(path: Path, name: str):
-    """The stored (uncompressed) member ``name`` (e.g. ``"polar.npy"``) of a whole archive as a
-    copy-on-write memory map, and ``(header bytes, zip CRC)`` to check it by; None when it cannot
-    be mapped (compressed, Fortran-ordered, object or empty dtype, a header that does not fit the
-    member or the file): the caller then loads it as numpy does."""
+#: stored members at least this large are memory mapped; smaller ones are read (one open file a
+#: mapping: a folder of many small files must not run out of file descriptors)
+MAP_MIN_BYTES = 64 << 20
+
+
+def _member(path: Path, name: str):
+    """A stored (uncompressed) member ``name`` (e.g. ``"polar.npy"``) of a whole archive, without
+    numpy allocating from its header first: ``(array, (header bytes, zip CRC), crc_checked)``.
+    Members of :data:`MAP_MIN_BYTES` or more are copy-on-write memory maps (their CRC is for the
+    caller to check as it reads them), smaller ones are read and their CRC checked here
+    (``crc_checked`` tells which). None when numpy should read it (compressed, Fortran-ordered,
+    object or empty dtype, a name ``np.load`` could resolve otherwise); a header that does not
+    fit its member or the file is a :class:`FormatError`."""
     try:
         with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            if name not in names or names.count(name) > 1 or name[:-4] in names:
+                return None
             info = z.getinfo(name)
-    except (KeyError, zipfile.BadZipFile, OSError, ValueError):
+    except (zipfile.BadZipFile, OSError, ValueError):
         return None
     if info.compress_type != zipfile.ZIP_STORED:
         return None
@@ -172,6 +186,8 @@ def _mapped(path: Path, name: str):
             if len(lh) < 30 or lh[:4] != b"PK\x03\x04":
                 return None
             n_name, n_extra = struct.unpack("<HH", lh[26:30])
+            if fh.read(n_name) != name.encode():
+                return None
             start = info.header_offset + 30 + n_name + n_extra
             fh.seek(start)
             version = fmt.read_magic(fh)
@@ -180,27 +196,64 @@ def _mapped(path: Path, name: str):
             elif version == (2, 0):
                 shape, fortran, dtype = fmt.read_array_header_2_0(fh)
             else:
-                return None
+                raise ValueError(f"npy version {version}")
             data = fh.tell()
             fh.seek(start)
             head = fh.read(data - start)
-    except (OSError, ValueError, EOFError, struct.error):
+            if fortran or dtype.hasobject or dtype.itemsize == 0 or not shape or 0 in shape:
+                return None
+            nbytes = math.prod(shape) * dtype.itemsize
+            if len(head) + nbytes != info.compress_size or data + nbytes > size:
+                raise FormatError(f"{path}: member {name} holds {info.compress_size - len(head)} bytes, not the "
+                                  f"{nbytes} of its {tuple(shape)} {dtype} header")
+            if nbytes < MAP_MIN_BYTES:
+                fh.seek(data)
+                raw = fh.read(nbytes)
+                arr = np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
+                return arr, (head, info.CRC), zlib.crc32(raw, zlib.crc32(head)) == info.CRC
+    except FormatError:
+        raise
+    except Exception as exc:               # numpy's header parser raises what its tokenizer meets
+        raise FormatError(f"{path}: member {name} has a damaged header ({exc.__class__.__name__})") from None
+    try:
+        mm = np.memmap(path, dtype=dtype, mode="c", offset=data, shape=tuple(shape))
+    except (OSError, ValueError):
+        return None                        # a file system that does not map: numpy reads it
+    return mm, (head, info.CRC), None
+
+
+def _polar_shape(path: Path):
+    """The frames' shape from the ``polar`` member's header (None: numpy must read it)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            if "polar.npy" not in names or "polar" in names or names.count("polar.npy") > 1:
+                return None
+            with z.open("polar.npy") as fh:
+                version = np.lib.format.read_magic(fh)
+                if version == (1, 0):
+                    return tuple(np.lib.format.read_array_header_1_0(fh)[0])
+                if version == (2, 0):
+                    return tuple(np.lib.format.read_array_header_2_0(fh)[0])
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
         return None
-    if fortran or dtype.hasobject or dtype.itemsize == 0 or not shape or 0 in shape:
-        return None
-    nbytes = math.prod(shape) * dtype.itemsize
-    if len(head) + nbytes != info.compress_size or data + nbytes > size:
-        return None                                  # checked against the member and the file first
-    mm = np.memmap(path, dtype=dtype, mode="c", offset=data, shape=tuple(shape))
-    return mm, (head, info.CRC)
+    except Exception as exc:
+        raise FormatError(f"{path}: member polar.npy has a damaged header ({exc.__class__.__name__})") from None
+    return None
+
+
+def _raw(a: np.ndarray) -> memoryview:
+    """A C-contiguous array's bytes as they lie in the file (any dtype)."""
+    return memoryview(a.reshape(-1).view(np.uint8))
 
 
 def _crc_ok(arr: np.ndarray, check: tuple) -> bool:
-    """Whether a mapped member's bytes (after its header's) give the zip CRC."""
+    """Whether a mapped member's bytes (after its header's) give the zip CRC, read 16 MiB at a time."""
     head, crc = check
     c = zlib.crc32(head)
-    for k in range(arr.shape[0]):
-        c = zlib.crc32(memoryview(np.ascontiguousarray(arr[k])).cast("B"), c)
+    raw = _raw(arr)
+    for k in range(0, len(raw), 16 << 20):
+        c = zlib.crc32(raw[k:k + (16 << 20)], c)
     return c == crc
 
 
@@ -225,8 +278,8 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
     try:
         if "format" not in z.files or str(z["format"]) != MAGIC:
             raise FormatError(f"{path}: not a sonarkit FLS file (no '{MAGIC}' marker)")
-        mapped = _mapped(path, "polar.npy") if "polar" in z.files else None
-        polar, check = mapped if mapped is not None else (z["polar"], None)
+        got = _member(path, "polar.npy") if "polar" in z.files else None
+        polar, check, checked = got if got is not None else (z["polar"], None, True)
         bearings = z["bearings"].astype(float)
         ranges = z["ranges"].astype(float)
         if polar.ndim != 3 or bearings.shape != polar.shape[1:2] or ranges.shape != polar.shape[2:3]:
@@ -239,22 +292,28 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
         meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
         if not isinstance(meta, dict):
             raise FormatError(f"{path}: meta is not a JSON object")
-    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError) as exc:
+    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
         z.close()
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     z.close()
-    if check is None:
+    if checked is True:
         yield from _frames(path, polar, bearings, ranges, t, meta)
         return
-    # a mapped member: its CRC over the frames as they are read, a damaged one said once at the end
+    damaged = TruncatedDataWarning(f"{path}: the frames fail their zip CRC (the file is damaged); "
+                                   f"{polar.shape[0]} frame(s) read as they are")
+    if checked is False:                   # read and checked whole: said before the first frame
+        warnings.warn(damaged, stacklevel=2)
+        yield from _frames(path, polar, bearings, ranges, t, meta)
+        return
+    # a mapped member: its CRC over the frames as they are read (a reader that stops early has not
+    # read the rest, nor checked it)
     head, crc = check
     c = zlib.crc32(head)
     for i, f in enumerate(_frames(path, polar, bearings, ranges, t, meta)):
-        c = zlib.crc32(memoryview(np.ascontiguousarray(polar[i])).cast("B"), c)
+        c = zlib.crc32(_raw(polar[i]), c)
         yield f
     if c != crc:
-        warnings.warn(TruncatedDataWarning(f"{path}: the frames fail their zip CRC (the file is damaged); "
-                                           f"{polar.shape[0]} frame(s) read as they are"), stacklevel=2)
+        warnings.warn(damaged, stacklevel=2)
 
 
 def has_zip_directory(path: Path) -> bool:
@@ -264,6 +323,8 @@ def has_zip_directory(path: Path) -> bool:
             return True
     except (zipfile.BadZipFile, OSError, ValueError):
         return False
+    except NotImplementedError as exc:          # a zip feature Python does not read (its version, ...)
+        raise FormatError(f"{path}: a damaged or unsupported .npz archive ({exc})") from None
 
 
 def _frames(path: Path, polar, bearings, ranges, t, meta) -> Iterator[FLSFrame]:
@@ -287,23 +348,23 @@ def read_fls_npz_extras(path) -> dict:
     z = _load(path)
     try:
         if "polar" in z.files:
-            mapped = _mapped(path, "polar.npy")
-            F = (mapped[0] if mapped is not None else z["polar"]).shape[0]
+            got = _polar_shape(path)
+            F = (got if got is not None else z["polar"].shape)[0]
         else:
             F = 0
         out = {}
         for k in z.files:
             if k.startswith("x_"):
-                mapped = _mapped(path, k + ".npy")
-                a = mapped[0] if mapped is not None else z[k]
+                got = _member(path, k + ".npy")
+                a = got[0] if got is not None else z[k]
                 if a.shape[:1] != (F,):
                     raise FormatError(f"{path}: {k[2:]} has {a.shape[:1]} entries for {F} frames")
-                if mapped is not None and not _crc_ok(a, mapped[1]):
+                if got is not None and not (got[2] if got[2] is not None else _crc_ok(a, got[1])):
                     warnings.warn(TruncatedDataWarning(f"{path}: its {k[2:]} fail their zip CRC (the file is "
                                                        "damaged); read as they are"), stacklevel=2)
                 out[k[2:]] = a
         out["meta"] = json.loads(str(z["meta"])) if "meta" in z.files else {}
-    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError) as exc:
+    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     finally:
         z.close()
