@@ -74,3 +74,15 @@ def test_eval_fuzz_command_reports_every_format(tmp_path, capsys):
     assert rep == json.loads((tmp_path / "f" / "eval_fuzz.json").read_text())
     code, out, err = run(["eval", "fuzz", "--files", "0"], capsys)
     assert code == 2 and "--files" in err
+
+
+def test_eval_msis_fails_on_a_bad_out_before_it_evaluates(tmp_path, capsys, monkeypatch):
+    import sonarkit.eval.msis as em
+    from clihelp import one_line_error
+
+    ran = []
+    monkeypatch.setattr(em, "evaluate", lambda *a, **k: ran.append(1) or {})
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, _, err = run(["eval", "msis", "--scans", "2", "--cells", "1", "--out", str(blocker / "e")], capsys)
+    assert one_line_error(code, err) and not ran, err

@@ -45,19 +45,20 @@ def live_stdin(data: bytes, tmp_path, fmt="seanet"):
     return p.returncode, p.stdout.decode(), p.stderr.decode()
 
 
-def test_stdin_that_decodes_to_nothing_warns(tmp_path):
+def test_stdin_that_decodes_to_nothing_is_an_error(tmp_path):
     junk = np.random.default_rng(3).bytes(20000).replace(b"@", b"?")
     v4 = tmp_path / "t.V4LOG"
     write_beams(v4, tank_beams(1), format="seanet")          # a file, not a packet stream
     for data, extra in ((junk, None), (v4.read_bytes(), "V4LOG")):
         code, out, err = live_stdin(data, tmp_path)
-        assert code == 0 and "0 scans" in out
-        # the reader may warn of the bytes it skipped too; the command says nothing came of them
-        warns = [x for x in err.splitlines() if x.startswith("sonarkit: warning: -: ")]
-        assert len(warns) == 1, err
-        assert f"{len(data)} bytes read" in warns[0] and "no seanet beam" in warns[0]
+        assert code == 2, err                                # bad input: as `msis corners` of no beams
+        # the reader may warn of the bytes it skipped too; the command says, once, nothing came of them
+        errs = [x for x in err.splitlines() if x.startswith("sonarkit: error: -: ")]
+        assert len(errs) == 1 and "Traceback" not in err, err
+        assert f"{len(data)} bytes read" in errs[0] and "no seanet beam" in errs[0]
         if extra:
-            assert extra in warns[0]
+            assert extra in errs[0]
+        assert not (tmp_path / "o").exists()
 
 
 def test_beams_but_no_complete_scan_warns(tmp_path, capsys):
@@ -186,15 +187,17 @@ def test_empty_stdin_warns_and_makes_no_output(fmt, tmp_path):
     assert not (tmp_path / "new").exists()
 
 
-def test_ping360_stdin_that_decodes_to_nothing_warns(tmp_path):
+def test_ping360_stdin_that_decodes_to_nothing_is_an_error(tmp_path):
     """Random bytes read as Ping360: not the file reader's 'not a Ping360 recording' error, but
-    the command's warning; no output."""
+    the command's one line naming what was read, exit 2 (as `msis corners` on a file of no beams);
+    no output."""
     junk = np.random.default_rng(4).bytes(20000).replace(b"BR", b"xx")
     code, out, err = live_stdin(junk, tmp_path, fmt="ping360")
-    assert code == 0 and "0 scans" in out, err
+    assert code == 2, err
     assert "Traceback" not in err and "not a Ping360 recording" not in err
-    warns = [x for x in err.splitlines() if x.startswith("sonarkit: warning: -: ")]
-    assert len(warns) == 1 and f"{len(junk)} bytes read" in warns[0] and "no ping360 beam" in warns[0], err
+    lines = [x for x in err.splitlines() if x.startswith("sonarkit: error: ")]   # (the reader's skip warning too)
+    assert len(lines) == 1 and lines[0].startswith("sonarkit: error: -: ")
+    assert f"{len(junk)} bytes read" in lines[0] and "no ping360 beam" in lines[0], err
     assert not (tmp_path / "o").exists()
 
 

@@ -743,3 +743,30 @@ def test_the_learners_still_take_iterators_and_a_frames_fault_still_raises():
     bad = [_replace(f, ranges=np.r_[np.nan, f.ranges[1:]]) for f in frames]
     with pytest.raises(ValueError):                    # a frame's own fault, not "nothing to learn"
         train_model(bad, labels)
+
+
+def test_cli_refuses_to_overwrite_its_inputs_and_checks_boxes(simdir, tmp_path, capsys):
+    import shutil
+
+    # fls train --out naming one of its inputs: the recording would be replaced by the model
+    rec = tmp_path / "rec.npz"
+    shutil.copyfile(simdir / "train" / "frames.npz", rec)
+    before = rec.read_bytes()
+    code, _, err = run(["fls", "train", str(rec), "--out", str(rec)], capsys)
+    assert one_line_error(code, err) and "is one of the inputs" in err, err
+    assert rec.read_bytes() == before
+    # fls evaluate --out the simulated set's own folder: its ROC plots would be read as frames
+    sim = tmp_path / "sim"
+    shutil.copytree(simdir / "test", sim)
+    code, _, err = run(["fls", "evaluate", str(sim), "--out", str(sim)], capsys)
+    assert one_line_error(code, err) and "simulated set's own folder" in err, err
+    assert not list(sim.glob("roc_*.png"))
+    # boxes without a field, with text for a number, with no width: one line naming the box
+    img = real_file("aris", "marine-debris-aris3k-1001.png")
+    for box, what in (({"x": 1}, "needs a number 'y'"), ({"x": "a", "y": 1, "w": 2, "h": 2}, "needs a number 'x'"),
+                      ({"x": 1, "y": 1, "w": -2, "h": 2}, "width or height")):
+        bj = tmp_path / "bb.json"
+        bj.write_text(json.dumps({"frames": {"marine-debris-aris3k-1001.png": [box]}}))
+        code, _, err = run(["fls", "classify", str(img), "--out", str(tmp_path / "o"), "--boxes", str(bj)], capsys)
+        assert one_line_error(code, err) and "bb.json: box 0 of marine-debris-aris3k-1001.png" in err and what in err, err
+        assert not (tmp_path / "o").exists()

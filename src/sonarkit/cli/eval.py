@@ -4,12 +4,13 @@
 from __future__ import annotations
 
 import json
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Callable, Optional
 
 import typer
 
-from .common import InputError, check_choice, check_out_dir, parse_range, progress_bar
+from .common import InputError, Staged, check_choice, check_out_dir, parse_range, progress_bar
 
 eval_app = typer.Typer(no_args_is_help=True, help="Accuracy evaluations against ground truth.")
 
@@ -33,14 +34,16 @@ def run_eval_cli(n_scans: int, seed: int, json_out: bool, out: Optional[Path], p
         if not idx or any(not 0 <= i < len(all_cells) for i in idx):
             raise InputError(f"--cells: numbers must be 0..{len(all_cells) - 1}, not '{cells}'")
         chosen = [all_cells[i] for i in idx]
-    if out is not None:
-        check_out_dir(Path(out))
     check_choice("--detectable", detectable, ("somewhere", "near"))
-    res = evaluate(n_scans, seed, progress, scenario=scenario, cells=chosen, detectable=detectable)
-    if out is not None:
-        Path(out).mkdir(parents=True, exist_ok=True)
-        write_json(Path(out) / "eval_msis.json", res)
+    # the output folder is made before the evaluation runs (a bad --out fails at once), and the
+    # file moved into it only when the evaluation is done
+    with (Staged(Path(out), replace=()) if out is not None else nullcontext()) as stage:
+        res = evaluate(n_scans, seed, progress, scenario=scenario, cells=chosen, detectable=detectable)
+        if stage is not None:
+            write_json(stage / "eval_msis.json", res)
     print(json.dumps(res, indent=1) if json_out else _table(res))
+    if out is not None and not json_out:
+        print(f"-> {Path(out) / 'eval_msis.json'}")
     return res
 
 

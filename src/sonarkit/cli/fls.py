@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import warnings
 from collections import Counter
@@ -98,6 +99,10 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
     out = Path(out)
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: is a folder; give the model's file name (e.g. model.json)")
+    if out.exists():
+        for p, _ in files:
+            if p.is_file() and os.path.samefile(p, out):
+                raise InputError(f"{out}: is one of the inputs; the model would overwrite it (give --out another name)")
     t0 = time.perf_counter()
     if frames:
         shapes = {f.polar.shape for f in frames}
@@ -164,6 +169,23 @@ def _boxes_for(boxes_doc: dict, source: str):
     return frames.get(source)
 
 
+def _check_boxes(path, frames: dict) -> None:
+    """Every frame's boxes a list of ``{"x", "y", "w", "h"}`` (finite numbers, ``w`` and ``h``
+    positive): one line naming the file, the frame and the box otherwise."""
+    for name, bx in frames.items():
+        if not isinstance(bx, list):
+            raise InputError(f"{path}: the boxes of {name} are not a list")
+        for j, b in enumerate(bx):
+            if not isinstance(b, dict):
+                raise InputError(f"{path}: box {j} of {name} is not an object")
+            for key in ("x", "y", "w", "h"):
+                v = b.get(key)
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise InputError(f"{path}: box {j} of {name} needs a number '{key}', not {v!r}")
+            if b["w"] <= 0 or b["h"] <= 0:
+                raise InputError(f"{path}: box {j} of {name} has a width or height of {b['w']} x {b['h']}")
+
+
 def _score_boxes(frame, result, boxes: list) -> dict:
     """Which annotated boxes the frame's obstacles hit (an obstacle's pixels, in the input picture,
     inside a box) and how many obstacles fall outside every box."""
@@ -227,6 +249,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             raise InputError(f"{boxes}: not a JSON boxes file ({exc.__class__.__name__})") from None
         if not isinstance(boxes_doc, dict) or not isinstance(boxes_doc.get("frames"), dict):
             raise InputError(f"{boxes}: needs {{\"frames\": {{\"FRAME.png\": [{{\"x\", \"y\", \"w\", \"h\"}}]}}}}")
+        _check_boxes(boxes, boxes_doc["frames"])
     frames = list(_frames_of(inputs, topic=topic, sidecar=sidecar))
     if not frames:
         raise InputError(f"{inputs[0]}: no frames")
@@ -327,14 +350,18 @@ def run_evaluate(data: Path, out: Path, model_path: Optional[Path] = None, say=e
     from ..eval.fls import evaluate_set, load_sim_set, write_outputs
     from ..fls.model import default_model, load_model
 
+    if Path(out).exists() and Path(data).is_dir() and os.path.samefile(out, data):
+        raise InputError(f"{out}: is the simulated set's own folder; its ROC plots would be read as frames by "
+                         "`fls classify` of it: give --out another folder")
     ss = load_sim_set(data)
     model = load_model(model_path) if model_path is not None else default_model()
-    with progress_bar() as bar:
-        task = bar.add_task("evaluating", total=len(ss.frames))
-        res = evaluate_set(ss, model, progress=lambda i, n: bar.update(task, completed=i))
-    with Staged(out, replace=("roc_*.png",)) as stage:
+    with Staged(out, replace=("roc_*.png",)) as stage:            # a bad --out fails before the work
+        with progress_bar() as bar:
+            task = bar.add_task("evaluating", total=len(ss.frames))
+            res = evaluate_set(ss, model, progress=lambda i, n: bar.update(task, completed=i))
         write_outputs(res, stage)
     s = res["summary"]
+
 
     def v(x):                                     # a share of no frames: "-"
         return "-" if x is None or not math.isfinite(x) else f"{x:.3f}"

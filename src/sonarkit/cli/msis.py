@@ -49,6 +49,8 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
     check_choice("--scan-mode", scan_mode, SCAN_MODES)
     check_choice("--frame", frame, FRAMES)
     check_finite("--object-db", object_db)
+    if object_db is not None and abs(object_db) > 1000:
+        raise InputError(f"--object-db must be within -1000..1000 dB, not {object_db:g}")
     check_finite("--blanking", blanking_m, nonnegative=True)
     check_finite("--db-per-count", db_per_count, positive=True)
     if window is not None and (window < 3 or window % 2 == 0):
@@ -243,7 +245,8 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
             hint = ""
             if src.head.startswith(b"SeaNetV4"):
                 hint = " (they are a V4LOG file: read files with 'sonarkit msis corners FILE')"
-            warnings.warn(f"{source}: {nbytes} bytes read but no {format} beam could be decoded from them{hint}")
+            # bad input, as a file of no beams is for `msis corners`: one line, exit 2
+            raise InputError(f"{source}: {nbytes} bytes read but no {format} beam could be decoded from them{hint}")
         elif n_beams:
             warnings.warn(f"{source}: {n_beams} beams read but no complete scan in them"
                           + (f" with --scan-mode {scan_mode}" if scan_mode != "auto" else "")
