@@ -86,3 +86,10 @@ def test_eval_msis_fails_on_a_bad_out_before_it_evaluates(tmp_path, capsys, monk
     blocker.write_text("x")
     code, _, err = run(["eval", "msis", "--scans", "2", "--cells", "1", "--out", str(blocker / "e")], capsys)
     assert one_line_error(code, err) and not ran, err
+
+
+def test_eval_msis_refuses_a_cell_listed_twice(capsys):
+    from clihelp import one_line_error
+
+    code, _, err = run(["eval", "msis", "--scans", "2", "--cells", "0,0"], capsys)
+    assert one_line_error(code, err) and "each cell once" in err, err

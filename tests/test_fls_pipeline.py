@@ -770,3 +770,15 @@ def test_cli_refuses_to_overwrite_its_inputs_and_checks_boxes(simdir, tmp_path, 
         code, _, err = run(["fls", "classify", str(img), "--out", str(tmp_path / "o"), "--boxes", str(bj)], capsys)
         assert one_line_error(code, err) and "bb.json: box 0 of marine-debris-aris3k-1001.png" in err and what in err, err
         assert not (tmp_path / "o").exists()
+
+
+def test_cli_train_reads_a_file_given_twice_once_and_boxes_naming_no_frame_warn(simdir, tmp_path, capsys):
+    f = simdir / "train" / "frames.npz"
+    code, out, err = run(["fls", "train", str(f), str(f), "--out", str(tmp_path / "m.json")], capsys)
+    assert code == 0 and "given more than once; read once" in err, err
+    assert json.loads((tmp_path / "m.json").read_text())["trained_on"]["n_frames"] == 12
+    bj = tmp_path / "bb.json"
+    bj.write_text(json.dumps({"frames": {"elsewhere.png": [{"x": 1, "y": 1, "w": 2, "h": 2}]}}))
+    code, out, err = run(["fls", "classify", str(simdir / "test" / "frames.npz"), "--out", str(tmp_path / "c"),
+                          "--boxes", str(bj), "--no-images"], capsys)
+    assert code == 0 and "bb.json: none of its 1 frame name(s) is an input frame's" in err, err

@@ -33,6 +33,8 @@ def run_eval_cli(n_scans: int, seed: int, json_out: bool, out: Optional[Path], p
             raise InputError(f"--cells must be 'all' or cell numbers like 0,7,19, not '{cells}'") from None
         if not idx or any(not 0 <= i < len(all_cells) for i in idx):
             raise InputError(f"--cells: numbers must be 0..{len(all_cells) - 1}, not '{cells}'")
+        if len(set(idx)) < len(idx):
+            raise InputError(f"--cells: each cell once, not '{cells}'")
         chosen = [all_cells[i] for i in idx]
     check_choice("--detectable", detectable, ("somewhere", "near"))
     # the output folder is made before the evaluation runs (a bad --out fails at once), and the

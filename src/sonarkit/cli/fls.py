@@ -72,6 +72,15 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
             files += [(f, p) for f in frame_files(p)]
         else:
             files.append((p, None))
+    seen, once = set(), []
+    for p, folder in files:                 # a file given twice (or in a folder given too) trains once
+        key = Path(p).resolve()
+        if key in seen:
+            warnings.warn(f"{p}: given more than once; read once")
+            continue
+        seen.add(key)
+        once.append((p, folder))
+    files = once
     skipped = {}
     for p, folder in files:
         try:
@@ -324,6 +333,9 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             bar.update(task, completed=n + 1)
         doc = {"frames": rows, "model": str(model_path) if model_path else "shipped",
                "background": "model" if model.background is not None else "estimated from the input frames"}
+        if boxes_doc is not None and not box_rows:
+            warnings.warn(f"{boxes}: none of its {len(boxes_doc['frames'])} frame name(s) is an input frame's "
+                          f"(the first input: {rows[0]['source'] if rows else inputs[0]}); no box was scored")
         if box_rows:
             doc["boxes_summary"] = {"frames": len(box_rows), "boxes": sum(b["n_boxes"] for b in box_rows),
                                     "found": sum(b["found"] for b in box_rows),
