@@ -367,6 +367,27 @@ def test_an_fls_npz_member_header_larger_than_its_member_is_one_error(tmp_path):
         list(read_frames(q))
 
 
+def test_a_cut_short_fls_npz_of_the_old_layout_gives_its_frames_in_pixel_units(tmp_path):
+    import json as _json
+
+    frames = [_frame(seed=s) for s in range(4)]
+    p = tmp_path / "old.npz"
+    # sonarkit's layout before the fifth session of 2026-12-24: the frames before the geometry
+    np.savez(p, format=np.array("sonarkit-fls"), polar=np.stack([f.polar for f in frames]).astype(np.float32),
+             bearings=frames[0].bearings, ranges=frames[0].ranges, time_s=np.zeros(4),
+             meta=np.array(_json.dumps({"units": "m"})))
+    data = p.read_bytes()
+    fb = frames[0].polar.size * 4
+    start = data.index(np.asarray(frames[0].polar, np.float32).tobytes())
+    q = tmp_path / "cut.npz"
+    q.write_bytes(data[:start + 3 * fb + 11])
+    with pytest.warns(TruncatedDataWarning, match="3 frame\\(s\\) read; written by an older sonarkit") as rec:
+        got = list(read_frames(q))
+    assert len(rec) == 1 and len(got) == 3
+    assert all(g.units == "px" and np.array_equal(g.polar, f.polar) for g, f in zip(got, frames))
+    assert np.all(np.diff(got[0].bearings) > 0) and got[0].ranges[0] == 0.5
+
+
 def test_read_frames_oculus_sample():
     frames = list(read_frames(real_file("oculus", "three_pings_8bit.raw")))
     assert len(frames) == 3 and frames[2].index == 2

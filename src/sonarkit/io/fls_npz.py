@@ -101,14 +101,15 @@ def _truncated_tag(path: Path) -> bool:
 
 def _read_truncated(path: Path) -> Iterator[FLSFrame]:
     """The whole frames of a cut-short ``sonarkit-fls`` archive (no central directory), from its
-    members' local headers, then one warning; the geometry written after the frames (files of
-    sonarkit before 2026-12-24's fifth session) leaves nothing readable: one error."""
+    members' local headers, then one warning; in a file of sonarkit before 2026-12-24's fifth
+    session the geometry came after the frames: its whole frames in pixel units (nominal bearings,
+    bin numbers), said in the warning."""
     from .npz import _from_local_headers, _npy_header, _small_array
 
     size = path.stat().st_size
     with open(path, "rb") as fh:
         members, problem = _from_local_headers(fh, size, _MEMBERS)
-        missing = [n for n in ("format.npy", "bearings.npy", "ranges.npy", "polar.npy") if n not in members]
+        missing = [n for n in ("format.npy", "polar.npy") if n not in members]
         if missing:
             at = f" at byte {problem[0]}" if problem else ""
             raise FormatError(f"{path}: a damaged or truncated .npz archive{at}, before its member {missing[0]}: "
@@ -116,8 +117,11 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
         tag = _small_array(path, fh, members["format.npy"], "US")
         if tag.shape != () or str(tag[()]) != MAGIC:
             raise FormatError(f"{path}: not a sonarkit FLS file (no '{MAGIC}' marker)")
-        bearings = _small_array(path, fh, members["bearings.npy"], "f").astype(float)
-        ranges = _small_array(path, fh, members["ranges.npy"], "f").astype(float)
+        # the geometry: written before the frames since the fifth session of 2026-12-24; a file of
+        # an older sonarkit cut inside its frames has none, and its frames come in pixel units
+        no_geometry = "bearings.npy" not in members or "ranges.npy" not in members
+        bearings = None if no_geometry else _small_array(path, fh, members["bearings.npy"], "f").astype(float)
+        ranges = None if no_geometry else _small_array(path, fh, members["ranges.npy"], "f").astype(float)
         t = _small_array(path, fh, members["time_s.npy"], "f") if "time_s.npy" in members else None
         meta = {}
         if "meta.npy" in members:
@@ -136,9 +140,17 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
                 raise
             raise FormatError(f"{path}: a truncated .npz archive, cut inside the frames' header at byte "
                               f"{m.start + m.avail}: no frame is readable") from None
-        if len(shape) != 3 or fortran or dtype.kind != "f" or shape[1:] != (len(bearings), len(ranges)):
-            raise FormatError(f"{path}: polar {dtype} {shape} does not fit bearings {bearings.shape} and "
-                              f"ranges {ranges.shape}")
+        if no_geometry and len(shape) == 3 and min(shape[1:]) >= 1:
+            from .fls_image import NOMINAL_FOV_DEG
+
+            fov = math.radians(NOMINAL_FOV_DEG)
+            bearings = -fov / 2 + (np.arange(shape[1]) + 0.5) * fov / shape[1]
+            ranges = np.arange(shape[2]) + 0.5
+        if len(shape) != 3 or fortran or dtype.kind != "f" or bearings is None \
+                or shape[1:] != (len(bearings), len(ranges)):
+            raise FormatError(f"{path}: polar {dtype} {shape} does not fit bearings "
+                              f"{None if bearings is None else bearings.shape} and ranges "
+                              f"{None if ranges is None else ranges.shape}")
         fbytes = shape[1] * shape[2] * dtype.itemsize
         k = min(shape[0], max(m.avail - hl, 0) // fbytes) if fbytes else 0
         fh.seek(m.start + hl)
@@ -146,12 +158,16 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
             np.zeros((0,) + shape[1:], dtype)
     if not isinstance(meta, dict):
         meta = {}
+    if no_geometry:
+        meta = {**meta, "units": "px"}
     if t is None or t.shape != (shape[0],):
         t = np.full(shape[0], np.nan)
     yield from _frames(path, polar, bearings, ranges, t, meta)
     where = problem[0] if problem else size
     what = f"file ends inside the frames ({k} of {shape[0]} whole)" if k < shape[0] else "file ends after the frames"
-    warnings.warn(TruncatedDataWarning(f"{path}: {what} at byte {where}; {k} frame(s) read"), stacklevel=2)
+    px = ("; written by an older sonarkit, its geometry after the frames: the frames in pixel units "
+          "(nominal bearings, bin numbers for ranges)") if no_geometry else ""
+    warnings.warn(TruncatedDataWarning(f"{path}: {what} at byte {where}; {k} frame(s) read{px}"), stacklevel=2)
 
 
 #: stored members at least this large are memory mapped; smaller ones are read (one open file a
