@@ -755,15 +755,34 @@ def test_cli_refuses_to_overwrite_its_inputs_and_checks_boxes(simdir, tmp_path, 
     code, _, err = run(["fls", "train", str(rec), "--out", str(rec)], capsys)
     assert one_line_error(code, err) and "is one of the inputs" in err, err
     assert rec.read_bytes() == before
+    # nor a file inside an input folder (a ROS 2 bag's storage or metadata), nor a picture's sidecar
+    from test_io_fls import write_sonar_bag
+
+    bag = tmp_path / "bag"
+    write_sonar_bag(bag, n=3)
+    for inp, victim in ((bag, next(bag.glob("*.db3"))), (next(bag.glob("*.db3")), bag / "metadata.yaml")):
+        before = victim.read_bytes()
+        code, _, err = run(["fls", "train", str(inp), "--out", str(victim)], capsys)
+        assert one_line_error(code, err) and "part of one" in err, err
+        assert victim.read_bytes() == before
+    png = tmp_path / "pic.png"
+    shutil.copyfile(real_file("aris", "marine-debris-aris3k-1001.png"), png)
+    code, _, err = run(["fls", "train", str(png), "--out", str(tmp_path / "pic.png.json")], capsys)
+    last = err.strip().splitlines()[-1]                       # (after the picture's no-sidecar warning)
+    assert code == 2 and last.startswith("sonarkit: error:") and "a sidecar" in last, err
+    assert not (tmp_path / "pic.png.json").exists() and "Traceback" not in err
     # fls evaluate --out the simulated set's own folder: its ROC plots would be read as frames
     sim = tmp_path / "sim"
     shutil.copytree(simdir / "test", sim)
     code, _, err = run(["fls", "evaluate", str(sim), "--out", str(sim)], capsys)
-    assert one_line_error(code, err) and "simulated set's own folder" in err, err
+    assert one_line_error(code, err) and "is a frames folder of the simulated set" in err, err
+    code, _, err = run(["fls", "evaluate", str(sim), "--out", str(sim / "background")], capsys)
+    assert one_line_error(code, err) and "is a frames folder of the simulated set" in err, err
     assert not list(sim.glob("roc_*.png"))
     # boxes without a field, with text for a number, with no width: one line naming the box
     img = real_file("aris", "marine-debris-aris3k-1001.png")
     for box, what in (({"x": 1}, "needs a number 'y'"), ({"x": "a", "y": 1, "w": 2, "h": 2}, "needs a number 'x'"),
+                      ({"x": 10 ** 400, "y": 1, "w": 2, "h": 2}, "needs a number 'x'"),
                       ({"x": 1, "y": 1, "w": -2, "h": 2}, "width or height")):
         bj = tmp_path / "bb.json"
         bj.write_text(json.dumps({"frames": {"marine-debris-aris3k-1001.png": [box]}}))

@@ -108,10 +108,9 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
     out = Path(out)
     if out.exists() and out.is_dir():
         raise InputError(f"{out}: is a folder; give the model's file name (e.g. model.json)")
-    if out.exists():
-        for p, _ in files:
-            if p.is_file() and os.path.samefile(p, out):
-                raise InputError(f"{out}: is one of the inputs; the model would overwrite it (give --out another name)")
+    if _overwrites_input(out, [p for p, _ in files]):
+        raise InputError(f"{out}: is one of the inputs or part of one (a bag's files, a sidecar); the model "
+                         "would overwrite it (give --out another name)")
     t0 = time.perf_counter()
     if frames:
         shapes = {f.polar.shape for f in frames}
@@ -178,6 +177,26 @@ def _boxes_for(boxes_doc: dict, source: str):
     return frames.get(source)
 
 
+def _overwrites_input(out: Path, inputs: list) -> bool:
+    """Whether writing ``out`` would replace something reading ``inputs`` reads: an input file, an
+    existing file inside an input folder (a ROS 2 bag's, a simulated set's) or in the folder of a
+    bag's storage file (its metadata), or an input picture's sidecar (``FRAME.png.json``, the
+    folder's ``geometry.json``; refused even before it exists: the next read would take the model
+    for the picture's geometry)."""
+    o = out.resolve()
+    for p in inputs:
+        p = Path(p).resolve()
+        if p.is_dir():
+            if out.exists() and p in o.parents:
+                return True
+            continue
+        if o == p or o in (p.with_name(p.name + ".json"), p.parent / "geometry.json"):
+            return True
+        if out.exists() and p.suffix.lower() in (".db3", ".mcap") and o.parent == p.parent:
+            return True
+    return False
+
+
 def _check_boxes(path, frames: dict) -> None:
     """Every frame's boxes a list of ``{"x", "y", "w", "h"}`` (finite numbers, ``w`` and ``h``
     positive): one line naming the file, the frame and the box otherwise."""
@@ -189,8 +208,12 @@ def _check_boxes(path, frames: dict) -> None:
                 raise InputError(f"{path}: box {j} of {name} is not an object")
             for key in ("x", "y", "w", "h"):
                 v = b.get(key)
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise InputError(f"{path}: box {j} of {name} needs a number '{key}', not {v!r}")
+                try:
+                    ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+                except OverflowError:                  # an integer beyond any float
+                    ok = False
+                if not ok:
+                    raise InputError(f"{path}: box {j} of {name} needs a number '{key}', not {str(v)[:40]}")
             if b["w"] <= 0 or b["h"] <= 0:
                 raise InputError(f"{path}: box {j} of {name} has a width or height of {b['w']} x {b['h']}")
 
@@ -362,9 +385,10 @@ def run_evaluate(data: Path, out: Path, model_path: Optional[Path] = None, say=e
     from ..eval.fls import evaluate_set, load_sim_set, write_outputs
     from ..fls.model import default_model, load_model
 
-    if Path(out).exists() and Path(data).is_dir() and os.path.samefile(out, data):
-        raise InputError(f"{out}: is the simulated set's own folder; its ROC plots would be read as frames by "
-                         "`fls classify` of it: give --out another folder")
+    if Path(out).exists() and Path(data).is_dir() and any(
+            (Path(data) / sub).is_dir() and os.path.samefile(out, Path(data) / sub) for sub in (".", "background")):
+        raise InputError(f"{out}: is a frames folder of the simulated set; its ROC plots would be read as frames "
+                         "by `fls classify` of it: give --out another folder")
     ss = load_sim_set(data)
     model = load_model(model_path) if model_path is not None else default_model()
     with Staged(out, replace=("roc_*.png",)) as stage:            # a bad --out fails before the work

@@ -50,7 +50,7 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
     check_choice("--frame", frame, FRAMES)
     check_finite("--object-db", object_db)
     if object_db is not None and abs(object_db) > 1000:
-        raise InputError(f"--object-db must be within -1000..1000 dB, not {object_db:g}")
+        raise InputError(f"--object-db must be within -1000..1000 dB, not {object_db!r}")
     check_finite("--blanking", blanking_m, nonnegative=True)
     check_finite("--db-per-count", db_per_count, positive=True)
     if window is not None and (window < 3 or window % 2 == 0):

@@ -254,7 +254,7 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
         raise ValueError("background frames must be 2-D (n_beams, n_bins)")
     nb, nr = shape
     del first
-    if masks is not None and (isinstance(masks, np.ndarray) or np.ndim(masks) == 0 or len(masks) != F):
+    if masks is not None and (isinstance(masks, np.ndarray) or not hasattr(masks, "__len__") or len(masks) != F):
         # one array (or anything else) of the frames' whole size, as np.asarray(...).reshape took it
         masks = np.asarray(masks, dtype=bool).reshape((F, nb, nr))
 

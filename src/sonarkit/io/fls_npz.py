@@ -175,25 +175,22 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
 MAP_MIN_BYTES = 64 << 20
 
 
-def _member(path: Path, name: str):
-    """A stored (uncompressed) member ``name`` (e.g. ``"polar.npy"``) of a whole archive, without
-    numpy allocating from its header first: ``(array, (header bytes, zip CRC), crc_checked)``.
-    Members of :data:`MAP_MIN_BYTES` or more are copy-on-write memory maps (their CRC is for the
-    caller to check as it reads them), smaller ones are read and their CRC checked here
-    (``crc_checked`` tells which). None when numpy should read it (compressed, Fortran-ordered,
-    object or empty dtype, a name ``np.load`` could resolve otherwise); a header that does not
-    fit its member or the file is a :class:`FormatError`."""
+def _stored_header(path: Path, name: str):
+    """Where the stored (uncompressed) member ``name`` of a whole archive keeps its data, read from
+    its local header and .npy header without reading the data: ``(zip info, npy header bytes,
+    data offset, shape, fortran, dtype)``. None when numpy should read the member (compressed, a
+    name ``np.load`` could resolve otherwise, a local header that does not match); a damaged .npy
+    header is a :class:`FormatError`."""
     try:
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
             if name not in names or names.count(name) > 1 or name[:-4] in names:
                 return None
             info = z.getinfo(name)
-    except (zipfile.BadZipFile, OSError, ValueError):
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError):
         return None
     if info.compress_type != zipfile.ZIP_STORED:
         return None
-    size = path.stat().st_size
     fmt = np.lib.format
     try:
         with open(path, "rb") as fh:
@@ -216,46 +213,49 @@ def _member(path: Path, name: str):
             data = fh.tell()
             fh.seek(start)
             head = fh.read(data - start)
-            if fortran or dtype.hasobject or dtype.itemsize == 0 or not shape or 0 in shape:
-                return None
-            nbytes = math.prod(shape) * dtype.itemsize
-            if len(head) + nbytes != info.compress_size or data + nbytes > size:
-                raise FormatError(f"{path}: member {name} holds {info.compress_size - len(head)} bytes, not the "
-                                  f"{nbytes} of its {tuple(shape)} {dtype} header")
-            if nbytes < MAP_MIN_BYTES:
-                fh.seek(data)
-                raw = fh.read(nbytes)
-                arr = np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
-                return arr, (head, info.CRC), zlib.crc32(raw, zlib.crc32(head)) == info.CRC
-    except FormatError:
-        raise
     except Exception as exc:               # numpy's header parser raises what its tokenizer meets
         raise FormatError(f"{path}: member {name} has a damaged header ({exc.__class__.__name__})") from None
+    return info, head, data, tuple(shape), fortran, dtype
+
+
+def _member(path: Path, name: str):
+    """A stored (uncompressed) member ``name`` (e.g. ``"polar.npy"``) of a whole archive, without
+    numpy allocating from its header first: ``(array, (header bytes, zip CRC), crc_checked)``.
+    Members of :data:`MAP_MIN_BYTES` or more are copy-on-write memory maps (their CRC is for the
+    caller to check as it reads them), smaller ones are read and their CRC checked here
+    (``crc_checked`` tells which). None when numpy should read it (see :func:`_stored_header`;
+    also Fortran-ordered, object or empty dtypes); a header that does not fit its member or the
+    file is a :class:`FormatError`."""
+    got = _stored_header(path, name)
+    if got is None:
+        return None
+    info, head, data, shape, fortran, dtype = got
+    if fortran or dtype.hasobject or dtype.itemsize == 0 or not shape or 0 in shape:
+        return None
+    nbytes = math.prod(shape) * dtype.itemsize
+    if len(head) + nbytes != info.compress_size or data + nbytes > path.stat().st_size:
+        raise FormatError(f"{path}: member {name} holds {info.compress_size - len(head)} bytes, not the "
+                          f"{nbytes} of its {shape} {dtype} header")
+    if nbytes < MAP_MIN_BYTES:
+        try:
+            with open(path, "rb") as fh:
+                fh.seek(data)
+                raw = bytearray(fh.read(nbytes))
+        except OSError as exc:
+            raise FormatError(f"{path}: cannot read member {name} ({exc.strerror or exc})") from None
+        ok = zlib.crc32(raw, zlib.crc32(head)) == info.CRC
+        return np.frombuffer(raw, dtype=dtype).reshape(shape), (head, info.CRC), ok
     try:
-        mm = np.memmap(path, dtype=dtype, mode="c", offset=data, shape=tuple(shape))
+        mm = np.memmap(path, dtype=dtype, mode="c", offset=data, shape=shape)
     except (OSError, ValueError):
         return None                        # a file system that does not map: numpy reads it
     return mm, (head, info.CRC), None
 
 
 def _polar_shape(path: Path):
-    """The frames' shape from the ``polar`` member's header (None: numpy must read it)."""
-    try:
-        with zipfile.ZipFile(path) as z:
-            names = z.namelist()
-            if "polar.npy" not in names or "polar" in names or names.count("polar.npy") > 1:
-                return None
-            with z.open("polar.npy") as fh:
-                version = np.lib.format.read_magic(fh)
-                if version == (1, 0):
-                    return tuple(np.lib.format.read_array_header_1_0(fh)[0])
-                if version == (2, 0):
-                    return tuple(np.lib.format.read_array_header_2_0(fh)[0])
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
-        return None
-    except Exception as exc:
-        raise FormatError(f"{path}: member polar.npy has a damaged header ({exc.__class__.__name__})") from None
-    return None
+    """The frames' shape from the ``polar`` member's .npy header (None: numpy must read it)."""
+    got = _stored_header(path, "polar.npy")
+    return None if got is None else got[3]
 
 
 def _raw(a: np.ndarray) -> memoryview:
