@@ -388,6 +388,32 @@ def test_a_cut_short_fls_npz_of_the_old_layout_gives_its_frames_in_pixel_units(t
     assert np.all(np.diff(got[0].bearings) > 0) and got[0].ranges[0] == 0.5
 
 
+@pytest.mark.parametrize("victim", ["bearings", "time_s", "polar"])
+@pytest.mark.parametrize("deflated", [False, True])
+def test_an_fls_npz_header_claiming_more_than_its_member_is_one_error_before_any_allocation(tmp_path, victim,
+                                                                                           deflated):
+    import io
+    import zipfile
+
+    def npy(arr, shape, fortran):
+        b = io.BytesIO()
+        np.lib.format.write_array_header_1_0(b, {"descr": np.lib.format.dtype_to_descr(arr.dtype),
+                                                 "fortran_order": fortran, "shape": shape})
+        return b.getvalue() + arr.tobytes()
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED if deflated else zipfile.ZIP_STORED) as z:
+        for name, arr in (("format", np.array("sonarkit-fls")), ("bearings", np.linspace(-1, 1, 8)),
+                          ("ranges", np.arange(20.0)), ("time_s", np.zeros(2)), ("polar", np.zeros((2, 8, 20), np.float32))):
+            huge = name == victim
+            shape = ((10 ** 12,) if arr.ndim == 1 else (10 ** 9, 8, 20)) if huge else arr.shape
+            z.writestr(name + ".npy", npy(arr, shape, huge and arr.ndim == 3))    # Fortran order: numpy reads it
+    q = tmp_path / "huge.npz"
+    q.write_bytes(buf.getvalue())
+    with pytest.raises(FormatError, match=f"huge.npz: member {victim}.npy holds"):
+        list(read_frames(q))
+
+
 def test_read_frames_oculus_sample():
     frames = list(read_frames(real_file("oculus", "three_pings_8bit.raw")))
     assert len(frames) == 3 and frames[2].index == 2

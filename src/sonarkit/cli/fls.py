@@ -118,7 +118,10 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
             raise InputError(f"{inputs[0]}: annotated frames of several shapes {sorted(shapes)}; train one shape at a time")
         with progress_bar() as bar:
             task = bar.add_task("training", total=3 * len(frames))
-            model = train_model(frames, labels, progress=lambda i, n: bar.update(task, completed=i))
+            try:
+                model = train_model(frames, labels, progress=lambda i, n: bar.update(task, completed=i))
+            except ValueError as exc:            # what the annotations do not allow (no background pixel, ...)
+                raise InputError(f"{inputs[0]}: cannot train on these frames: {exc}") from None
         if unlabelled:
             say(f"sonarkit: note: {len(unlabelled)} frames without labels left out (the annotated ones train every model)")
     else:

@@ -258,6 +258,30 @@ def _polar_shape(path: Path):
     return None if got is None else got[3]
 
 
+def _get(z, path: Path, key: str):
+    """``z[key]`` of an open archive, after its .npy header's size is checked against the member's
+    uncompressed size (numpy would allocate what the header says first)."""
+    name = key + ".npy"
+    try:
+        info = z.zip.getinfo(name)
+        with z.zip.open(name) as fh:
+            version = np.lib.format.read_magic(fh)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+            elif version == (2, 0):
+                shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+            else:
+                raise ValueError(f"npy version {version}")
+    except (KeyError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
+        raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
+    except Exception as exc:               # numpy's header parser raises what its tokenizer meets
+        raise FormatError(f"{path}: member {name} has a damaged header ({exc.__class__.__name__})") from None
+    if not dtype.hasobject and math.prod(shape) * dtype.itemsize > info.file_size:
+        raise FormatError(f"{path}: member {name} holds {info.file_size} bytes, less than its {tuple(shape)} "
+                          f"{dtype} header says")
+    return z[key]
+
+
 def _raw(a: np.ndarray) -> memoryview:
     """A C-contiguous array's bytes as they lie in the file (any dtype)."""
     return memoryview(a.reshape(-1).view(np.uint8))
@@ -292,20 +316,20 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
     z = _load(path)
     check = None
     try:
-        if "format" not in z.files or str(z["format"]) != MAGIC:
+        if "format" not in z.files or str(_get(z, path, "format")) != MAGIC:
             raise FormatError(f"{path}: not a sonarkit FLS file (no '{MAGIC}' marker)")
         got = _member(path, "polar.npy") if "polar" in z.files else None
-        polar, check, checked = got if got is not None else (z["polar"], None, True)
-        bearings = z["bearings"].astype(float)
-        ranges = z["ranges"].astype(float)
+        polar, check, checked = got if got is not None else (_get(z, path, "polar"), None, True)
+        bearings = _get(z, path, "bearings").astype(float)
+        ranges = _get(z, path, "ranges").astype(float)
         if polar.ndim != 3 or bearings.shape != polar.shape[1:2] or ranges.shape != polar.shape[2:3]:
             raise FormatError(f"{path}: polar {polar.shape}, bearings {bearings.shape} and ranges "
                               f"{ranges.shape} do not agree")
         F = polar.shape[0]
-        t = z["time_s"] if "time_s" in z.files else np.full(F, np.nan)
+        t = _get(z, path, "time_s") if "time_s" in z.files else np.full(F, np.nan)
         if t.shape != (F,):
             raise FormatError(f"{path}: time_s has shape {t.shape}, not ({F},)")
-        meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+        meta = json.loads(str(_get(z, path, "meta"))) if "meta" in z.files else {}
         if not isinstance(meta, dict):
             raise FormatError(f"{path}: meta is not a JSON object")
     except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
@@ -365,21 +389,21 @@ def read_fls_npz_extras(path) -> dict:
     try:
         if "polar" in z.files:
             got = _polar_shape(path)
-            F = (got if got is not None else z["polar"].shape)[0]
+            F = (got if got is not None else _get(z, path, "polar").shape)[0]
         else:
             F = 0
         out = {}
         for k in z.files:
             if k.startswith("x_"):
                 got = _member(path, k + ".npy")
-                a = got[0] if got is not None else z[k]
+                a = got[0] if got is not None else _get(z, path, k)
                 if a.shape[:1] != (F,):
                     raise FormatError(f"{path}: {k[2:]} has {a.shape[:1]} entries for {F} frames")
                 if got is not None and not (got[2] if got[2] is not None else _crc_ok(a, got[1])):
                     warnings.warn(TruncatedDataWarning(f"{path}: its {k[2:]} fail their zip CRC (the file is "
                                                        "damaged); read as they are"), stacklevel=2)
                 out[k[2:]] = a
-        out["meta"] = json.loads(str(z["meta"])) if "meta" in z.files else {}
+        out["meta"] = json.loads(str(_get(z, path, "meta"))) if "meta" in z.files else {}
     except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     finally:
