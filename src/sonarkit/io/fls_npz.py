@@ -175,6 +175,18 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
 MAP_MIN_BYTES = 64 << 20
 
 
+def _npy_header_of(fh):
+    """``(shape, fortran, dtype)`` of the .npy header at ``fh``'s position (numpy's parser; it
+    raises what its tokenizer meets on a damaged one)."""
+    fmt = np.lib.format
+    version = fmt.read_magic(fh)
+    if version == (1, 0):
+        return fmt.read_array_header_1_0(fh)
+    if version == (2, 0):
+        return fmt.read_array_header_2_0(fh)
+    raise ValueError(f"npy version {version}")
+
+
 def _stored_header(path: Path, name: str):
     """Where the stored (uncompressed) member ``name`` of a whole archive keeps its data, read from
     its local header and .npy header without reading the data: ``(zip info, npy header bytes,
@@ -191,7 +203,6 @@ def _stored_header(path: Path, name: str):
         return None
     if info.compress_type != zipfile.ZIP_STORED:
         return None
-    fmt = np.lib.format
     try:
         with open(path, "rb") as fh:
             fh.seek(info.header_offset)
@@ -203,13 +214,7 @@ def _stored_header(path: Path, name: str):
                 return None
             start = info.header_offset + 30 + n_name + n_extra
             fh.seek(start)
-            version = fmt.read_magic(fh)
-            if version == (1, 0):
-                shape, fortran, dtype = fmt.read_array_header_1_0(fh)
-            elif version == (2, 0):
-                shape, fortran, dtype = fmt.read_array_header_2_0(fh)
-            else:
-                raise ValueError(f"npy version {version}")
+            shape, fortran, dtype = _npy_header_of(fh)
             data = fh.tell()
             fh.seek(start)
             head = fh.read(data - start)
@@ -265,13 +270,7 @@ def _get(z, path: Path, key: str):
     try:
         info = z.zip.getinfo(name)
         with z.zip.open(name) as fh:
-            version = np.lib.format.read_magic(fh)
-            if version == (1, 0):
-                shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
-            elif version == (2, 0):
-                shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
-            else:
-                raise ValueError(f"npy version {version}")
+            shape, _, dtype = _npy_header_of(fh)
     except (KeyError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     except Exception as exc:               # numpy's header parser raises what its tokenizer meets
