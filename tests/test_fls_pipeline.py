@@ -391,6 +391,15 @@ def test_learned_models_only_on_their_sonar(trained):
     assert not model_applies(model, px, p)
     r = classify_frame(px, model)
     assert r.fit is None and r.scores == {}
+    # nor the model's background (its sonar's levels): the frame's own, as with no background at all
+    from dataclasses import replace as _replace
+
+    assert model.background is not None
+    no_bg = _replace(model, background=None)
+    bright = FLSFrame(f.polar * 4 + 40, f.bearings, f.ranges / 18.0)    # another sonar's levels too
+    for other in (tank, narrow, px, bright):
+        np.testing.assert_array_equal(classify_frame(other, model).labels, classify_frame(other, no_bg).labels)
+    assert (classify_frame(bright, no_bg).labels == LABELS["background"]).mean() > 0.5
 
 
 def test_cli_classify_a_picture_without_geometry_says_no_model_applies(tmp_path, capsys):

@@ -295,12 +295,14 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
                       f"(the first {tiny[0].polar.shape[0]} x {tiny[0].polar.shape[1]})")
         if not frames:
             raise InputError(f"{tiny[0].source}: no frame of at least 2 beams and 2 ranges")
-    # without a model background: one per recording and geometry, from its own frames (robust)
+    # without a model background, or for frames of another sonar than the model's (its background
+    # is that sonar's): one per recording and geometry, from its own frames (robust)
     bgs = {}
-    if model.background is None:
-        groups = {}
-        for f in frames:
+    groups = {}
+    for f in frames:
+        if model.background is None or not model_applies(model, f, cparams):
             groups.setdefault((f.source, f.polar.shape), []).append(f)
+    if groups:
         for key, fs in groups.items():
             step = max(1, len(fs) // 20)
             bp = background_params_for(model, fs[0], cparams)
@@ -326,8 +328,8 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
         more = f" and {len(sources) - 1} other input(s)" if len(sources) > 1 else ""
         warnings.warn(f"{sources[0]}{more}: frames of {fov} degrees to {rmax:g} {units} are outside the model's sonar "
                       f"({trained.get('fov_deg', float('nan')):.0f} degrees to {trained.get('range_max_m', float('nan')):g} "
-                      f"m): interference and ground are not modelled, only the background and obstacles; train a model "
-                      f"on frames of this sonar (sonarkit fls train)")
+                      f"m): interference and ground are not modelled, only the background (from the recording's own "
+                      f"frames) and obstacles; train a model on frames of this sonar (sonarkit fls train)")
     rows = []
     t_all = []
     box_rows = []

@@ -497,7 +497,9 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     t["smooth"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    bg = background if background is not None else model.background
+    applies = model_applies(model, frame, params)
+    # a model's background is its sonar's: for a frame of another sonar, the frame's own
+    bg = background if background is not None else (model.background if applies else None)
     if bg is None:
         bg = fit_background_robust([s], bearings=frame.bearings, params=background_params_for(model, frame, params),
                                    smoothed=True)
@@ -514,7 +516,6 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     m_modem = m_pulse = None                                    # boolean masks, None: empty
     pulse_exclude = None
     pattern = None                                              # the modem's pattern (modem_destripe)
-    applies = model_applies(model, frame, params)
     if it is not None and applies:
         want_m = tuple({score_info(det["modem"]["score"])[0]} - {None}) if "modem" in det else ()
         want_p = tuple({score_info(det[k]["score"])[0] for k in ("pulse_top", "pulse_bottom") if k in det} - {None})
