@@ -273,7 +273,7 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
         bearings = np.linspace(-0.5, 0.5, nb)
     want_prof = bool(params.range_profile and nr >= 8)
     # pass 1: every pixel's maximum over the frames (the histograms' span) and the profile's sample
-    # (at most 16 frames, at most 256 bearings of each)
+    # (every F // 16-th frame, 16 to 31 of them when there are more; at most 256 bearings of each)
     top = None
     f_step, b_step = max(1, F // 16), max(1, nb // 256)
     sample = []
@@ -288,10 +288,10 @@ def fit_background(frames, masks=None, bearings: Optional[np.ndarray] = None,
     # pass 2: each bearing's histogram, frame by frame (np.histogram's bins)
     counts = np.zeros((nb, params.hist_bins), np.int64)
     counts_p = np.zeros((nb, params.hist_bins), np.int64) if prof is not None else None
-    none = np.ones(1, np.float32)
+    no_prof = np.ones(1, np.float32)
     for k in range(F):
         s, v = frame(k)
-        _hist_rows_nb(s, v, edges, none, False, counts)
+        _hist_rows_nb(s, v, edges, no_prof, False, counts)
         if prof is not None:
             _hist_rows_nb(s, v, edges_p, prof, True, counts_p)
     mu, sigma = _fit_counts(counts, edges, params)
@@ -359,8 +359,8 @@ def _fit_counts(counts: np.ndarray, edges: np.ndarray, params: BackgroundParams)
 
 
 def _profile_of_sample(x: np.ndarray) -> Optional[np.ndarray]:
-    """The background's range profile from a sample ``x`` of the frames (at most 16 frames and
-    256 bearings; NaN where not valid): per range bin, the median over the frames' bearings of
+    """The background's range profile from a sample ``x`` of the frames (every F // 16-th frame,
+    at most 256 bearings of each; NaN where not valid): per range bin, the median over the frames' bearings of
     each valid pixel over its bearing's median along the range; scaled to 1 at its median bin,
     floored at a twentieth. None when too few pixels are valid."""
     with warnings.catch_warnings():                                # all-NaN rows and columns: NaN
