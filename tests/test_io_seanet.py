@@ -357,8 +357,8 @@ def test_v4log_corrupt_record_length(tmp_path):
     data = bytearray(p.read_bytes())
     struct.pack_into("<H", data, full[3].offset, 3)
     p.write_bytes(bytes(data))
-    with pytest.warns(TruncatedDataWarning, match=rf"corrupt V4LOG record .*1 corrupt region.*5 beams returned in all "
-                                                  rf"at byte {full[3].offset}; 3 beams were read before it"):
+    with pytest.warns(TruncatedDataWarning, match=rf"corrupt V4LOG record \(length 3\) at byte {full[3].offset}; "
+                                                  rf"3 beams were read before it; in all 1 corrupt region.*5 beams returned"):
         got = list(seanet.read(p))
     # the reader resynchronises on the next two records that follow each other: only the
     # corrupt record is lost

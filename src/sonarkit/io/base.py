@@ -209,12 +209,14 @@ def read_regular(path, what: str) -> bytes:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
 
 
-def warn_truncated(path, offset: int, what: str, n_ok: int) -> None:
+def warn_truncated(path, offset: int, what: str, n_ok: int, in_all: str = "") -> None:
     """The one warning every reader gives for a truncated / corrupt file: where (byte offset),
-    what, and how many beams were read before that point (a reader that resynchronises past a
-    corrupt region says in ``what`` how many it returned in all)."""
+    what, and how many beams were read before that point; ``in_all``: what a reader that
+    resynchronises past corrupt regions found over the whole file (how many regions, bytes and
+    beams), said after."""
     warnings.warn(TruncatedDataWarning(
-        f"{path}: {what} at byte {offset}; {n_ok} beams were read before it"), stacklevel=3)
+        f"{path}: {what} at byte {offset}; {n_ok} beams were read before it" + (f"; {in_all}" if in_all else "")),
+        stacklevel=3)
 
 
 def jsonable_extras(d: Optional[dict], default: Optional[Callable] = None) -> dict:

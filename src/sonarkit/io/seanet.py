@@ -507,9 +507,9 @@ def _read_v4log(path: Path, dec: _Decoder, chunk: int) -> Iterator[Beam]:
         elif truncated_end:
             tail = (size, f"file ends after {n_rec} of {n_lines} records" if n_lines else "file ends early")
         if skip is not None:              # one warning for the file, the end's trouble in it too
-            warn_truncated(path, skip[0], f"corrupt V4LOG record (length {skip[1]}): {skip[3]} corrupt region(s), "
-                           f"{skip[4]} bytes skipped, {n_ok} beams returned in all"
-                           + (f"; {tail[1]} at byte {tail[0]}" if tail else ""), skip[2])
+            warn_truncated(path, skip[0], f"corrupt V4LOG record (length {skip[1]})", skip[2],
+                           f"in all {skip[3]} corrupt region(s), {skip[4]} bytes skipped, {n_ok} beams returned"
+                           + (f"; {tail[1]} at byte {tail[0]}" if tail else ""))
         elif tail is not None:
             warn_truncated(path, tail[0], tail[1], n_ok)
 
