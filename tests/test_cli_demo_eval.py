@@ -93,3 +93,10 @@ def test_eval_msis_refuses_a_cell_listed_twice(capsys):
 
     code, _, err = run(["eval", "msis", "--scans", "2", "--cells", "0,0"], capsys)
     assert one_line_error(code, err) and "each cell once" in err, err
+
+
+def test_version(capsys):
+    import sonarkit
+
+    code, out, err = run(["--version"], capsys)
+    assert code == 0 and out.strip() == f"sonarkit {sonarkit.__version__}" and not err

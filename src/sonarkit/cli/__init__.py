@@ -31,6 +31,22 @@ from .sim import sim_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="sonarkit: sonar recordings to navigation features (MSIS corners, segmentation study, ...).")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        typer.echo(f"sonarkit {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="print the version and exit")) -> None:
+    """sonarkit: sonar recordings to navigation features (MSIS corners, segmentation study, ...)."""
+
+
 app.add_typer(msis_app, name="msis")
 app.add_typer(segment_app, name="segment")
 app.add_typer(sidescan_app, name="sidescan")
