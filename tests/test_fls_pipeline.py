@@ -810,3 +810,10 @@ def test_cli_train_reads_a_file_given_twice_once_and_boxes_naming_no_frame_warn(
     code, out, err = run(["fls", "classify", str(simdir / "test" / "frames.npz"), "--out", str(tmp_path / "c"),
                           "--boxes", str(bj), "--no-images"], capsys)
     assert code == 0 and "bb.json: none of its 1 frame name(s) is an input frame's" in err, err
+
+
+def test_cli_topic_on_no_bag_says_it_changes_nothing(tmp_path, capsys):
+    raw = real_file("oculus", "three_pings_8bit.raw")
+    code, _, err = run(["fls", "classify", str(raw), "--topic", "/x", "--out", str(tmp_path / "o"), "--no-images"],
+                       capsys)
+    assert code == 0 and "--topic /x: no input is a ROS bag; it changes nothing" in err, err

@@ -35,6 +35,16 @@ def _frames_of(inputs: List[Path], topic: Optional[str] = None, sidecar: Optiona
             raise InputError(f"{sidecar}: no such sidecar file")
         load_sidecar(sidecar)            # checked once: a bad sidecar is its own error, not every file's
         opts["sidecar"] = Path(sidecar)
+    if topic is not None:
+        from ..io.fls import detect
+
+        def kind(p):
+            try:
+                return detect(Path(p))
+            except InputError:
+                return None                    # read_frames says what is wrong with it, below
+        if all(kind(p) in ("npz", "oculus", "image") for p in inputs):
+            warnings.warn(f"--topic {topic}: no input is a ROS bag; it changes nothing")
     for p in inputs:
         p = Path(p)
         if not p.exists():

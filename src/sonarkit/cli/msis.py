@@ -56,6 +56,9 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
     if window is not None and (window < 3 or window % 2 == 0):
         raise InputError(f"--window must be an odd number of at least 3, not {window}")
     check_finite("--max-span", max_span_m, positive=True)
+    if method != "window" and (window is not None or max_span_m is not None):
+        warnings.warn(f"--window and --max-span set the sliding window's corners; with --method {method} "
+                      "they change nothing")
     seg = {"method": segment, "db_per_count": db_per_count}
     if level is not None or object_db is not None:
         if level == "fixed" or (level is None and object_db is not None):
