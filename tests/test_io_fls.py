@@ -414,6 +414,27 @@ def test_an_fls_npz_header_claiming_more_than_its_member_is_one_error_before_any
         list(read_frames(q))
 
 
+def test_an_fls_npz_zipfile_cannot_read_is_one_error(tmp_path):
+    import struct
+
+    p = tmp_path / "f.npz"
+    write_fls_npz(p, [_frame(seed=s) for s in range(2)])
+    data = bytearray(p.read_bytes())
+    cd = data.index(b"PK\x01\x02")                          # the first central directory entry
+    bad = bytearray(data)
+    struct.pack_into("<H", bad, cd + 6, 144)               # "version needed to extract": 14.4
+    (tmp_path / "v.npz").write_bytes(bytes(bad))
+    bad = bytearray(data)
+    for k in range(len(bad) - 3):                          # every member marked encrypted
+        if bad[k:k + 4] in (b"PK\x01\x02", b"PK\x03\x04"):
+            off = k + (8 if bad[k + 2] == 1 else 6)
+            struct.pack_into("<H", bad, off, struct.unpack_from("<H", bad, off)[0] | 1)
+    (tmp_path / "e.npz").write_bytes(bytes(bad))
+    for name in ("v.npz", "e.npz"):
+        with pytest.raises(FormatError, match=name):
+            list(read_frames(tmp_path / name))
+
+
 def test_read_frames_oculus_sample():
     frames = list(read_frames(real_file("oculus", "three_pings_8bit.raw")))
     assert len(frames) == 3 and frames[2].index == 2

@@ -250,7 +250,8 @@ def check_npz_archive(path, what: str, name: str) -> None:
                 raise FormatError(f"{path}: compressed members expand far beyond the file's size")
     except zipfile.BadZipFile:
         raise FormatError(f"{path}: not a {name} (not an .npz archive)") from None
-    except NotImplementedError as exc:          # a zip feature Python does not read (its version, ...)
+    except RuntimeError as exc:                 # zipfile's for what it does not read: encryption,
+        # unknown compression methods or zip versions (their error is a RuntimeError subclass)
         raise FormatError(f"{path}: a damaged or unsupported .npz archive ({exc})") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None

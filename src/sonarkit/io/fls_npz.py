@@ -199,7 +199,7 @@ def _stored_header(path: Path, name: str):
             if name not in names or names.count(name) > 1 or name[:-4] in names:
                 return None
             info = z.getinfo(name)
-    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError):
+    except (zipfile.BadZipFile, OSError, ValueError, RuntimeError):
         return None
     if info.compress_type != zipfile.ZIP_STORED:
         return None
@@ -271,7 +271,7 @@ def _get(z, path: Path, key: str):
         info = z.zip.getinfo(name)
         with z.zip.open(name) as fh:
             shape, _, dtype = _npy_header_of(fh)
-    except (KeyError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
+    except (KeyError, zipfile.BadZipFile, EOFError, RuntimeError) as exc:
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     except Exception as exc:               # numpy's header parser raises what its tokenizer meets
         raise FormatError(f"{path}: member {name} has a damaged header ({exc.__class__.__name__})") from None
@@ -331,7 +331,7 @@ def read_fls_npz(path) -> Iterator[FLSFrame]:
         meta = json.loads(str(_get(z, path, "meta"))) if "meta" in z.files else {}
         if not isinstance(meta, dict):
             raise FormatError(f"{path}: meta is not a JSON object")
-    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
+    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, RuntimeError) as exc:
         z.close()
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     z.close()
@@ -362,7 +362,7 @@ def has_zip_directory(path: Path) -> bool:
             return True
     except (zipfile.BadZipFile, OSError, ValueError):
         return False
-    except NotImplementedError as exc:          # a zip feature Python does not read (its version, ...)
+    except RuntimeError as exc:                 # zipfile's for what it does not read (see check_npz_archive)
         raise FormatError(f"{path}: a damaged or unsupported .npz archive ({exc})") from None
 
 
@@ -403,7 +403,7 @@ def read_fls_npz_extras(path) -> dict:
                                                        "damaged); read as they are"), stacklevel=2)
                 out[k[2:]] = a
         out["meta"] = json.loads(str(_get(z, path, "meta"))) if "meta" in z.files else {}
-    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, NotImplementedError) as exc:
+    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, RuntimeError) as exc:
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     finally:
         z.close()
