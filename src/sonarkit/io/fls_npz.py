@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 import warnings
 import zipfile
 import zlib
@@ -175,18 +174,6 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
 MAP_MIN_BYTES = 64 << 20
 
 
-def _npy_header_of(fh):
-    """``(shape, fortran, dtype)`` of the .npy header at ``fh``'s position (numpy's parser; it
-    raises what its tokenizer meets on a damaged one)."""
-    fmt = np.lib.format
-    version = fmt.read_magic(fh)
-    if version == (1, 0):
-        return fmt.read_array_header_1_0(fh)
-    if version == (2, 0):
-        return fmt.read_array_header_2_0(fh)
-    raise ValueError(f"npy version {version}")
-
-
 def _stored_header(path: Path, name: str):
     """Where the stored (uncompressed) member ``name`` of a whole archive keeps its data, read from
     its local header and .npy header without reading the data: ``(zip info, npy header bytes,
@@ -203,18 +190,16 @@ def _stored_header(path: Path, name: str):
         return None
     if info.compress_type != zipfile.ZIP_STORED:
         return None
+    from .npz import _local_header, read_npy_header
+
     try:
         with open(path, "rb") as fh:
-            fh.seek(info.header_offset)
-            lh = fh.read(30)
-            if len(lh) < 30 or lh[:4] != b"PK\x03\x04":
+            loc = _local_header(fh, path.stat().st_size, info.header_offset)
+            if loc is None or loc[0] != name:
                 return None
-            n_name, n_extra = struct.unpack("<HH", lh[26:30])
-            if fh.read(n_name) != name.encode():
-                return None
-            start = info.header_offset + 30 + n_name + n_extra
+            start = loc[6]
             fh.seek(start)
-            shape, fortran, dtype = _npy_header_of(fh)
+            shape, fortran, dtype = read_npy_header(fh)
             data = fh.tell()
             fh.seek(start)
             head = fh.read(data - start)
@@ -266,11 +251,13 @@ def _polar_shape(path: Path):
 def _get(z, path: Path, key: str):
     """``z[key]`` of an open archive, after its .npy header's size is checked against the member's
     uncompressed size (numpy would allocate what the header says first)."""
+    from .npz import read_npy_header
+
     name = key + ".npy"
     try:
         info = z.zip.getinfo(name)
         with z.zip.open(name) as fh:
-            shape, _, dtype = _npy_header_of(fh)
+            shape, _, dtype = read_npy_header(fh)
     except (KeyError, zipfile.BadZipFile, EOFError, RuntimeError) as exc:
         raise FormatError(f"{path}: a damaged sonarkit FLS file ({exc.__class__.__name__})") from None
     except Exception as exc:               # numpy's header parser raises what its tokenizer meets

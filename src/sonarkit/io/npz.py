@@ -179,6 +179,18 @@ def _label(name: str, names: frozenset = _OURS) -> str:
     return name if name in names else "of another name"
 
 
+def read_npy_header(fh, max_header_size: int = _MAX_NPY_HEADER) -> tuple:
+    """``(shape, fortran, dtype)`` of the .npy header at ``fh``'s position, by numpy's parser
+    (versions 1 to 3; it raises what its tokenizer meets on a damaged header, ValueError for
+    another version)."""
+    version = np.lib.format.read_magic(fh)
+    if version == (1, 0):
+        return np.lib.format.read_array_header_1_0(fh, max_header_size=max_header_size)
+    if version in ((2, 0), (3, 0)):
+        return np.lib.format.read_array_header_2_0(fh, max_header_size=max_header_size)
+    raise ValueError(f"npy version {version}")
+
+
 def _npy_header(path: Path, m: _Member, head: bytes):
     """(shape, fortran, dtype, header length) of the .npy bytes ``head`` (the member's start)."""
     # cheap checks first: numpy's parser spends time and memory on a long garbage header
@@ -192,13 +204,7 @@ def _npy_header(path: Path, m: _Member, head: bytes):
         raise FormatError(f"{path}: corrupt .npy header in member {m.name}")
     bio = io.BytesIO(head)
     try:
-        version = np.lib.format.read_magic(bio)
-        if version == (1, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_1_0(bio, max_header_size=_MAX_NPY_HEADER)
-        elif version in ((2, 0), (3, 0)):
-            shape, fortran, dtype = np.lib.format.read_array_header_2_0(bio, max_header_size=_MAX_NPY_HEADER)
-        else:
-            raise ValueError(version)
+        shape, fortran, dtype = read_npy_header(bio)
     except Exception:       # numpy's header parser raises many kinds: all mean a corrupt header
         raise FormatError(f"{path}: corrupt .npy header in member {m.name}") from None
     if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None or \

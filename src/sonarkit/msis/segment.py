@@ -578,6 +578,18 @@ def floor_rule_applies(scan: PolarImage, params: SegmentParams) -> bool:
 
 
 @njit(cache=True)
+def _unwrap_correction(d):
+    """What ``np.unwrap`` adds to the angles after a step ``d`` between consecutive ones: the
+    whole turns beyond pi taken out (0 for a step under pi; a step of exactly pi keeps its sign)."""
+    if not abs(d) >= math.pi:             # (a NaN step corrects nothing, as in numpy)
+        return 0.0
+    dd = (d + math.pi) % (2 * math.pi) - math.pi
+    if dd == -math.pi and d > 0:
+        dd = math.pi
+    return dd - d
+
+
+@njit(cache=True)
 def _unwrapped_cover(bearings):
     """The span of ``np.unwrap(bearings)`` plus the median of its absolute steps (radians), with
     numpy's unwrap rule and its sequential sum of corrections."""
@@ -588,12 +600,7 @@ def _unwrapped_cover(bearings):
     u[0] = bearings[0]
     corr = 0.0
     for t in range(1, n):
-        d = bearings[t] - bearings[t - 1]
-        dd = (d + math.pi) % (2 * math.pi) - math.pi
-        if dd == -math.pi and d > 0:
-            dd = math.pi
-        if abs(d) >= math.pi:
-            corr += dd - d
+        corr += _unwrap_correction(bearings[t] - bearings[t - 1])
         u[t] = bearings[t] + corr
     span = u.max() - u.min()
     if n < 2:
@@ -695,12 +702,7 @@ def _ring_like_runs(beam, r, bear, order, gap, min_r2):
         ph[0] = bear[order[start]]
         corr = 0.0
         for t in range(1, m):
-            d = bear[order[start + t]] - bear[order[start + t - 1]]
-            dd = (d + math.pi) % (2 * math.pi) - math.pi
-            if dd == -math.pi and d > 0:
-                dd = math.pi
-            if abs(d) >= math.pi:
-                corr += dd - d
+            corr += _unwrap_correction(bear[order[start + t]] - bear[order[start + t - 1]])
             ph[t] = bear[order[start + t]] + corr
         mean = 0.0
         for t in range(m):
