@@ -27,15 +27,6 @@ def _frames_of(inputs: List[Path], topic: Optional[str] = None, sidecar: Optiona
 
     opts = {}
     if topic is not None:
-        opts["topic"] = topic
-    if sidecar is not None:
-        from ..io.fls_image import load_sidecar
-
-        if not Path(sidecar).is_file():
-            raise InputError(f"{sidecar}: no such sidecar file")
-        load_sidecar(sidecar)            # checked once: a bad sidecar is its own error, not every file's
-        opts["sidecar"] = Path(sidecar)
-    if topic is not None:
         from ..io.fls import detect
 
         def kind(p):
@@ -45,6 +36,14 @@ def _frames_of(inputs: List[Path], topic: Optional[str] = None, sidecar: Optiona
                 return None                    # read_frames says what is wrong with it, below
         if all(kind(p) in ("npz", "oculus", "image") for p in inputs):
             warnings.warn(f"--topic {topic}: no input is a ROS bag; it changes nothing")
+        opts["topic"] = topic
+    if sidecar is not None:
+        from ..io.fls_image import load_sidecar
+
+        if not Path(sidecar).is_file():
+            raise InputError(f"{sidecar}: no such sidecar file")
+        load_sidecar(sidecar)            # checked once: a bad sidecar is its own error, not every file's
+        opts["sidecar"] = Path(sidecar)
     for p in inputs:
         p = Path(p)
         if not p.exists():
@@ -307,28 +306,27 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             raise InputError(f"{tiny[0].source}: no frame of at least 2 beams and 2 ranges")
     # without a model background, or for frames of another sonar than the model's (its background
     # is that sonar's): one per recording and geometry, from its own frames (robust)
+    applies = [bool(model_applies(model, f, cparams)) for f in frames]
     bgs = {}
     groups = {}
-    for f in frames:
-        if model.background is None or not model_applies(model, f, cparams):
+    for f, ok in zip(frames, applies):
+        if model.background is None or not ok:
             groups.setdefault((f.source, f.polar.shape), []).append(f)
-    if groups:
-        for key, fs in groups.items():
-            step = max(1, len(fs) // 20)
-            bp = background_params_for(model, fs[0], cparams)
-            try:
-                bgs[key] = frame_background(fs[::step], bp)
+    for key, fs in groups.items():
+        step = max(1, len(fs) // 20)
+        bp = background_params_for(model, fs[0], cparams)
+        try:
+            bgs[key] = frame_background(fs[::step], bp)
+        except ValueError:
+            try:                                    # the sampled frames were blank: all of them
+                bgs[key] = frame_background(fs, bp)
             except ValueError:
-                try:                                    # the sampled frames were blank: all of them
-                    bgs[key] = frame_background(fs, bp)
-                except ValueError:
-                    raise InputError(f"{key[0]}: no echo in any frame (every pixel 0 or invalid): "
-                                     "nothing to classify") from None
+                raise InputError(f"{key[0]}: no echo in any frame (every pixel 0 or invalid): "
+                                 "nothing to classify") from None
     # the learned templates and detectors belong to the sonar they were learned on: say so, once a
     # recording and geometry, when a frame is outside it (only the background and obstacles run)
     outside = {}
     trained = model.trained_on or {}
-    applies = [bool(model_applies(model, f, cparams)) for f in frames]
     for f, ok in zip(frames, applies):
         if not ok and f.units == "m":            # a pixel-unit frame has had its own warning
             g = outside.setdefault((round(math.degrees(f.fov)), round(f.range_max, 2), f.units), [])
