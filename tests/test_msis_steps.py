@@ -456,6 +456,24 @@ def test_wall_extension_rules_on_a_corner_whose_walls_stop_3m_short():
     assert np.trace(cl[0].cov) > 1.5 * np.trace(cj[0].cov)
 
 
+def test_the_corner_echo_carries_no_wall_shorter_than_echo_min_length():
+    """A 0.7 m segment (a pillar's face, a fragment) extended 2 m to an echo: its direction is too
+    loose to carry that far, and it lay behind most false echo corners of our simulator."""
+    ex, ey = _corner_echo()
+
+    def echo_corners(length_m, params=WallParams()):
+        x, y = _two_walls(stop_m=2.0, length_m=length_m, spacing=0.05)
+        walls = extract_walls(x, y, params)
+        assert len(walls) == 2 and min(w.length for w in walls) == pytest.approx(length_m, abs=0.1)
+        px, py = np.concatenate([x, ex]), np.concatenate([y, ey])
+        inten = np.concatenate([np.full(len(x), 80.0), np.full(len(ex), 200.0)])
+        return [c for c in wall_corners(walls, params, points=(px, py, inten)) if c.rule == "extended_echo"]
+
+    assert len(echo_corners(0.95)) == 1
+    assert echo_corners(0.7) == []
+    assert len(echo_corners(0.7, WallParams(echo_min_length_m=0.0))) == 1   # the rule off
+
+
 def test_extended_corner_needs_the_sonar_inside_its_wedge_and_a_clear_sight_line():
     xl, yl = _two_walls(stop_m=3.0, length_m=6.0)
     walls = extract_walls(xl, yl)
@@ -649,7 +667,7 @@ def _ringing_scan(seed=4, wall_bins=None, wall_excess=40.0):
 def test_dering_finds_a_wall_inside_the_ringing_and_nothing_in_ringing_alone():
     from sonarkit.msis.segment import dering, scan_levels
 
-    p = SegmentParams()
+    p = SegmentParams(link_k=0.0)       # dering alone (linking is tested in test_msis_link.py)
     # ringing alone: the blanking ends with it, and looking inside it finds (almost) nothing
     scan = _ringing_scan()
     lv = scan_levels(scan, p)

@@ -165,8 +165,12 @@ def test_floor_echo_on_every_bearing_is_not_noise():
     behind = [i for i in range(nb) if wall_r[i] > 2.9]
     assert len(behind) > 0.3 * nb
     assert on_wall(MsisParams(), everywhere) >= 0.9 * nb
-    off = MsisParams(segment=SegmentParams(dering_rings=False))
-    assert on_wall(MsisParams(), behind) >= on_wall(off, behind) + 5
+    # the floor rule alone (linking beam to beam, SegmentParams.link_k, also recovers the wall behind
+    # the floor echo here: both give 164 of its beams)
+    on = MsisParams(segment=SegmentParams(link_k=0.0))
+    off = MsisParams(segment=SegmentParams(dering_rings=False, link_k=0.0))
+    assert on_wall(on, behind) >= on_wall(off, behind) + 5
+    assert on_wall(MsisParams(), behind) >= on_wall(on, behind)
 
 
 def test_bowed_wall_hand_computed():

@@ -24,7 +24,7 @@ import numpy as np
 
 from .harness import pct as _pct
 
-__all__ = ["evaluate_tanks", "tank_cells", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
+__all__ = ["evaluate_tanks", "tank_cells", "tank_scene", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
 
 TOL_M = 0.3
 TOL_TIGHT_M = 0.2
@@ -61,13 +61,15 @@ def _match(found, truth, tol):
     return m["n_hit"], m["n_false"]
 
 
-def _one(job) -> dict:
+def tank_scene(seed: int, ci: int, k: int, cell: Optional[dict] = None):
+    """Scene ``k`` of cell ``ci`` (:func:`tank_cells`) as the evaluation draws it: ``(scans,
+    truth)``, the scans read back from its Ping360 byte stream and its corners within range
+    (:func:`~sonarkit.sim.tank.tank_corners`)."""
     from ..io.ping360 import read as read_ping360
-    from ..msis.pipeline import process_scan
     from ..msis.scans import assemble_scans
     from ..sim.tank import random_tank, tank_bytes, tank_corners
 
-    ci, cell, k, seed = job
+    cell = cell if cell is not None else tank_cells()[ci]
     rng = np.random.default_rng([seed, ci, k])
     sc = random_tank(rng, cell["material"], cell["glint"], cell["step_grad"])
     data, info = tank_bytes(sc, rng, info=True)
@@ -78,7 +80,14 @@ def _one(job) -> dict:
         scans = list(assemble_scans(read_ping360(path)))
     finally:
         os.unlink(path)
-    truth = [t for t in tank_corners(sc, info["seen_m"]) if t["in_range"]]
+    return scans, [t for t in tank_corners(sc, info["seen_m"]) if t["in_range"]]
+
+
+def _one(job) -> dict:
+    from ..msis.pipeline import process_scan
+
+    ci, cell, k, seed = job
+    scans, truth = tank_scene(seed, ci, k, cell)
     det = [t for t in truth if t["detectable"]]
     out = {"cell": ci, "n_true": len(truth), "n_detectable": len(det), "n_scans": len(scans), "variants": {}}
     for name, p in _variants().items():

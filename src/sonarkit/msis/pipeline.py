@@ -82,12 +82,17 @@ def scan_points(scan: PolarImage, params: MsisParams = MsisParams(), track: Opti
     levels = scan_levels(scan, params.segment, noise=noise)
     ringing = float(levels[1])
     scan, levels = dering(scan, levels, params.segment, noise=noise)
-    ret = segment_beams(scan, params.segment, levels)
+    nfloor = noise[0] if noise is not None else None
+    # the rings are found on the returns over the object level alone: linked returns along a ring
+    # would look like a wall's smile and spare it (SegmentParams.link_k)
+    ret = segment_beams(scan, params.segment, levels, floor=nfloor, link=False)
     r_max = float(scan.ranges[-1] + scan.bin_length / 2) if len(scan.ranges) else None
     rings = ring_ranges(ret, scan.bin_length, params.segment, range_max_m=r_max)
     if rings:                       # pick the returns again with the surface / bottom rings masked
         spare = ring_spared_beams(ret, rings, scan.n_beams, params.segment)
-        ret = segment_beams(mask_rings(scan, rings, spare), params.segment, levels)
+        ret = segment_beams(mask_rings(scan, rings, spare), params.segment, levels, floor=nfloor)
+    elif params.segment.link_k > 0:
+        ret = segment_beams(scan, params.segment, levels, floor=nfloor)
     ret.levels = np.asarray(levels[0], dtype=float)
     ret.ringing_m = ringing if levels[1] < ringing else 0.0
     closed = is_full_scan(scan.bearings)
@@ -140,6 +145,7 @@ def adapt_walls(wp: WallParams, ranges: np.ndarray, bearings: np.ndarray,
         ch.update(inlier_m=max(wp.inlier_m * k, floor), gap_m=wp.gap_m * k,
                   min_length_m=max(wp.min_length_m * k, floor), join_m=wp.join_m * k,
                   echo_radius_m=wp.echo_radius_m * k, extend_min_length_m=wp.extend_min_length_m * k,
+                  echo_min_length_m=wp.echo_min_length_m * k,
                   echo_blob_m=max(wp.echo_blob_m * k, floor), echo_sigma_m=wp.echo_sigma_m * k,
                   ring_min_rms_m=wp.ring_min_rms_m * k, merge_m=wp.merge_m * k,
                   sigma_floor_m=wp.sigma_floor_m * k)

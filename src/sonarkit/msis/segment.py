@@ -113,6 +113,20 @@ class SegmentParams:
         of at least ``floor_min_m`` (0.3 m, at most 5 % of the range): a wall is a thin band even
         where it lies at one range on every beam (a round tank, a narrow sector square on to a
         wall), a floor echo lasts.
+    link_k, link_window_m: (ours, issue 5's cross-check; ``method="max"`` with ``level="noise"``;
+        ``link_k`` 0: off) a beam with no return over its object level takes one at ``link_k``
+        noise spreads over its floor (2.5, against ``noise_k`` 4) where it continues a
+        neighbouring beam's return: the highest bin within ``link_window_m`` of the range that
+        return and the one before it predict, a peak inside that window, followed beam by beam
+        both ways (:func:`_link_beams`; hysteresis, as in Canny's edges). A smooth wall's echo fades
+        away from normal incidence and dips under the object level in every other beam before it
+        ends, too few points for a wall. On the development seeds (second simulator's tanks, seeds 3
+        / 4, 1440 corners each; ``sonarkit eval msis`` seed 11, 40 scans a cell) it raised the
+        corners found from 86.7 / 90.8 % to 90.8 / 93.0 % (the smooth 2-gradian cells 80.0 ->
+        90.8 % and 82.5 -> 92.5 % on seed 3) at 0.6 / 0.5 -> 0.4 / 0.5 % false, and our own cells'
+        hits from 2791 to 2805 of 2907 at 162 -> 160 false; 2 spreads found a little more in the
+        tanks for 9 more false corners of our own, 3 less (0.05 / 0.2 m: 1 and 0 points less in the
+        tanks).
     cfar_train, cfar_guard, cfar_pfa: CA-CFAR training and guard cells (each side) and the false
         alarm probability (exponential power model: alpha = N (Pfa^(-1/N) - 1)). 48 / 12 cells
         (0.8 / 0.2 m at 600 bins over 10 m) were chosen on simulated scans: an oblique wall
@@ -148,6 +162,8 @@ class SegmentParams:
     dering_min_beams: int = 32
     dering_rings: bool = True
     floor_min_m: float = 0.3
+    link_k: float = 2.5
+    link_window_m: float = 0.1
 
 
 @dataclass
@@ -198,6 +214,43 @@ def _max_per_beam(img, first_bin, thr_rows):
                 if row[j] == best:
                     out[i] = first_bin + j
                     break
+    return out
+
+
+@njit(cache=True)
+def _link_beams(img, first_bin, cols, low_rows, window):
+    """Beams without a return (``cols`` -1) take one where a neighbouring beam's return continues:
+    the highest bin within ``window`` bins of the range the neighbour's return (and the one before
+    it, for the slope) predicts, when it reaches the beam's ``low_rows`` level. Forward, then
+    backward over the beams, so that a chain of linked returns follows a fading echo."""
+    n, m = img.shape
+    out = cols.copy()
+    for direction in (1, -1):
+        i = 0 if direction == 1 else n - 1
+        for _ in range(n - 1):
+            j = i + direction
+            if out[i] >= 0 and out[j] < 0:
+                c = out[i]
+                p = i - direction
+                if 0 <= p < n and out[p] >= 0:
+                    d = c - out[p]
+                    if d > window:
+                        d = window
+                    elif d < -window:
+                        d = -window
+                    c = c + d
+                a = max(first_bin, c - window)
+                b = min(m, c + window + 1)
+                if a < b:
+                    best = a
+                    for k in range(a + 1, b):
+                        if img[j, k] > img[j, best]:
+                            best = k
+                    # inside the window, so a peak along the range and not the flank of something
+                    # brighter beyond it
+                    if a < best < b - 1 and img[j, best] >= low_rows[j]:
+                        out[j] = best
+            i = j
     return out
 
 
@@ -1001,7 +1054,8 @@ def cfar_mask(scan: PolarImage, params: SegmentParams = SegmentParams(), blank_m
                       alpha, floor)
 
 
-def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), levels=None) -> Returns:
+def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), levels=None, floor=None,
+                  link: bool = True) -> Returns:
     """Segment every beam of a scan; returns the kept returns in beam order.
 
     Document A, "Data segmentation": blanking, the object threshold (the document's 22 dB with
@@ -1013,6 +1067,13 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
     img = scan.intensities
     if params.method == "max":
         cols = _max_per_beam(img, fb, thr)
+        if link and params.link_k > 0 and params.level == "noise" and img.shape[0] >= 3:
+            if floor is None:
+                floor = noise_levels(scan, params)[0]
+            thr_a = np.asarray(thr, dtype=np.float64)
+            low = floor + (thr_a - floor) * (params.link_k / max(params.noise_k, 1e-9))
+            w = max(2, int(round(params.link_window_m / max(float(scan.bin_length), 1e-9))))
+            cols = _link_beams(np.ascontiguousarray(img), fb, cols, np.ascontiguousarray(low, dtype=np.float64), w)
         rows = np.nonzero(cols >= 0)[0]
         cols = cols[rows]
     elif params.method == "local_maxima":

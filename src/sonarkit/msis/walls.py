@@ -72,7 +72,14 @@ class WallParams:
     ``echo_min_points`` returns within ``echo_radius_m + echo_radius_per_m r +
     echo_radius_per_ext e`` (``e`` the extension) and off every third wall; or both walls at least
     ``extend_min_length_m`` long and extended by at most ``extend_ratio`` of their length; never
-    more than ``max_extension_m``. The corner sits where the two lines meet. ``echo_fuse`` also
+    more than ``max_extension_m``. The corner sits where the two lines meet. ``echo_min_length_m``
+    (ours, the seventh session of 2026-12-24; 0: off): the echo carries only walls of at least
+    0.8 m (a near wall seen square on excepted): a shorter segment's direction is too loose to be
+    carried metres, and such segments (a pillar's face, a fragment) lay behind most false echo
+    corners of our simulator (seed 1's 18 standard cells: 51 of the 108 false echo corners had
+    a wall under 0.8 m, against 21 of 2,439 true ones). On the development seed 11 (23 cells, 40
+    scans a cell), with returns linked from beam to beam (``SegmentParams.link_k``): 2805 -> 2797
+    of 2907 corners found, 160 -> 135 false; 0.7 / 0.9 m gave 2803 / 146 and 2787 / 125. ``echo_fuse`` also
     fuses that point with the echo's arc (the returns within ``echo_blob_m`` of the brightest
     one's range, ``echo_sigma_m`` floor; information-weighted), off by default: the arc's
     centroid lies farther from the corner than the lines' meeting point (on 65 extended corners of
@@ -145,6 +152,7 @@ class WallParams:
     echo_fuse: bool = False
     echo_off_walls: bool = False
     echo_radius_per_ext: float = 0.04
+    echo_min_length_m: float = 0.8
     echo_blob_m: float = 0.1
     ring_ratio: float = 1.5
     ring_min_rms_m: float = 0.015
@@ -707,7 +715,11 @@ def wall_corners(walls: list[Wall], params: WallParams = WallParams(), points=No
                 long_enough = all((frames[q][2] >= params.extend_min_length_m and e <= params.extend_ratio * frames[q][2])
                                   or (W.square_on and e <= params.square_on_max_ext_m)
                                   for q, e, W in zip((a, b), exts, (A, B)))
-                if n_echo >= params.echo_min_points:
+                # the corner's echo may carry a wall of at least echo_min_length_m that far (a
+                # shorter segment's direction is too loose to be carried metres)
+                echo_ok = all(e <= join or W.square_on or W.length >= params.echo_min_length_m
+                              for e, W in zip(exts, (A, B)))
+                if n_echo >= params.echo_min_points and echo_ok:
                     rule = "extended_echo"
                 elif long_enough:
                     rule = "extended_length"
