@@ -22,7 +22,7 @@ def test_link_beams_follows_a_fading_line_both_ways_and_stops_where_it_ends():
     img[10, 150] = 30.0                                # faint, but far from where beam 9 points
     img[0, 94] = 15.0                                  # on the line, under the low level
     low = np.full(12, 20.0)
-    out = _link_beams(img, 0, cols, low, 5)
+    out = _link_beams(img, 0, cols, low, 5, np.arange(12.0), 1.5, False)
     for b in range(2, 10):
         assert out[b] == 100 + 2 * (b - 5), b
     assert out[10] == -1 and out[11] == -1            # nothing in beam 10's window: the chain ends
@@ -34,11 +34,11 @@ def test_link_beams_takes_no_window_edge_and_needs_a_neighbour():
     img = np.full((3, 50), 10.0)
     img[1, 30] = 40.0                                  # the brightest of beam 1's window, at its edge
     cols = np.array([20, -1, -1], np.int64)
-    out = _link_beams(img, 0, cols, np.full(3, 20.0), 10)
+    out = _link_beams(img, 0, cols, np.full(3, 20.0), 10, np.arange(3.0), 1.5, False)
     assert out[1] == -1                                # a flank of something beyond, not a peak
     img2 = np.full((3, 50), 10.0)
     img2[2, 20] = 40.0
-    out2 = _link_beams(img2, 0, np.array([20, -1, -1], np.int64), np.full(3, 20.0), 3)
+    out2 = _link_beams(img2, 0, np.array([20, -1, -1], np.int64), np.full(3, 20.0), 3, np.arange(3.0), 1.5, False)
     assert out2[2] == -1                               # beam 1 has no return: beam 2 is nobody's continuation
 
 
@@ -117,3 +117,70 @@ def test_linking_finds_the_far_wall_of_a_tank_scene_it_missed():
     h_on, n_on = hits(MsisParams())
     assert h_off == 0 and n_off == 0
     assert h_on >= 2 and n_on == h_on
+
+
+def _wall_scan(centre_beam, n=200, step_deg=1.8, seed=5):
+    """A full turn of bounded noise with a flat wall 5 m away, its normal at ``centre_beam``:
+    strong within 3 beams of it, under the object level but over the linking level for 17 more
+    beams on each side."""
+    rng = np.random.default_rng(seed)
+    img = rng.uniform(20.0, 40.0, (n, 600))
+    ranges = bin_ranges(600, 10.0)
+    truth = {}
+    for off in range(-20, 21):
+        b = (centre_beam + off) % n
+        j = int(np.argmin(np.abs(ranges - 5.0 / math.cos(math.radians(off * step_deg)))))
+        truth[b] = j
+        img[b, j] = 200.0 if abs(off) <= 3 else 55.0
+    return _scan(img, step_deg=step_deg), truth
+
+
+def test_a_full_turn_links_across_its_seam_and_a_sector_does_not_wrap():
+    for centre in (100, 196, 3):
+        scan, truth = _wall_scan(centre)
+        got = dict(zip(*(a.tolist() for a in (segment_beams(scan).beam, segment_beams(scan).bin))))
+        assert all(got.get(b) == j for b, j in truth.items()), centre
+    # the same beams as an open sector (a half turn, its ends 180 degrees apart): nothing wraps
+    scan, truth = _wall_scan(196)
+    half = PolarImage(scan.intensities, scan.bearings * 0.5, scan.ranges, scan.times, settings=scan.settings)
+    r = segment_beams(half)
+    assert not any(b in r.beam.tolist() for b in range(0, 17))
+
+
+def test_no_link_across_dropped_beams():
+    """An arc at one range (a round tank's wall), strong on 7 beams and faint on the others: the
+    faint part is followed up to a gap of dropped beams and not across it."""
+    rng = np.random.default_rng(6)
+    img = rng.uniform(20.0, 40.0, (200, 600))
+    img[60:141, 300] = 55.0
+    img[97:104, 300] = 200.0
+    scan = _scan(img)
+    keep = np.r_[0:110, 125:200]                       # 15 beams (27 degrees) dropped
+    cut = PolarImage(scan.intensities[keep], scan.bearings[keep], scan.ranges, scan.times[keep], settings=scan.settings)
+    beams = keep[segment_beams(cut).beam].tolist()
+    assert set(range(60, 110)) <= set(beams)           # followed both ways up to the gap
+    assert not any(125 <= b <= 140 for b in beams)     # not across it
+    full = segment_beams(scan).beam.tolist()
+    assert set(range(60, 141)) <= set(full)            # with every beam there, the whole arc
+
+
+def test_rings_are_found_before_the_linking():
+    """A scan of our simulator (seed 1, smooth walls at 0 dB with a corner echo, scan 84) with a
+    surface ring at 2.1 m: linked along the ring, its returns traced a wall's smile, the ring was
+    spared, and a wall and two of the four corners were lost."""
+    from sonarkit.eval import msis as E
+    from sonarkit.msis.pipeline import MsisParams, process_scan
+    from sonarkit.msis.scans import assemble_scans
+    from sonarkit.sim import msis as sim
+
+    ci, k, seed = 9, 84, 1
+    cell = E.default_cells(100)[ci]
+    assert (cell["echo"], cell["gain_db"], cell["corner_echo"]) == ("smooth", 0.0, True)
+    s_seed = seed * 1000003 + ci * 10007 + k
+    env, prm, start = sim.random_scenario(s_seed, drift=False, echo=cell["echo"], gain_db=cell["gain_db"],
+                                          corner_echo=cell["corner_echo"], counts=cell["counts"])
+    rec = sim.simulate_scans(env, prm, 1, np.random.default_rng(s_seed), start_pose=start)
+    scan = list(assemble_scans(rec.beams))[0]
+    truth = E.truth_corners_for_scan(rec.truth, 0, "middle", ideal=E.ideal_echo(env, prm, start), rule="somewhere")
+    m = E.match_corners(process_scan(scan, MsisParams()).corners, truth)
+    assert m["n_true"] == 4 and m["n_hit"] == 4 and m["n_false"] == 0

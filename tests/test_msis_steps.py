@@ -472,6 +472,17 @@ def test_the_corner_echo_carries_no_wall_shorter_than_echo_min_length():
     assert len(echo_corners(0.95)) == 1
     assert echo_corners(0.7) == []
     assert len(echo_corners(0.7, WallParams(echo_min_length_m=0.0))) == 1   # the rule off
+    # a short wall that reaches the corner is not carried: with a long one extended to the echo, a corner
+    t = np.arange(0.05, 0.75, 0.05)
+    t2 = np.arange(2.0, 4.0, 0.05)
+    x = np.concatenate([6.0 - t, np.full_like(t2, 6.0)])
+    y = np.concatenate([np.full_like(t, 2.0), 2.0 - t2])
+    walls = extract_walls(x, y)
+    assert len(walls) == 2
+    px, py = np.concatenate([x, ex]), np.concatenate([y, ey])
+    inten = np.concatenate([np.full(len(x), 80.0), np.full(len(ex), 200.0)])
+    cs = wall_corners(walls, WallParams(), points=(px, py, inten))
+    assert len(cs) == 1 and cs[0].rule == "extended_echo" and math.hypot(cs[0].x - 6.0, cs[0].y - 2.0) < 0.1
 
 
 def test_extended_corner_needs_the_sonar_inside_its_wedge_and_a_clear_sight_line():
@@ -677,6 +688,8 @@ def test_dering_finds_a_wall_inside_the_ringing_and_nothing_in_ringing_alone():
     r = segment_beams(s2, p, lv2)
     # (a lower blanking alone would pick the ringing in all 200 beams)
     assert np.count_nonzero(r.range < 1.2) <= 10
+    # with the default linking, a speck's neighbours at most (12 of 200 beams)
+    assert np.count_nonzero(segment_beams(s2, SegmentParams(), lv2).range < 1.2) <= 15
     # a wall 0.6 m away (bin 36) on 20 beams, 60 counts over the ringing: hidden by the blanking,
     # found by looking inside the ringing; gone again when dering is off
     scan = _ringing_scan(wall_bins=(slice(90, 110), 36), wall_excess=60.0)

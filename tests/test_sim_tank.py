@@ -171,6 +171,9 @@ def test_floor_echo_on_every_bearing_is_not_noise():
     off = MsisParams(segment=SegmentParams(dering_rings=False, link_k=0.0))
     assert on_wall(on, behind) >= on_wall(off, behind) + 5
     assert on_wall(MsisParams(), behind) >= on_wall(on, behind)
+    # with the default linking the floor rule still matters over the whole turn
+    linked_off = MsisParams(segment=SegmentParams(dering_rings=False))
+    assert on_wall(MsisParams(), everywhere) >= on_wall(linked_off, everywhere) + 50
 
 
 def test_bowed_wall_hand_computed():

@@ -42,14 +42,16 @@ def _variants() -> dict:
     return {"walls": MsisParams(),
             "walls_no_spread_cap": MsisParams(segment=SegmentParams(spread_segments=1)),
             "walls_no_floor_rule": MsisParams(segment=SegmentParams(dering_rings=False)),
-            "walls_before": MsisParams(segment=SegmentParams(spread_segments=1, dering_rings=False)),
+            "walls_no_link": MsisParams(segment=SegmentParams(link_k=0.0)),
+            "walls_before": MsisParams(segment=SegmentParams(spread_segments=1, dering_rings=False, link_k=0.0)),
             "window": MsisParams(method="window")}
 
 
 VARIANT_NOTES = {"walls": "default",
                  "walls_no_spread_cap": "noise spread over whole beams only (no range-segment cap)",
                  "walls_no_floor_rule": "no floor rule (an echo from one range on every bearing counted as noise)",
-                 "walls_before": "neither level rule (the levels before this check)",
+                 "walls_no_link": "no returns linked from beam to beam",
+                 "walls_before": "neither level rule nor linking (the levels before this check)",
                  "window": "document A's sliding window, noise levels"}
 
 

@@ -20,7 +20,7 @@ from .corners import Corner, CornerParams, detect_corners
 from .motion import beam_poses, compensate, reference_index
 from .scans import ScanParams, assemble_scans
 from .segment import (AverageParams, Returns, SegmentParams, _step_stats, average_image, average_ranges, is_full_scan,
-                      dering, mask_rings, noise_levels, ring_ranges, ring_spared_beams, scan_levels, segment_beams)
+                      dering, link_returns, mask_rings, noise_levels, ring_ranges, ring_spared_beams, scan_levels, segment_beams)
 from .walls import Wall, WallParams, drop_rings, extract_walls, square_on_walls, wall_corners
 
 METHODS = ("window", "walls")
@@ -91,8 +91,8 @@ def scan_points(scan: PolarImage, params: MsisParams = MsisParams(), track: Opti
     if rings:                       # pick the returns again with the surface / bottom rings masked
         spare = ring_spared_beams(ret, rings, scan.n_beams, params.segment)
         ret = segment_beams(mask_rings(scan, rings, spare), params.segment, levels, floor=nfloor)
-    elif params.segment.link_k > 0:
-        ret = segment_beams(scan, params.segment, levels, floor=nfloor)
+    else:
+        ret = link_returns(scan, ret, params.segment, levels, floor=nfloor)
     ret.levels = np.asarray(levels[0], dtype=float)
     ret.ringing_m = ringing if levels[1] < ringing else 0.0
     closed = is_full_scan(scan.bearings)

@@ -116,17 +116,14 @@ class SegmentParams:
     link_k, link_window_m: (ours, issue 5's cross-check; ``method="max"`` with ``level="noise"``;
         ``link_k`` 0: off) a beam with no return over its object level takes one at ``link_k``
         noise spreads over its floor (2.5, against ``noise_k`` 4) where it continues a
-        neighbouring beam's return: the highest bin within ``link_window_m`` of the range that
-        return and the one before it predict, a peak inside that window, followed beam by beam
-        both ways (:func:`_link_beams`; hysteresis, as in Canny's edges). A smooth wall's echo fades
-        away from normal incidence and dips under the object level in every other beam before it
-        ends, too few points for a wall. On the development seeds (second simulator's tanks, seeds 3
-        / 4, 1440 corners each; ``sonarkit eval msis`` seed 11, 40 scans a cell) it raised the
-        corners found from 86.7 / 90.8 % to 90.8 / 93.0 % (the smooth 2-gradian cells 80.0 ->
-        90.8 % and 82.5 -> 92.5 % on seed 3) at 0.6 / 0.5 -> 0.4 / 0.5 % false, and our own cells'
-        hits from 2791 to 2805 of 2907 at 162 -> 160 false; 2 spreads found a little more in the
-        tanks for 9 more false corners of our own, 3 less (0.05 / 0.2 m: 1 and 0 points less in the
-        tanks).
+        neighbouring beam's return: the highest bin within ``link_window_m`` (at least two bins) of
+        the range that return and the one before it predict, a peak inside that window, followed
+        beam by beam both ways (:func:`link_returns`; hysteresis, as in Canny's edges), across a
+        full turn's seam but not across dropped beams (a step over 1.5 times the median). A smooth
+        wall's echo fades away from normal incidence and dips under the object level in every
+        other beam before it ends, too few points for a wall. Chosen on the second simulator's
+        tanks (development seeds 3 / 4) and our own seed 11 against 2 and 3 spreads, 5 and 20 cm; it
+        costs our simulator's long ranges (20 and 30 m) some corners (README, *The seventh session*).
     cfar_train, cfar_guard, cfar_pfa: CA-CFAR training and guard cells (each side) and the false
         alarm probability (exponential power model: alpha = N (Pfa^(-1/N) - 1)). 48 / 12 cells
         (0.8 / 0.2 m at 600 bins over 10 m) were chosen on simulated scans: an oblique wall
@@ -218,21 +215,28 @@ def _max_per_beam(img, first_bin, thr_rows):
 
 
 @njit(cache=True)
-def _link_beams(img, first_bin, cols, low_rows, window):
+def _link_beams(img, first_bin, cols, low_rows, window, bearings, max_step, closed):
     """Beams without a return (``cols`` -1) take one where a neighbouring beam's return continues:
     the highest bin within ``window`` bins of the range the neighbour's return (and the one before
     it, for the slope) predicts, when it reaches the beam's ``low_rows`` level. Forward, then
-    backward over the beams, so that a chain of linked returns follows a fading echo."""
+    backward over the beams, so that a chain of linked returns follows a fading echo. Beams more
+    than ``max_step`` radians apart are no neighbours (dropped beams); ``closed`` (a full turn):
+    the last beam and the first are, and a chain runs on across that seam."""
     n, m = img.shape
     out = cols.copy()
+    if n < 2:
+        return out
+    steps = 2 * n - 1 if closed else n - 1
     for direction in (1, -1):
         i = 0 if direction == 1 else n - 1
-        for _ in range(n - 1):
-            j = i + direction
-            if out[i] >= 0 and out[j] < 0:
+        for _ in range(steps):
+            j = (i + direction) % n
+            gap = abs(bearings[j] - bearings[i]) % (2.0 * np.pi)
+            gap = min(gap, 2.0 * np.pi - gap)
+            if out[i] >= 0 and out[j] < 0 and gap <= max_step:
                 c = out[i]
-                p = i - direction
-                if 0 <= p < n and out[p] >= 0:
+                p = (i - direction) % n
+                if (closed or 0 <= i - direction < n) and out[p] >= 0:
                     d = c - out[p]
                     if d > window:
                         d = window
@@ -252,6 +256,32 @@ def _link_beams(img, first_bin, cols, low_rows, window):
                         out[j] = best
             i = j
     return out
+
+
+def links_apply(params: "SegmentParams") -> bool:
+    """Whether :func:`segment_beams` links returns from beam to beam with ``params`` (``link_k`` > 0,
+    the highest return per beam, the noise levels)."""
+    return params.link_k > 0 and params.method == "max" and params.level == "noise"
+
+
+def _linked_cols(scan: PolarImage, params: "SegmentParams", cols, fb: int, thr, floor):
+    """:func:`_link_beams` on a scan's per-beam columns (``-1``: no return), its low level
+    ``link_k`` noise spreads over ``floor`` (each beam's noise floor; computed when None)."""
+    img = scan.intensities
+    if img.shape[0] < 2 or fb >= img.shape[1] - 2:
+        return cols
+    if floor is None:
+        floor = noise_levels(scan, params)[0]
+    thr_a = np.asarray(thr, dtype=np.float64)
+    low = floor + (thr_a - floor) * (params.link_k / max(params.noise_k, 1e-9))
+    w = max(2, int(round(params.link_window_m / max(float(scan.bin_length), 1e-9))))
+    bear = np.ascontiguousarray(scan.bearings, dtype=np.float64)
+    d = np.abs(np.diff(bear)) % (2 * np.pi)
+    d = np.minimum(d, 2 * np.pi - d)
+    d = d[d > 1e-9]
+    step = float(np.median(d)) if len(d) else 0.0
+    return _link_beams(np.ascontiguousarray(img), fb, cols, np.ascontiguousarray(low, dtype=np.float64), w, bear,
+                       1.5 * step, bool(is_full_scan(bear)))
 
 
 @njit(cache=True)
@@ -1060,20 +1090,17 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
 
     Document A, "Data segmentation": blanking, the object threshold (the document's 22 dB with
     ``level="fixed"``; each beam's noise floor plus a margin by default), the highest return per
-    beam. ``levels``: the scan's :func:`scan_levels` when already computed.
+    beam. ``levels``: the scan's :func:`scan_levels` when already computed; ``floor``: each beam's
+    noise floor (:func:`noise_levels`), for the linked returns' level; ``link``: link returns from
+    beam to beam (``SegmentParams.link_k``, :func:`link_returns`).
     """
     thr, blank = levels if levels is not None else scan_levels(scan, params)
     fb = first_bin(scan.ranges, blank)
     img = scan.intensities
     if params.method == "max":
         cols = _max_per_beam(img, fb, thr)
-        if link and params.link_k > 0 and params.level == "noise" and img.shape[0] >= 3:
-            if floor is None:
-                floor = noise_levels(scan, params)[0]
-            thr_a = np.asarray(thr, dtype=np.float64)
-            low = floor + (thr_a - floor) * (params.link_k / max(params.noise_k, 1e-9))
-            w = max(2, int(round(params.link_window_m / max(float(scan.bin_length), 1e-9))))
-            cols = _link_beams(np.ascontiguousarray(img), fb, cols, np.ascontiguousarray(low, dtype=np.float64), w)
+        if link and links_apply(params):
+            cols = _linked_cols(scan, params, cols, fb, thr, floor)
         rows = np.nonzero(cols >= 0)[0]
         cols = cols[rows]
     elif params.method == "local_maxima":
@@ -1087,6 +1114,11 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
         cols = cols[rows]
     else:
         raise ValueError(f"SegmentParams.method must be max, local_maxima or cfar, not {params.method!r}")
+    return _returns(scan, params, rows, cols, blank)
+
+
+def _returns(scan: PolarImage, params: SegmentParams, rows, cols, blank: float) -> Returns:
+    img = scan.intensities
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
     rng = scan.ranges[cols]
@@ -1094,6 +1126,22 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
         rng = rng + subbin_offset(img, rows, cols) * scan.bin_length
     return Returns(beam=rows, bin=cols, range=rng, bearing=scan.bearings[rows],
                    intensity=img[rows, cols], time=scan.times[rows], blanking_m=float(blank))
+
+
+def link_returns(scan: PolarImage, ret: Returns, params: SegmentParams = SegmentParams(), levels=None,
+                 floor=None) -> Returns:
+    """``ret`` (:func:`segment_beams` with ``link=False``, one return a beam) with the returns
+    linked from beam to beam added (``SegmentParams.link_k``); ``ret`` itself when none is."""
+    if not links_apply(params) or scan.n_beams < 2:
+        return ret
+    thr, blank = levels if levels is not None else scan_levels(scan, params)
+    cols = np.full(scan.n_beams, -1, np.int64)
+    cols[ret.beam] = ret.bin
+    new = _linked_cols(scan, params, cols, first_bin(scan.ranges, ret.blanking_m), thr, floor)
+    if np.array_equal(new, cols):
+        return ret
+    rows = np.nonzero(new >= 0)[0]
+    return _returns(scan, params, rows, new[rows], ret.blanking_m)
 
 
 def subbin_offset(img: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

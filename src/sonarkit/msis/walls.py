@@ -74,12 +74,11 @@ class WallParams:
     ``extend_min_length_m`` long and extended by at most ``extend_ratio`` of their length; never
     more than ``max_extension_m``. The corner sits where the two lines meet. ``echo_min_length_m``
     (ours, the seventh session of 2026-12-24; 0: off): the echo carries only walls of at least
-    0.8 m (a near wall seen square on excepted): a shorter segment's direction is too loose to be
-    carried metres, and such segments (a pillar's face, a fragment) lay behind most false echo
-    corners of our simulator (seed 1's 18 standard cells: 51 of the 108 false echo corners had
-    a wall under 0.8 m, against 21 of 2,439 true ones). On the development seed 11 (23 cells, 40
-    scans a cell), with returns linked from beam to beam (``SegmentParams.link_k``): 2805 -> 2797
-    of 2907 corners found, 160 -> 135 false; 0.7 / 0.9 m gave 2803 / 146 and 2787 / 125. ``echo_fuse`` also
+    0.8 m that need extending (a wall whose end reaches the meeting point within the joining
+    distance, or a near wall seen square on, may be shorter): a shorter segment's direction is too
+    loose to be carried metres, and such segments (a pillar's face, a fragment) lay behind most
+    false echo corners of our simulator once returns were linked from beam to beam (README, *The
+    seventh session*; chosen on seed 1, checked on seeds 2 and 11 and the second simulator). ``echo_fuse`` also
     fuses that point with the echo's arc (the returns within ``echo_blob_m`` of the brightest
     one's range, ``echo_sigma_m`` floor; information-weighted), off by default: the arc's
     centroid lies farther from the corner than the lines' meeting point (on 65 extended corners of
