@@ -184,3 +184,14 @@ def test_rings_are_found_before_the_linking():
     truth = E.truth_corners_for_scan(rec.truth, 0, "middle", ideal=E.ideal_echo(env, prm, start), rule="somewhere")
     m = E.match_corners(process_scan(scan, MsisParams()).corners, truth)
     assert m["n_true"] == 4 and m["n_hit"] == 4 and m["n_false"] == 0
+
+
+def test_the_slope_is_not_taken_across_dropped_beams():
+    img = np.full((8, 200), 10.0)
+    cols = np.full(8, -1, np.int64)
+    cols[4], cols[5] = 100, 120                        # beam 4, then ten dropped beams, then beam 5
+    img[4, 100] = img[5, 120] = 90.0
+    img[6, 120] = img[7, 120] = 30.0                   # a faint flat continuation of beam 5
+    bear = np.array([0.0, 1, 2, 3, 4, 15, 16, 17])
+    out = _link_beams(img, 0, cols, np.full(8, 20.0), 5, bear, 1.5, False)
+    assert out[6] == 120 and out[7] == 120

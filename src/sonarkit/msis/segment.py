@@ -215,6 +215,13 @@ def _max_per_beam(img, first_bin, thr_rows):
 
 
 @njit(cache=True)
+def _angle_apart(a, b):
+    """The angle between two bearings (radians, 0..pi)."""
+    d = abs(a - b) % (2.0 * np.pi)
+    return min(d, 2.0 * np.pi - d)
+
+
+@njit(cache=True)
 def _link_beams(img, first_bin, cols, low_rows, window, bearings, max_step, closed):
     """Beams without a return (``cols`` -1) take one where a neighbouring beam's return continues:
     the highest bin within ``window`` bins of the range the neighbour's return (and the one before
@@ -231,12 +238,11 @@ def _link_beams(img, first_bin, cols, low_rows, window, bearings, max_step, clos
         i = 0 if direction == 1 else n - 1
         for _ in range(steps):
             j = (i + direction) % n
-            gap = abs(bearings[j] - bearings[i]) % (2.0 * np.pi)
-            gap = min(gap, 2.0 * np.pi - gap)
-            if out[i] >= 0 and out[j] < 0 and gap <= max_step:
+            if out[i] >= 0 and out[j] < 0 and _angle_apart(bearings[i], bearings[j]) <= max_step:
                 c = out[i]
                 p = (i - direction) % n
-                if (closed or 0 <= i - direction < n) and out[p] >= 0:
+                if (closed or 0 <= i - direction < n) and out[p] >= 0 \
+                        and _angle_apart(bearings[p], bearings[i]) <= max_step:
                     d = c - out[p]
                     if d > window:
                         d = window
@@ -278,7 +284,7 @@ def _linked_cols(scan: PolarImage, params: "SegmentParams", cols, fb: int, thr, 
     bear = np.ascontiguousarray(scan.bearings, dtype=np.float64)
     d = np.abs(np.diff(bear)) % (2 * np.pi)
     d = np.minimum(d, 2 * np.pi - d)
-    d = d[d > 1e-9]
+    d = d[d > 1e-9]                                  # repeated bearings are no step
     step = float(np.median(d)) if len(d) else 0.0
     return _link_beams(np.ascontiguousarray(img), fb, cols, np.ascontiguousarray(low, dtype=np.float64), w, bear,
                        1.5 * step, bool(is_full_scan(bear)))
