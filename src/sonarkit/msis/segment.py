@@ -282,8 +282,7 @@ def _linked_cols(scan: PolarImage, params: "SegmentParams", cols, fb: int, thr, 
     low = floor + (thr_a - floor) * (params.link_k / max(params.noise_k, 1e-9))
     w = max(2, int(round(params.link_window_m / max(float(scan.bin_length), 1e-9))))
     bear = np.ascontiguousarray(scan.bearings, dtype=np.float64)
-    d = np.abs(np.diff(bear)) % (2 * np.pi)
-    d = np.minimum(d, 2 * np.pi - d)
+    d = np.abs(wrap_pi(np.diff(bear)))
     d = d[d > 1e-9]                                  # repeated bearings are no step
     step = float(np.median(d)) if len(d) else 0.0
     return _link_beams(np.ascontiguousarray(img), fb, cols, np.ascontiguousarray(low, dtype=np.float64), w, bear,
@@ -1140,7 +1139,7 @@ def link_returns(scan: PolarImage, ret: Returns, params: SegmentParams = Segment
     linked from beam to beam added (``SegmentParams.link_k``); ``ret`` itself when none is."""
     if not links_apply(params) or scan.n_beams < 2:
         return ret
-    thr, blank = levels if levels is not None else scan_levels(scan, params)
+    thr = (levels if levels is not None else scan_levels(scan, params))[0]
     cols = np.full(scan.n_beams, -1, np.int64)
     cols[ret.beam] = ret.bin
     new = _linked_cols(scan, params, cols, first_bin(scan.ranges, ret.blanking_m), thr, floor)
