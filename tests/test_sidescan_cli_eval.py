@@ -7,13 +7,17 @@ import numpy as np
 import pytest
 
 from clihelp import one_line_error, run
+from conftest import real_file
 from sonarkit.eval.sidescan import summarise
+
+XTF = ("xtf", "scotsman-iver2.xtf")      # the real pairs are crops of this sample's waterfall
 
 
 @pytest.fixture(scope="module")
 def pairs(tmp_path_factory):
     import pytest as _p
 
+    real_file(*XTF)                      # skip (or fail under SONARKIT_REQUIRE_DATA) without it
     out = tmp_path_factory.mktemp("pairs") / "p"
     with _p.raises(SystemExit) as e:
         from sonarkit.cli import main
@@ -102,6 +106,8 @@ def test_a_broken_pair_json_is_one_line(pairs, tmp_path, capsys):
 def test_bench_sidescan_rows(monkeypatch):
     import sonarkit.eval.bench_sidescan as B
     import sonarkit.sidescan.features as F
+
+    real_file(*XTF)                      # the pair rows time a crop of the sample's waterfall
 
     monkeypatch.setattr(F, "METHODS", ("orb", "suha"))
     rows = B.run_bench(repeats=1)
