@@ -142,7 +142,7 @@ def test_a_near_wall_square_on_is_not_taken_for_a_ring():
 def test_min_cells_and_peak_rules_are_honoured():
     img = _ground(1)
     img[120:130, 150:158] *= 3.0
-    _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", k_peak=1e6, k_peak_shadow=1e6))
+    _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", k_peak=1e6, k_peak_min=1e6, k_peak_shadow=1e6))
     assert not (olab > 0).any()
     _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", min_cells=10_000))
     assert not (olab > 0).any()
@@ -298,3 +298,75 @@ def test_min_area_is_a_share_of_the_fan():
     _, olab2, _ = _run(g, params=ObstacleParams(detector="evidence", min_area_fraction=1.05 * area / fan_area))
     _, olab3, _ = _run(g, params=ObstacleParams(detector="evidence", min_area_fraction=0.95 * area / fan_area))
     assert not _hits(olab2, rows, cols) and _hits(olab3, rows, cols)
+
+
+# --- the frame's own peak threshold (peak_threshold) and the profiled spread floor -------------
+
+def test_peak_threshold_on_a_hand_computed_tail():
+    from sonarkit.fls.obstacles import peak_threshold
+
+    p = ObstacleParams()
+    # 20 clusters of 20 cells peaking at 3.8 (excess 0.3 over peak_tail_from 3.5), 5 small ones
+    # (under min_cells, ignored) at 9 and 5 under the tail's start
+    z = np.r_[np.full(20, 3.8), np.full(5, 9.0), np.full(5, 3.0)]
+    n = np.r_[np.full(20, 20), np.full(5, 10), np.full(5, 20)]
+    # scale = median excess / ln 2 = 0.3 / 0.6931; k = 3.5 + scale * ln(20 / 0.5) = 5.0966
+    assert peak_threshold(z, n, p) == pytest.approx(3.5 + 0.3 / math.log(2) * math.log(40), abs=1e-9)
+    assert peak_threshold(z, n, p) == pytest.approx(5.0966, abs=1e-4)
+    assert peak_threshold(z, n, ObstacleParams(peak_false=0)) == p.k_peak          # off: the fixed 6
+    assert peak_threshold(np.full(20, 3.0), np.full(20, 20), p) == p.k_peak_min    # no tail at all
+    # a heavy tail (excess 3 sigmas) would ask for 19.5: never over the fixed k_peak
+    assert peak_threshold(np.full(20, 6.5), np.full(20, 20), p) == p.k_peak
+    # a more permissive budget (2 false clusters a frame) gives a lower threshold
+    assert peak_threshold(z, n, ObstacleParams(peak_false=2.0)) < peak_threshold(z, n, p)
+
+
+def test_a_benign_frame_lowers_the_peak_threshold_and_keeps_an_echo_the_fixed_rule_drops():
+    """Noise well under the background's spread floor leaves no noise cluster: the frame's
+    threshold is k_peak_min (4.5), and a compact echo 5.2 floor sigmas over its surroundings is an
+    obstacle; the fixed rule (6 sigmas) drops it."""
+    rng = np.random.default_rng(3)
+    img = 60.0 + 0.2 * rng.standard_normal((NB, NR))
+    img[120:132, 150:160] = 60.0 + 5.2                # 5.2 background sigmas (the floor, 1.0)
+    found = {}
+    for pf in (0.5, 0.0):
+        obs, olab, _ = _run(img, params=ObstacleParams(detector="evidence", peak_false=pf))
+        found[pf] = _hits(olab, slice(120, 132), slice(150, 160))
+    assert found[0.5] and not found[0.0], found
+
+
+def test_a_heavy_tailed_frame_keeps_the_fixed_threshold():
+    """On a K-like ground (Rayleigh times a coarse texture) the noise clusters' tail asks for more
+    than 6 sigmas: the frame keeps the fixed rule, obstacle for obstacle."""
+    rng = np.random.default_rng(11)
+    tex = np.kron(rng.gamma(1.5, 1 / 1.5, (NB // 8, NR // 8 + 1)), np.ones((8, 8)))[:, :NR]
+    img = _ground(11) * np.sqrt(tex)
+    img[120:130, 150:158] *= 4.0
+    a, la, _ = _run(img)
+    b, lb, _ = _run(img, params=ObstacleParams(detector="evidence", peak_false=0))
+    assert np.array_equal(la > 0, lb > 0) and len(a) == len(b) > 0
+
+
+def test_the_spread_floor_follows_the_background_range_profile():
+    """The local spread is floored at the background's spread: with a range profile, the smaller of
+    the bearing's sigma (over every range) and the profiled sigma at the cell's range."""
+    from sonarkit.fls.obstacles import LocalParams
+
+    b = np.deg2rad(np.linspace(-45, 45, NB))
+    prof = np.linspace(0.5, 1.5, NR)
+    bg = BackgroundModel(np.full(NB, 50.0), np.full(NB, 8.0), b, profile=prof,
+                         profile_ranges=_frame(np.zeros((NB, NR))).ranges, mu_p=np.full(NB, 40.0),
+                         sigma_p=np.full(NB, 6.0))
+    s = smooth(np.full((NB, NR), 60.0, np.float32) + 0.01 * np.random.default_rng(0).standard_normal((NB, NR)))
+    lv = local_level(s, bg)
+    cols = np.arange(NR)
+    _, S = lv.at(np.full(NR, 100), cols)
+    j = np.minimum(cols // lv.br, lv.spread.shape[1] - 1)            # the decimated column of each bin
+    want = np.minimum(8.0, 6.0 * prof[j * lv.br + lv.br // 2])     # 3.0 near, 8.0 (the bearing's) far
+    assert np.allclose(S, want, rtol=1e-5)
+    assert S.min() == pytest.approx(6.0 * prof[lv.br // 2], rel=1e-5) and S.max() == pytest.approx(8.0)
+    _, S_b = local_level(s, bg, LocalParams(floor="bearing")).at(np.full(NR, 100), cols)
+    assert np.allclose(S_b, 8.0)
+    # without a profile the bearing's sigma, as before
+    _, S_n = local_level(s, _bg()).at(np.full(NR, 100), cols)
+    assert np.all(S_n >= 1.0 - 1e-6)

@@ -30,7 +30,7 @@ import numpy as np
 from ..core.jit import njit
 
 __all__ = ["ObstacleParams", "LocalParams", "LocalLevel", "find_obstacles", "shadow_rescue", "local_level", "coarse_level",
-           "altitude_from_onset"]
+           "peak_threshold", "altitude_from_onset"]
 
 
 @dataclass(frozen=True)
@@ -70,13 +70,22 @@ class ObstacleParams:
         surroundings, opened, clustered, at least ``min_pixels`` cells. ``"evidence"`` (the default,
         :func:`significant_clusters`): candidates at ``k_low`` sigmas with no opening (thin walls
         survive), and a cluster of at least ``min_cells`` is an obstacle when its peak reaches
-        ``k_peak`` sigmas, or ``k_peak_shadow`` with a shadow behind it (of the cells from
+        the frame's peak threshold (``k_peak`` or lower, see ``peak_false``), or ``k_peak_shadow``
+        with a shadow behind it (of the cells from
         ``shadow_gap`` bins past its far edge over ``shadow_probe`` of the range, inside the fitted
         ground, at least ``shadow_share`` darker than the level less ``shadow_dark_k`` sigmas, and
         at least ``shadow_min_probe`` such cells). On the simulated seeds it doubles the precision
         and cuts the ARIS frames' obstacles outside the boxes from 6.0 to 2.0 a frame, at about the
         same recall, at about 2 ms a frame more than ``"old"``; the default since the chain was
         made faster (issue 9: the same results, within the 25 ms budget with it).
+    k_peak_min, peak_false, peak_tail_from: the frame's own peak threshold (ours, issue 9;
+        :func:`peak_threshold`; ``peak_false`` 0: the fixed ``k_peak``): the peaks of the frame's
+        noise clusters over ``peak_tail_from`` sigmas, fitted as an exponential tail, set the
+        threshold where ``peak_false`` noise clusters a frame are expected over it, between
+        ``k_peak_min`` and ``k_peak`` (lowered where the speckle is well behaved, never raised). On
+        held-out simulated seeds 62 / 63 it alone raised the recall of obstacles of 1 m or more from
+        61.1 / 46.4 % to 62.8 / 48.4 % at 10.4 -> 10.7 % and 19.8 -> 20.3 % precision (with the
+        profiled floor of :class:`LocalParams`: 64.9 / 52.3 % at 10.6 / 19.7 %).
     ring_share, ring_max_m, ring_min_fov_deg: the evidence detector's ring rule (ours, issue 9;
         :func:`ring_columns`; ``ring_share`` 0: off): range bins where ``ring_share`` of the
         bearings stand out, in a run thinner than ``ring_max_m``, at one range, on a sonar of at
@@ -111,6 +120,9 @@ class ObstacleParams:
     min_cells: int = 15
     k_low: float = 2.5
     k_peak: float = 6.0
+    k_peak_min: float = 4.5
+    peak_false: float = 0.5
+    peak_tail_from: float = 3.5
     k_peak_shadow: float = 4.0
     shadow_probe: float = 0.05
     shadow_gap: int = 2
@@ -125,6 +137,8 @@ class ObstacleParams:
     def __post_init__(self):
         if self.link_px < 0 or self.min_area_m2 < 0 or self.min_pixels < 1 or self.open_px < 0:
             raise ValueError("ObstacleParams: link_px, min_area_m2, open_px >= 0 and min_pixels >= 1")
+        if not self.peak_false >= 0:
+            raise ValueError("ObstacleParams: peak_false must be >= 0 (0: the fixed k_peak)")
 
 
 @dataclass(frozen=True)
@@ -149,6 +163,18 @@ class LocalParams:
         a minority of the bearings at its range; a window sees such an arc, thin along the range, as
         brighter than its surroundings. ``profile_q`` 0.1: an arc on nine tenths of the bearings. Off by default: on the
         simulated sets it removed the nadir ring on seed 2 but not on seeds 3 and 4 (see issue 9).
+    floor: the background's spread that floors ``S`` (ours, issue 9): ``"profiled"`` (the
+        default) the smaller of the bearing's sigma and, where the model carries a range profile
+        for the frame's bins, its spread at the cell's range (``sigma_p p(r)``); ``"bearing"`` the
+        bearing's sigma (the rule before): that is the spread over every range of the bearing,
+        which the background's change along the range widens (on a simulated Shell Island frame 8.0
+        against 3.6 at the object's range, so an echo 10 local sigmas over its surroundings scored
+        5.7 and was dropped). On held-out simulated seeds 62 / 63 it alone raised the recall of
+        obstacles of 1 m or more from 61.1 / 46.4 % to 64.2 / 50.7 % at 10.4 -> 10.5 % and
+        19.8 -> 19.2 % precision. A frame's own background (:func:`fit_background_robust`) carries
+        a water profile whose spread on the bed is larger than the bearing's, so there the
+        bearing's sigma stays the floor (taken alone, that profile cost the second simulator 9 of
+        its 188 obstacles).
     """
 
     block: tuple = (2, 8)
@@ -156,6 +182,11 @@ class LocalParams:
     k_sigma: float = 3.0
     range_profile: bool = False
     profile_q: float = 0.1
+    floor: str = "profiled"
+
+    def __post_init__(self):
+        if self.floor not in ("profiled", "bearing"):
+            raise ValueError(f"LocalParams.floor must be 'profiled' or 'bearing', not {self.floor!r}")
 
 
 def local_level(smoothed: np.ndarray, background=None, params: LocalParams = LocalParams()):
@@ -187,11 +218,12 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
         lq, sq = _median_mad(q, k)
     else:
         lq, sq = q, np.zeros_like(q)
-    lv, sv = _level_spread(lq, sq, float(lo), scale, background, bb)
+    lv, sv = _level_spread(lq, sq, float(lo), scale, background, bb, br, nr, params.floor)
     prof = None
     if params.range_profile and nb >= 3:
         prof = _column_quantile(np.ascontiguousarray(smoothed, dtype=np.float32), bb, float(params.profile_q))
-    return LocalLevel(lv, sv, bb, br, (nb, nr), prof, _quant=(q, lq, sq, float(lo), float(scale), k))
+    return LocalLevel(lv, sv, bb, br, (nb, nr), prof, _quant=(q, lq, sq, float(lo), float(scale), k),
+                      floor=params.floor)
 
 
 def _median_mad(q: np.ndarray, k: int):
@@ -203,14 +235,23 @@ def _median_mad(q: np.ndarray, k: int):
     return lq, _median_blur(cv2.absdiff(q, lq), k)
 
 
-def _level_spread(lq, sq, lo: float, scale: float, background, bb: int):
+def _level_spread(lq, sq, lo: float, scale: float, background, bb: int, br: int = 1, nr: int = 0,
+                  floor: str = "profiled"):
     """The quantised median and MAD grids back in the frame's units: the level, and the robust
     spread (MAD x 1.4826, at least half a quantisation step) floored at the background's sigma on
-    each decimated bearing (every ``bb``-th)."""
+    each decimated cell (every ``bb``-th bearing, every ``br``-th of the frame's ``nr`` range bins).
+    ``floor`` ``"profiled"``: where the model carries a range profile for ``nr`` bins, its spread at
+    the cell's bearing and range (``sigma_p p(r)``), else the bearing's sigma; ``"bearing"``: the
+    bearing's sigma always (its spread over every range, which a range profile widens)."""
     lv = lq.astype(np.float32) / np.float32(scale) + np.float32(lo)
     sv = np.maximum(sq.astype(np.float32), 0.5) * np.float32(1.4826 / scale)
     if background is not None:
-        np.maximum(sv, np.asarray(background.sigma, np.float32)[bb // 2::bb][:lv.shape[0], None], out=sv)
+        prof, _, sig_p = background.test_arrays(nr) if (floor == "profiled" and nr > 0) else (None, None, None)
+        fl = np.asarray(background.sigma, np.float32)[bb // 2::bb][:lv.shape[0], None]
+        if prof is not None:
+            fp = np.asarray(sig_p, np.float32)[bb // 2::bb][:lv.shape[0], None] * prof[br // 2::br][None, :lv.shape[1]]
+            fl = np.minimum(fl, fp)
+        np.maximum(sv, fl, out=sv)
     return lv, sv
 
 
@@ -246,8 +287,8 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
     if keep is not None:
         lower &= ~np.asarray(keep, bool)[level.bb // 2::level.bb, level.br // 2::level.br][:n1, :n2]
     lv, sv = _level_spread(np.where(lower, lc, lq), np.where(lower, np.minimum(sc, sq), sq), lo, scale,
-                           background, level.bb)
-    return LocalLevel(lv, sv, level.bb, level.br, level.shape, level.profile)
+                           background, level.bb, level.br, level.shape[1], level.floor)
+    return LocalLevel(lv, sv, level.bb, level.br, level.shape, level.profile, floor=level.floor)
 
 
 @dataclass
@@ -262,6 +303,7 @@ class LocalLevel:
     shape: tuple
     profile: Optional[np.ndarray] = None
     _quant: Optional[tuple] = field(default=None, repr=False, compare=False)
+    floor: str = "profiled"
 
     def _prof(self):
         return _EMPTY1F if self.profile is None else self.profile
@@ -997,9 +1039,36 @@ def _evidence(candidates, frame, smoothed, level, ground_mask, params):
         _cell_area(frame, nr))
     share = dark / np.maximum(tot, 1)
     shadow = (tot >= params.shadow_min_probe) & (share >= params.shadow_share)
-    good = (count >= params.min_cells) & ((zmax >= params.k_peak) | (shadow & (zmax >= params.k_peak_shadow)))
+    k = peak_threshold(zmax[1:], count[1:], params)
+    good = (count >= params.min_cells) & ((zmax >= k) | (shadow & (zmax >= params.k_peak_shadow)))
     good[0] = False
     return m, n, lab, good, count, zmax, share, area, zsum
+
+
+def peak_threshold(zmax: np.ndarray, count: np.ndarray, params: "ObstacleParams" = None) -> float:
+    """The frame's peak threshold for the evidence detector (ours, issue 9; a CFAR on clusters):
+    ``k_peak`` lowered where the frame's own noise clusters show a light tail.
+
+    ``zmax`` and ``count`` are the peaks (in local sigmas) and cell counts of the frame's candidate
+    clusters. Of those with at least ``min_cells`` cells, nearly all are the speckle's (thousands a
+    frame against a handful of objects), so their peaks over ``peak_tail_from`` sigmas are the
+    noise's tail: fitted as an exponential (its scale from the median excess, which the few
+    objects hardly move), the threshold is where ``peak_false`` noise clusters a frame are expected
+    above it, clipped to ``k_peak_min .. k_peak`` (``k_peak_min`` when no cluster reaches
+    ``peak_tail_from``). Few clusters give a low threshold only when their excess is small too. It
+    never rises over ``k_peak``: a heavy-tailed (K-distributed) frame keeps the fixed threshold.
+    ``peak_false`` 0 gives ``k_peak`` always."""
+    params = params or ObstacleParams()
+    if params.peak_false <= 0:
+        return float(params.k_peak)
+    z = np.asarray(zmax, float)[np.asarray(count) >= params.min_cells]
+    e = z[np.isfinite(z) & (z > params.peak_tail_from)] - params.peak_tail_from
+    lo, hi = float(min(params.k_peak_min, params.k_peak)), float(params.k_peak)
+    if len(e) == 0:
+        return lo
+    scale = float(np.median(e)) / math.log(2.0)
+    k = params.peak_tail_from + scale * math.log(len(e) / params.peak_false)
+    return float(min(max(k, lo), hi))
 
 
 def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, level: "LocalLevel",
@@ -1007,7 +1076,9 @@ def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, le
     """The cells of the ``candidates`` mask (cells ``k_low`` local sigmas above their surroundings)
     whose cluster (cells within ``link_px`` of each other) is an obstacle by the evidence of the whole
     cluster rather than of single cells (see :class:`ObstacleParams`): at least ``min_cells`` cells
-    and a peak ``k_peak`` sigmas above the surroundings, or ``k_peak_shadow`` with a shadow behind it
+    and a peak of the frame's threshold (:func:`peak_threshold`: ``k_peak`` sigmas or, where the
+    frame's speckle is well behaved, down to ``k_peak_min``) above the surroundings, or
+    ``k_peak_shadow`` with a shadow behind it
     on the fitted ground. Returns ``(mask uint8, info)``, ``info`` per kept cluster its peak and
     shadow share (for tests and diagnostics)."""
     params = params or ObstacleParams()
