@@ -81,16 +81,22 @@ def _faint_blob_with_or_without_shadow(shadow):
     return img
 
 
+def _significant(img, ground=True, p=ObstacleParams(detector="evidence")):
+    """``significant_clusters`` on ``img`` (smoothed, local level, candidates at ``k_low``), the
+    whole frame fitted ground or none: ``(smoothed, level, candidates, keep, info)``."""
+    f = _frame(img)
+    s = smooth(f.polar)
+    lv = local_level(s, _bg())
+    cand = lv.exceeds(s, p.k_low, np.ones(s.shape, bool))
+    keep, info = significant_clusters(cand, f, s, lv, np.full(s.shape, bool(ground)), p)
+    return s, lv, cand, keep, info
+
+
 def test_a_shadow_behind_a_faint_echo_raises_its_support():
     p = ObstacleParams(detector="evidence")
     res = {}
     for shadow in (False, True):
-        img = _faint_blob_with_or_without_shadow(shadow)
-        f = _frame(img)
-        s = smooth(f.polar)
-        lv = local_level(s, _bg())
-        cand = lv.exceeds(s, p.k_low, np.ones(s.shape, bool))
-        keep, info = significant_clusters(cand, f, s, lv, np.ones(s.shape, bool), p)
+        _, _, _, keep, info = _significant(_faint_blob_with_or_without_shadow(shadow), p=p)
         at = bool(keep[122:128, 146:152].any())
         peak = float(info["peak"][0]) if at else math.nan
         res[shadow] = (at, peak, info["shadow"][0] if at else 0.0)
@@ -101,13 +107,7 @@ def test_a_shadow_behind_a_faint_echo_raises_its_support():
 
 
 def test_no_shadow_support_without_a_fitted_ground():
-    img = _faint_blob_with_or_without_shadow(True)
-    f = _frame(img)
-    s = smooth(f.polar)
-    lv = local_level(s, _bg())
-    p = ObstacleParams(detector="evidence")
-    cand = lv.exceeds(s, p.k_low, np.ones(s.shape, bool))
-    keep, _ = significant_clusters(cand, f, s, lv, np.zeros(s.shape, bool), p)
+    _, _, _, keep, _ = _significant(_faint_blob_with_or_without_shadow(True), ground=False)
     assert not keep[122:128, 146:152].any()
 
 
@@ -314,25 +314,59 @@ def test_peak_threshold_on_a_hand_computed_tail():
     assert peak_threshold(z, n, p) == pytest.approx(3.5 + 0.3 / math.log(2) * math.log(40), abs=1e-9)
     assert peak_threshold(z, n, p) == pytest.approx(5.0966, abs=1e-4)
     assert peak_threshold(z, n, ObstacleParams(peak_false=0)) == p.k_peak          # off: the fixed 6
-    assert peak_threshold(np.full(20, 3.0), np.full(20, 20), p) == p.k_peak_min    # no tail at all
+    assert peak_threshold(np.full(20, 3.0), np.full(20, 20), p) == p.k_peak        # no tail at all
+    # the scale is the median excess: a few objects far out in the tail hardly move it
+    z2 = np.r_[np.full(20, 3.8), [12.0, 15.0, 20.0]]
+    n2 = np.full(23, 20)
+    assert peak_threshold(z2, n2, p) == pytest.approx(3.5 + 0.3 / math.log(2) * math.log(46), abs=1e-9)
     # a heavy tail (excess 3 sigmas) would ask for 19.5: never over the fixed k_peak
     assert peak_threshold(np.full(20, 6.5), np.full(20, 20), p) == p.k_peak
     # a more permissive budget (2 false clusters a frame) gives a lower threshold
     assert peak_threshold(z, n, ObstacleParams(peak_false=2.0)) < peak_threshold(z, n, p)
 
 
-def test_a_benign_frame_lowers_the_peak_threshold_and_keeps_an_echo_the_fixed_rule_drops():
-    """Noise well under the background's spread floor leaves no noise cluster: the frame's
-    threshold is k_peak_min (4.5), and a compact echo 5.2 floor sigmas over its surroundings is an
-    obstacle; the fixed rule (6 sigmas) drops it."""
+def test_a_light_tailed_frame_lowers_the_peak_threshold_and_keeps_an_echo_the_fixed_rule_drops():
+    """A frame whose 30 noise-like clusters peak just over 3.5 sigmas (a light tail: excess 0.2)
+    gets a threshold of about 3.5 + 0.2 / ln 2 x ln(31 / 0.5) = 4.69 sigmas; an echo 5.2 sigmas
+    over its surroundings is then an obstacle, while the fixed rule (6 sigmas) drops it. The
+    clusters themselves stay under the threshold."""
+    from sonarkit.fls.obstacles import peak_threshold
+
     rng = np.random.default_rng(3)
-    img = 60.0 + 0.2 * rng.standard_normal((NB, NR))
-    img[120:132, 150:160] = 60.0 + 5.2                # 5.2 background sigmas (the floor, 1.0)
+    img = 60.0 + 0.2 * rng.standard_normal((NB, NR))   # flat, far under the spread floor (1.0)
+    for a in range(6):
+        for b in range(5):
+            if (a, b) != (3, 3):
+                img[10 + 40 * a:18 + 40 * a, 20 + 55 * b:28 + 55 * b] = 60.0 + 3.7
+    img[122:134, 185:195] = 60.0 + 5.2                  # the echo, where blob (3, 3) would be
+    p = ObstacleParams(detector="evidence")
+    s, lv, cand, _, info = _significant(img, p=p)
+    n, lab = info["components"]
+    z = np.array([float(((s - lv.threshold(0.0)) / (lv.threshold(1.0) - lv.threshold(0.0)))[lab == k].max())
+                  for k in range(1, n)])
+    cnt = np.bincount(lab[cand], minlength=n)[1:]
+    k = peak_threshold(z, cnt, p)
+    assert 4.5 <= k < 5.0, k                           # lowered, from the noise clusters' own tail
     found = {}
     for pf in (0.5, 0.0):
         obs, olab, _ = _run(img, params=ObstacleParams(detector="evidence", peak_false=pf))
-        found[pf] = _hits(olab, slice(120, 132), slice(150, 160))
-    assert found[0.5] and not found[0.0], found
+        found[pf] = (_hits(olab, slice(122, 134), slice(185, 195)), len(obs))
+    assert found[0.5] == (True, 1) and found[0.0] == (False, 0), found
+
+
+def test_too_few_noise_clusters_keep_the_fixed_threshold():
+    """Under ``peak_tail_min`` clusters over 3.5 sigmas there is no tail to fit: the fixed 6 (a lone
+    cluster would otherwise set the threshold at its own peak)."""
+    from sonarkit.fls.obstacles import peak_threshold
+
+    p = ObstacleParams()
+    assert peak_threshold(np.array([5.2]), np.array([40]), p) == p.k_peak
+    assert peak_threshold(np.full(p.peak_tail_min - 1, 3.8), np.full(p.peak_tail_min - 1, 20), p) == p.k_peak
+    assert peak_threshold(np.full(p.peak_tail_min, 3.8), np.full(p.peak_tail_min, 20), p) < p.k_peak
+    img = 60.0 + 0.2 * np.random.default_rng(3).standard_normal((NB, NR))
+    img[122:134, 185:195] = 60.0 + 5.2                  # the lone echo of 5.2 sigmas
+    _, olab, _ = _run(img)
+    assert not _hits(olab, slice(122, 134), slice(185, 195))
 
 
 def test_a_heavy_tailed_frame_keeps_the_fixed_threshold():
@@ -369,4 +403,34 @@ def test_the_spread_floor_follows_the_background_range_profile():
     assert np.allclose(S_b, 8.0)
     # without a profile the bearing's sigma, as before
     _, S_n = local_level(s, _bg()).at(np.full(NR, 100), cols)
-    assert np.all(S_n >= 1.0 - 1e-6)
+    assert np.allclose(S_n, 1.0)
+    # the coarse scale (whole objects) keeps the same floor
+    from sonarkit.fls.obstacles import coarse_level
+
+    lc = coarse_level(lv, bg)
+    assert lc is not lv
+    _, S_c = lc.at(np.full(NR, 100), cols)
+    assert np.allclose(S_c, want, rtol=1e-5)
+
+
+def test_the_old_detector_keeps_the_bearing_floor():
+    """The profiled floor is the evidence detector's: the old detector gives the same obstacles
+    whichever floor is asked for."""
+    from sonarkit.fls.obstacles import LocalParams
+
+    b = np.deg2rad(np.linspace(-45, 45, NB))
+    bg = BackgroundModel(np.full(NB, 50.0), np.full(NB, 8.0), b, profile=np.linspace(0.5, 1.5, NR),
+                         profile_ranges=_frame(np.zeros((NB, NR))).ranges, mu_p=np.full(NB, 40.0),
+                         sigma_p=np.full(NB, 2.0))
+    img = _ground(4, level=20.0)
+    img[120:130, 150:158] *= 3.0
+    f = _frame(img)
+    s = smooth(f.polar)
+    one = np.ones(s.shape, bool)
+    res = {}
+    for det in ("old", "evidence"):
+        for fl in ("profiled", "bearing"):
+            _, olab, _ = obstacle_stage(f, s, bg, one, one, None, ObstacleParams(detector=det), LocalParams(floor=fl))
+            res[det, fl] = olab > 0
+    assert np.array_equal(res["old", "profiled"], res["old", "bearing"])
+    assert not np.array_equal(res["evidence", "profiled"], res["evidence", "bearing"])   # (the floor binds here)

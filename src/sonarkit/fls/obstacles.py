@@ -78,11 +78,12 @@ class ObstacleParams:
         and cuts the ARIS frames' obstacles outside the boxes from 6.0 to 2.0 a frame, at about the
         same recall, at about 2 ms a frame more than ``"old"``; the default since the chain was
         made faster (issue 9: the same results, within the 25 ms budget with it).
-    k_peak_min, peak_false, peak_tail_from: the frame's own peak threshold (ours, issue 9;
+    k_peak_min, peak_false, peak_tail_from, peak_tail_min: the frame's own peak threshold (ours, issue 9;
         :func:`peak_threshold`; ``peak_false`` 0: the fixed ``k_peak``): the peaks of the frame's
         noise clusters over ``peak_tail_from`` sigmas, fitted as an exponential tail, set the
         threshold where ``peak_false`` noise clusters a frame are expected over it, between
-        ``k_peak_min`` and ``k_peak`` (lowered where the speckle is well behaved, never raised). On
+        ``k_peak_min`` and ``k_peak`` (lowered where the speckle is well behaved, never raised; with
+        fewer than ``peak_tail_min`` (5) such clusters, no tail to fit, the fixed ``k_peak``). On
         held-out simulated seeds 62 / 63 it alone raised the recall of obstacles of 1 m or more from
         61.1 / 46.4 % to 62.8 / 48.4 % at 10.4 -> 10.7 % and 19.8 -> 20.3 % precision (with the
         profiled floor of :class:`LocalParams`: 64.9 / 52.3 % at 10.6 / 19.7 %).
@@ -123,6 +124,7 @@ class ObstacleParams:
     k_peak_min: float = 4.5
     peak_false: float = 0.5
     peak_tail_from: float = 3.5
+    peak_tail_min: int = 5
     k_peak_shadow: float = 4.0
     shadow_probe: float = 0.05
     shadow_gap: int = 2
@@ -172,9 +174,11 @@ class LocalParams:
         5.7 and was dropped). On held-out simulated seeds 62 / 63 it alone raised the recall of
         obstacles of 1 m or more from 61.1 / 46.4 % to 64.2 / 50.7 % at 10.4 -> 10.5 % and
         19.8 -> 19.2 % precision. A frame's own background (:func:`fit_background_robust`) carries
-        a water profile whose spread on the bed is larger than the bearing's, so there the
-        bearing's sigma stays the floor (taken alone, that profile cost the second simulator 9 of
-        its 188 obstacles).
+        a water profile whose spread on the bed is larger than the bearing's, so on the bed the
+        bearing's sigma stays the floor, and only the near range, where that profile is under
+        one, gets the lower floor (the profile alone, without the smaller of the two, cost the
+        second simulator 9 of its 188 obstacles). The evidence detector's: the ``"old"`` detector
+        and its shadow rescue keep the bearing's sigma, as their figures were measured.
     """
 
     block: tuple = (2, 8)
@@ -193,7 +197,9 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     """The level ``L`` and robust spread ``S`` of every cell's surroundings (a
     :class:`LocalLevel`): the cells decimated by ``block``, quantised to 8 bits between their 0.5 and
     99.5 percentiles, a ``window`` median and the median absolute deviation from it, upsampled by
-    repetition. ``background`` (per-bearing ``sigma``) floors ``S``."""
+    repetition. ``background`` floors ``S``: its per-bearing ``sigma``, or with ``params.floor``
+    ``"profiled"`` and a range profile for the frame's bins the smaller of that and the profiled
+    spread at the cell's range (:class:`LocalParams`)."""
     nb, nr = smoothed.shape
     bb = max(1, min(int(params.block[0]), nb))
     br = max(1, min(int(params.block[1]), nr))
@@ -246,11 +252,13 @@ def _level_spread(lq, sq, lo: float, scale: float, background, bb: int, br: int 
     lv = lq.astype(np.float32) / np.float32(scale) + np.float32(lo)
     sv = np.maximum(sq.astype(np.float32), 0.5) * np.float32(1.4826 / scale)
     if background is not None:
-        prof, _, sig_p = background.test_arrays(nr) if (floor == "profiled" and nr > 0) else (None, None, None)
+        prof = sig_p = None
+        if floor == "profiled" and nr > 0 and hasattr(background, "test_arrays"):
+            prof, _, sig_p = background.test_arrays(nr)
         fl = np.asarray(background.sigma, np.float32)[bb // 2::bb][:lv.shape[0], None]
         if prof is not None:
             fp = np.asarray(sig_p, np.float32)[bb // 2::bb][:lv.shape[0], None] * prof[br // 2::br][None, :lv.shape[1]]
-            fl = np.minimum(fl, fp)
+            fl = np.fmin(fl, fp)                # (a NaN in the profile leaves the bearing's sigma)
         np.maximum(sv, fl, out=sv)
     return lv, sv
 
@@ -1054,18 +1062,18 @@ def peak_threshold(zmax: np.ndarray, count: np.ndarray, params: "ObstacleParams"
     frame against a handful of objects), so their peaks over ``peak_tail_from`` sigmas are the
     noise's tail: fitted as an exponential (its scale from the median excess, which the few
     objects hardly move), the threshold is where ``peak_false`` noise clusters a frame are expected
-    above it, clipped to ``k_peak_min .. k_peak`` (``k_peak_min`` when no cluster reaches
-    ``peak_tail_from``). Few clusters give a low threshold only when their excess is small too. It
-    never rises over ``k_peak``: a heavy-tailed (K-distributed) frame keeps the fixed threshold.
-    ``peak_false`` 0 gives ``k_peak`` always."""
+    above it, clipped to ``k_peak_min .. k_peak``. With fewer than ``peak_tail_min`` such clusters
+    there is no tail to fit (a lone cluster would set the threshold at its own peak) and the
+    threshold is the fixed ``k_peak``. It never rises over ``k_peak``: a heavy-tailed
+    (K-distributed) frame keeps the fixed threshold. ``peak_false`` 0 gives ``k_peak`` always."""
     params = params or ObstacleParams()
     if params.peak_false <= 0:
         return float(params.k_peak)
     z = np.asarray(zmax, float)[np.asarray(count) >= params.min_cells]
     e = z[np.isfinite(z) & (z > params.peak_tail_from)] - params.peak_tail_from
     lo, hi = float(min(params.k_peak_min, params.k_peak)), float(params.k_peak)
-    if len(e) == 0:
-        return lo
+    if len(e) < max(int(params.peak_tail_min), 1):
+        return hi
     scale = float(np.median(e)) / math.log(2.0)
     k = params.peak_tail_from + scale * math.log(len(e) / params.peak_false)
     return float(min(max(k, lo), hi))
@@ -1197,6 +1205,9 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
     label_image, bright)``, ``bright`` the cells that stand out from their surroundings (no ground)."""
     import dataclasses
 
+    if params.detector != "evidence" and local.floor != "bearing":
+        # the old detector and its shadow rescue keep the floor their figures were measured with
+        local = dataclasses.replace(local, floor="bearing")
     level = local_level(s, bg, local)
     onset = float(np.nanmedian(np.where(gmask.any(axis=1), frame.ranges[np.argmax(gmask, axis=1)], np.nan))) \
         if gmask.any() else math.nan
