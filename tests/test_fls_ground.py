@@ -842,3 +842,18 @@ def test_classify_frame_leaves_the_nadir_line_out_of_the_pulse_score():
     off = classify_frame(fr, default_model(), _rep(ClassifyParams(), pulse_nadir_share=0.0))
     assert off.pulse_exclude is None
     assert res.scores["pulse"]["code_top"] < off.scores["pulse"]["code_top"]
+
+
+def test_a_ring_with_no_bed_measured_past_it_starts_the_ground():
+    """A bright ring on every bearing and no onset past it: with the nadir rule off (it would take
+    the ring as the bed's edge itself), the ring fallback starts the ground at the ring instead of
+    leaving the ring alone as the ground."""
+    fr, _ = _arc_frame(ground=False, seed=4)
+    rr = fr.ranges[None, :] * np.ones((fr.n_beams, 1))
+    ring = (rr > 8.0) & (rr < 9.0)
+    fr = fr.with_polar(np.where(ring, np.clip(fr.polar * 5.0, 1, 255), fr.polar).astype(np.float32))
+    on = _refine_with(fr, nadir=False)
+    off = _refine_with(fr, nadir=False, ring_fallback=False)
+    assert np.isfinite(on.edge_m).mean() > 0.9 and np.nanmedian(on.edge_m) == pytest.approx(8.0, abs=0.5)
+    assert on.polar_mask.sum() > 50 * off.polar_mask.sum()
+    assert np.all(np.isnan(off.edge_m)) and off.polar_mask[:, (fr.ranges > 9.5)].sum() == 0

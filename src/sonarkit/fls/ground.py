@@ -881,6 +881,13 @@ class EdgeParams:
         ``ring_share`` of the bearings are above the level, shorter than ``ring_max_m``, with dark
         water after it: two runs are one band unless the share falls below ``ring_merge`` x
         ``ring_share`` between them (a patchy bed lit from the first bins is not a train of rings).
+    ring_fallback: (ours, issue 9) the onsets are sought past the rings (``ring_gap_m`` after the
+        last); when fewer than ``min_share`` of the bearings then have one (and the nadir rule has
+        not supplied them), they are sought again from the first bin, so that the ring is the bed's
+        own near edge, as the nadir rule takes it, instead of the ground being the ring alone. On
+        the simulated sets of the eighth session of 2026-12-24 it turned 2 of some 1,150 frames with
+        ground from unacceptable to excellent (seeds 56 and 58); the other sets' class counts
+        were unchanged.
     nadir, nadir_share, nadir_beams, nadir_frac, nadir_all_share, nadir_max_m, nadir_max_frac,
         nadir_seen_all, nadir_rise_bins: the seabed's nadir echo (:func:`_nadir_ring`): the vertical beam's side lobes
         meet the bed straight below the sonar at the range of its altitude on every bearing, a band
@@ -958,6 +965,7 @@ class EdgeParams:
     ring_max_m: float = 3.0
     ring_merge: float = 0.5
     ring_gap_m: float = 0.5
+    ring_fallback: bool = True
     silhouette: bool = True
     mask: str = "edge"
     pixel_beams: int = 15
@@ -1564,15 +1572,25 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
     opened = _open_bearings(above, params.open_bearings)
     rings = _rings(opened, dr, params) if params.ring_share < 1 else []
     start = rings[-1][1] + max(1, int(round(params.ring_gap_m / dr))) if rings else None
-    first = _first_run(opened if params.open_main else above, dr, params, lo, hi, start)
+    nad = None
     if params.nadir:
         blocks = _nadir_blocks(s, valid, mu, sg, info["prof"], info["log"], params) if params.nadir_block_k > 0 else None
         nad = _nadir_ring(above, valid, dr, params, float(ranges[0]) - dr / 2, blocks)
+
+    def onsets(start_bin):
+        f0 = _first_run(opened if params.open_main else above, dr, params, lo, hi, start_bin)
         if nad is not None:
             j0, _, seen = nad
-            first = np.where(seen, np.where(first >= 0, np.minimum(first, j0), j0), first)
-    meas = np.where(first >= 0, ranges[np.maximum(first, 0)] - dr / 2, np.nan)
-    share = float(np.isfinite(meas).mean())
+            f0 = np.where(seen, np.where(f0 >= 0, np.minimum(f0, j0), j0), f0)
+        m0 = np.where(f0 >= 0, ranges[np.maximum(f0, 0)] - dr / 2, np.nan)
+        return m0, float(np.isfinite(m0).mean())
+
+    meas, share = onsets(start)
+    if share < params.min_share and start is not None and params.ring_fallback:
+        # past the rings too little bed rises to be the ground: the ring was the bed's own (nadir) edge
+        meas2, share2 = onsets(None)
+        if share2 >= params.min_share:
+            meas, share = meas2, share2
     edge = np.full(nb, np.nan)
     if share >= params.min_share:
         edge = _regularise(b, meas, params, float(ranges[-1] + dr / 2))
