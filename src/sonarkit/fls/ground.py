@@ -883,11 +883,13 @@ class EdgeParams:
         ``ring_share`` between them (a patchy bed lit from the first bins is not a train of rings).
     ring_fallback: (ours, issue 9) the onsets are sought past the rings (``ring_gap_m`` after the
         last); when fewer than ``min_share`` of the bearings then have one (and the nadir rule has
-        not supplied them), they are sought again from the first bin, so that the ring is the bed's
-        own near edge, as the nadir rule takes it, instead of the ground being the ring alone. On
-        the simulated sets of the eighth session of 2026-12-24 it turned 2 of some 1,150 frames with
-        ground from unacceptable to excellent (seeds 56 and 58); the other sets' class counts
-        were unchanged.
+        not supplied them), they are sought again from the first bin (the first run, as the nadir
+        rule takes the first band: a ring before too little bed to measure is the bed's own near
+        edge), instead of the ground being the ring alone. It also fires when a "ring" was found in
+        the last bins of the range, past which nothing can be measured. On 1,600 simulated frames
+        (seeds 56-63, eighth session of 2026-12-24) it changed 3 frames' ground: two from
+        unacceptable to excellent (seeds 56 and 58), one unacceptable still (seed 57, e 163,040 ->
+        1,254, the far-range "ring").
     nadir, nadir_share, nadir_beams, nadir_frac, nadir_all_share, nadir_max_m, nadir_max_frac,
         nadir_seen_all, nadir_rise_bins: the seabed's nadir echo (:func:`_nadir_ring`): the vertical beam's side lobes
         meet the bed straight below the sonar at the range of its altitude on every bearing, a band
