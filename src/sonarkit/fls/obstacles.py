@@ -71,15 +71,15 @@ class ObstacleParams:
         :func:`significant_clusters`): candidates at ``k_low`` sigmas with no opening (thin walls
         survive), and a cluster of at least ``min_cells`` is an obstacle when its peak reaches
         the frame's peak threshold (``k_peak`` or lower, see ``peak_false``), or ``k_peak_shadow``
-        with a shadow behind it (of the cells from
-        ``shadow_gap`` bins past its far edge over ``shadow_probe`` of the range, inside the fitted
+        with a shadow behind it (of the cells from ``shadow_gap`` bins past its far edge over
+        ``shadow_probe`` of the range, inside the fitted
         ground, at least ``shadow_share`` darker than the level less ``shadow_dark_k`` sigmas, and
         at least ``shadow_min_probe`` such cells). On the simulated seeds it doubles the precision
         and cuts the ARIS frames' obstacles outside the boxes from 6.0 to 2.0 a frame, at about the
         same recall, at about 2 ms a frame more than ``"old"``; the default since the chain was
         made faster (issue 9: the same results, within the 25 ms budget with it).
-    k_peak_min, peak_false, peak_tail_from, peak_tail_min: the frame's own peak threshold (ours, issue 9;
-        :func:`peak_threshold`; ``peak_false`` 0: the fixed ``k_peak``): the peaks of the frame's
+    k_peak_min, peak_false, peak_tail_from, peak_tail_min: the frame's own peak threshold (ours,
+        issue 9; :func:`peak_threshold`; ``peak_false`` 0: the fixed ``k_peak``): the peaks of the frame's
         noise clusters over ``peak_tail_from`` sigmas, fitted as an exponential tail, set the
         threshold where ``peak_false`` noise clusters a frame are expected over it, between
         ``k_peak_min`` and ``k_peak`` (lowered where the speckle is well behaved, never raised; with
@@ -246,9 +246,10 @@ def _level_spread(lq, sq, lo: float, scale: float, background, bb: int, br: int 
     """The quantised median and MAD grids back in the frame's units: the level, and the robust
     spread (MAD x 1.4826, at least half a quantisation step) floored at the background's sigma on
     each decimated cell (every ``bb``-th bearing, every ``br``-th of the frame's ``nr`` range bins).
-    ``floor`` ``"profiled"``: where the model carries a range profile for ``nr`` bins, its spread at
-    the cell's bearing and range (``sigma_p p(r)``), else the bearing's sigma; ``"bearing"``: the
-    bearing's sigma always (its spread over every range, which a range profile widens)."""
+    ``floor`` ``"profiled"``: where the model carries a range profile for ``nr`` bins, the smaller
+    of the bearing's sigma and the profiled spread at the cell's bearing and range (``sigma_p
+    p(r)``), else the bearing's sigma; ``"bearing"``: the bearing's sigma always (its spread over
+    every range, which a range profile widens)."""
     lv = lq.astype(np.float32) / np.float32(scale) + np.float32(lo)
     sv = np.maximum(sq.astype(np.float32), 0.5) * np.float32(1.4826 / scale)
     if background is not None:
@@ -1086,8 +1087,7 @@ def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, le
     cluster rather than of single cells (see :class:`ObstacleParams`): at least ``min_cells`` cells
     and a peak of the frame's threshold (:func:`peak_threshold`: ``k_peak`` sigmas or, where the
     frame's speckle is well behaved, down to ``k_peak_min``) above the surroundings, or
-    ``k_peak_shadow`` with a shadow behind it
-    on the fitted ground. Returns ``(mask uint8, info)``, ``info`` per kept cluster its peak and
+    ``k_peak_shadow`` with a shadow behind it on the fitted ground. Returns ``(mask uint8, info)``, ``info`` per kept cluster its peak and
     shadow share (for tests and diagnostics)."""
     params = params or ObstacleParams()
     ev = _evidence(candidates, frame, smoothed, level, ground_mask, params)
