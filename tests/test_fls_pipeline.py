@@ -200,6 +200,7 @@ def test_cli_evaluate_without_interference_writes_strict_json(tmp_path, capsys):
     assert code == 0, err
     code, out, err = run(["fls", "evaluate", str(tmp_path / "s"), "--out", str(tmp_path / "e")], capsys)
     assert code == 0, err
+    assert "outside the model's sonar" not in err           # the shipped model's own sonar
     text = (tmp_path / "e" / "summary.json").read_text()
 
     def strict(c):
@@ -493,6 +494,13 @@ def test_cli_sim_fls_other_sonar(tmp_path, capsys):
     doc = json.loads((tmp_path / "c" / "frames.json").read_text())
     assert [r["model_applies"] for r in doc["frames"]] == [False] * 3
     assert not list((tmp_path / "c").glob("*.png"))
+    # evaluated with the shipped model: the frames outside its sonar are counted and said, once
+    code, _, err = run(["fls", "evaluate", str(out), "--out", str(tmp_path / "e")], capsys)
+    assert code == 0, err
+    assert err.count("3 of 3 frames are outside the model's sonar") == 1
+    s = json.loads((tmp_path / "e" / "summary.json").read_text())
+    assert s["details"]["frames_outside_model"] == 3 and s["details"]["ground_frames"] == 0
+    assert "3 of 3 frames are outside the model's sonar" in (tmp_path / "e" / "summary.md").read_text()
     for bad in (["--beams", "4"], ["--fov", "200"], ["--range", "nan"], ["--previews", "-1"]):
         code, _, err = run(["sim", "fls", "--out", str(tmp_path / "x"), "--frames", "2", *bad], capsys)
         assert one_line_error(code, err), bad

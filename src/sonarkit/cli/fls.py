@@ -410,6 +410,11 @@ def run_evaluate(data: Path, out: Path, model_path: Optional[Path] = None, say=e
             res = evaluate_set(ss, model, progress=lambda i, n: bar.update(task, completed=i))
         write_outputs(res, stage)
     s = res["summary"]
+    n_out = s["details"].get("frames_outside_model", 0)
+    if n_out:
+        warnings.warn(f"{data}: {n_out} of {s['n_frames']} frames are outside the model's sonar: their interference "
+                      "and ground are not modelled (ground figures leave them out, modem and pulse count them as "
+                      "not detected); train a model on this sonar (sonarkit fls train)")
 
 
     def v(x):                                     # a share of no frames: "-"

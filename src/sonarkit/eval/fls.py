@@ -219,7 +219,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     from ..core.fls import fan_to_cartesian
     from ..fls.background import background_explained, background_roc, fit_background_robust, smooth
     from ..fls.ground import fit_class, ground_fit_score, silhouette
-    from ..fls.pipeline import ClassifyParams, background_params_for, classify_frame
+    from ..fls.pipeline import ClassifyParams, background_params_for, classify_frame, model_applies
     from ..fls.train import frame_scores
 
     params = params or ClassifyParams()
@@ -235,6 +235,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     by_kind = {}
     by_interf = {}
     n_pred = n_pred_ok = 0
+    n_outside = 0                         # frames outside the model's sonar: no interference, no ground
     times = []
     by_site = {}
     nb = ss.frames[0].n_beams
@@ -255,6 +256,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         import time as _t
         t0 = _t.perf_counter()
         res = classify_frame(f, model, params, background=bgm)
+        n_outside += not model_applies(model, f, params)
         times.append(_t.perf_counter() - t0)
         sc = frame_scores(s, model.interference, exclude_bins=res.pulse_exclude)
         for kind in ("modem", "pulse"):
@@ -395,7 +397,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         "obstacle_recall": _rate(found_kept, obs_kept),
         "obstacle_precision": _rate(n_pred_ok, n_pred),
         "details": {
-            "ground_frames": gf, "ground_by_site": by_site,
+            "ground_frames": gf, "ground_by_site": by_site, "frames_outside_model": n_outside,
             "pulse_by_contrast": pulse_by_contrast(rows, min_pulse_contrast_sigma),
             "ground_good_or_excellent_strict": _rate(ge_strict, gf),
             "ground_good_or_excellent_visible": _rate(ge_vis, gf) if ss.ground_visible is not None else None,
@@ -545,6 +547,11 @@ def write_outputs(result: dict, out: Path) -> None:
         f"{o['removed_by_filter']['unlabelled']} of 1 m or more with no pixel above the noise.",
         "",
     ]
+    if d.get("frames_outside_model"):
+        lines += [f"{d['frames_outside_model']} of {s['n_frames']} frames are outside the model's sonar (its far range "
+                  "and field of view): their interference and ground are not modelled, so the ground figures leave "
+                  "them out and the modem and pulse figures count them as not detected. Train a model on frames of "
+                  "this sonar (`sonarkit fls train`) to score those.", ""]
     dt = o.get("detectable")
     if dt:
         lines += [
