@@ -537,7 +537,8 @@ def test_a_short_face_beside_the_sight_line_does_not_hide_the_corner():
     (sx0, sy0, sx1, sy1), = sight_segments([face])
     assert math.hypot(sx1 - sx0, sy1 - sy0) == pytest.approx(face.length)
     (qx0, qy0, qx1, qy1), = sight_segments([_rep(face, square_on=True)])
-    assert math.hypot(qx1 - qx0, qy1 - qy0) == pytest.approx(3 * face.length)
+    r = WallParams().sight_extend_ratio                # extended by that share of its length at both ends
+    assert math.hypot(qx1 - qx0, qy1 - qy0) == pytest.approx((1 + 2 * r) * face.length)
 
 
 def _overshoot_corner(tilt_deg, noise=0.01, seed=1):

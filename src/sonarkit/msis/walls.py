@@ -94,7 +94,10 @@ class WallParams:
     in the navigation-noise cells, where those returns are the local evidence the drifted lines
     lack); ``extension_sigma`` metres of offset error per metre of extension; ``wedge_check`` (the sonar
     must lie inside the corner); ``sight_extend_ratio`` (walls extended by this fraction of their
-    length block sight lines, and hide walls behind them: multipath ghosts); ``sight_min_length_m``
+    length at both ends block sight lines, and hide walls behind them: multipath ghosts; 0.5 since
+    the eighth session of 2026-12-24, 1.0 before: a third wall of 1.1-1.7 m, extended by its whole
+    length, hid corners that its two walls alone gave; chosen on development seed 11, +3 hits of
+    2,533 and one false fewer; on seeds 1 / 2 +9 / +10 hits at +1 / +3 false); ``sight_min_length_m``
     (ours, issue 5: a segment shorter than this blocks sight only along its own length, unextended
     -- a pillar's face, a bright target smeared across the beam, a ring's fragment is no wall that
     goes on; extended, a 0.9 m face 3 m from the sonar hid a 50 degree sector and the tank walls in
@@ -145,7 +148,7 @@ class WallParams:
     extension_sigma: float = 0.02
     wedge_check: bool = True
     min_range_m: float = 0.0
-    sight_extend_ratio: float = 1.0
+    sight_extend_ratio: float = 0.5
     sight_min_length_m: float = 1.0
     echo_sigma_m: float = 0.15
     echo_fuse: bool = False
