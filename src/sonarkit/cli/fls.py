@@ -395,7 +395,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
 
 def run_evaluate(data: Path, out: Path, model_path: Optional[Path] = None, say=echo) -> dict:
     """Classify a simulated set and score it against its truth (``summary.json``, ROC plots, table)."""
-    from ..eval.fls import evaluate_set, load_sim_set, write_outputs
+    from ..eval.fls import evaluate_set, load_sim_set, outside_model_note, write_outputs
     from ..fls.model import default_model, load_model
 
     if Path(out).exists() and Path(data).is_dir() and any(
@@ -412,9 +412,7 @@ def run_evaluate(data: Path, out: Path, model_path: Optional[Path] = None, say=e
     s = res["summary"]
     n_out = s["details"].get("frames_outside_model", 0)
     if n_out:
-        warnings.warn(f"{data}: {n_out} of {s['n_frames']} frames are outside the model's sonar: their interference "
-                      "and ground are not modelled (ground figures leave them out, modem and pulse count them as "
-                      "not detected); train a model on this sonar (sonarkit fls train)")
+        warnings.warn(f"{data}: {outside_model_note(n_out, s['n_frames'])}")
 
 
     def v(x):                                     # a share of no frames: "-"

@@ -46,7 +46,7 @@ from ..core.jsonsafe import jsonable
 from .fls_metrics import auc, match_obstacles
 from .harness import pct as _pct
 
-__all__ = ["load_sim_set", "evaluate_set", "write_outputs", "DOCUMENT"]
+__all__ = ["load_sim_set", "evaluate_set", "write_outputs", "outside_model_note", "DOCUMENT"]
 
 #: the document's figures (Sec. IV; abstract), beside which ours are shown
 DOCUMENT = {
@@ -475,6 +475,14 @@ def _doc_bg(details: dict):
     return by[max(by, key=int)].get("explained_document")
 
 
+def outside_model_note(n: int, n_frames: int) -> str:
+    """What :func:`evaluate_set`'s figures mean for frames outside the model's sonar (one sentence)."""
+    return (f"{n} of {n_frames} frames are outside the model's sonar (its far range and field of view): their "
+            "interference and ground are not modelled, so the ground figures leave them out and the modem and "
+            "pulse figures count them as not detected; train a model on frames of this sonar (sonarkit fls train) "
+            "to score those.")
+
+
 def write_outputs(result: dict, out: Path) -> None:
     """``summary.json``, ``frames.csv``, ``summary.md`` (ours beside the document's figures) and the
     ROC plots (``roc_modem.png``, ``roc_pulse_top.png``, ``roc_pulse_bottom.png``,
@@ -548,10 +556,7 @@ def write_outputs(result: dict, out: Path) -> None:
         "",
     ]
     if d.get("frames_outside_model"):
-        lines += [f"{d['frames_outside_model']} of {s['n_frames']} frames are outside the model's sonar (its far range "
-                  "and field of view): their interference and ground are not modelled, so the ground figures leave "
-                  "them out and the modem and pulse figures count them as not detected. Train a model on frames of "
-                  "this sonar (`sonarkit fls train`) to score those.", ""]
+        lines += [outside_model_note(d["frames_outside_model"], s["n_frames"]), ""]
     dt = o.get("detectable")
     if dt:
         lines += [

@@ -39,6 +39,7 @@ from ..core.jit import njit
 
 from ..core.model import PolarImage
 from ..core.geometry import wrap_pi
+from .scans import coverage
 
 
 @dataclass(frozen=True)
@@ -282,9 +283,7 @@ def _linked_cols(scan: PolarImage, params: "SegmentParams", cols, fb: int, thr, 
     low = floor + (thr_a - floor) * (params.link_k / max(params.noise_k, 1e-9))
     w = max(2, int(round(params.link_window_m / max(float(scan.bin_length), 1e-9))))
     bear = np.ascontiguousarray(scan.bearings, dtype=np.float64)
-    d = np.abs(wrap_pi(np.diff(bear)))
-    d = d[d > 1e-9]                                  # repeated bearings are no step
-    step = float(np.median(d)) if len(d) else 0.0
+    step = coverage(bear)[1]                         # the nominal step (repeated bearings are no step)
     return _link_beams(np.ascontiguousarray(img), fb, cols, np.ascontiguousarray(low, dtype=np.float64), w, bear,
                        1.5 * step, bool(is_full_scan(bear)))
 
