@@ -50,6 +50,32 @@ def test_robust_fit_ignores_bright_objects_in_one_frame():
     assert np.median(np.abs(m.sigma / sigma - 1)) < 0.2
 
 
+def test_median_fit_carries_the_range_profile():
+    """A floor that darkens along the range, from 70 near the sonar to 40 at the far end, under
+    speckle of 10 % (an ARIS frame's tank floor): the median's per-bearing sigma takes in the
+    change along the range (11.4 here), the profiled spread (the frame divided by the water's range
+    profile, ``median_profile``) is the speckle's own at each range (7.0 near, 4.0 far); without
+    ``median_profile`` there is no profile."""
+    from dataclasses import replace
+
+    from sonarkit.fls.background import BackgroundParams
+
+    rng = np.random.default_rng(7)
+    nb, nr = 64, 300
+    level = 40 + 30 * (1 - np.arange(nr) / nr)
+    frames = (level[None, None, :] * (1 + 0.1 * rng.standard_normal((1, nb, nr)))).astype(np.float32)
+    on = fit_background_robust(frames, smoothed=True)
+    off = fit_background_robust(frames, smoothed=True, params=replace(BackgroundParams(), median_profile=False))
+    assert BackgroundParams().median_profile and off.profile is None and on.profile is not None
+    prof, mu_p, sig_p = on.test_arrays(nr)
+    assert prof is not None
+    # the profile follows the floor: the near 30 bins about 69 / 41 times the far 30 bins
+    assert 1.5 < np.median(prof[:30]) / np.median(prof[-30:]) < 1.85
+    assert np.median(off.sigma) > 10.0
+    near, far = np.median(sig_p) * np.median(prof[:30]), np.median(sig_p) * np.median(prof[-30:])
+    assert 6.0 < near < 8.0 and 3.4 < far < 4.6, (near, far)
+
+
 def test_score_is_document_rule():
     m = BackgroundModel(np.array([10.0, 50.0]), np.array([2.0, 5.0]), np.array([-0.1, 0.1]))
     img = np.array([[10, 15.9, 16.1, 3.0], [50, 64.9, 65.1, 36]], np.float32)

@@ -225,7 +225,7 @@ def test_whole_objects_grows_a_wide_object_but_adds_no_new_one():
     from dataclasses import replace
 
     no_ground = np.zeros((NB, NR), bool)
-    p = ObstacleParams(detector="evidence")
+    p = ObstacleParams(detector="evidence", detect_coarse=0)     # the fine scale alone, then grown
     img = _water()
     img[60:200, 80:200] *= 4.0                       # a wide object: the fine scale finds its rim
     polar = np.asarray(img, np.float32)
@@ -257,6 +257,35 @@ def test_whole_objects_grows_a_wide_object_but_adds_no_new_one():
     assert (lab3 == small3).sum() < 3 * (lab2 == small2).sum()
 
 
+def test_two_scale_detection_finds_a_wide_object_whole():
+    """The default evidence detector measures each cell against the lower of the fine and the
+    coarse surroundings (``detect_coarse`` 3): the wide object the fine scale finds only the rim of
+    is found whole, with no more obstacles; on the fitted ground the fine level is kept, so a
+    compact echo there is found as before."""
+    from dataclasses import replace
+
+    no_ground = np.zeros((NB, NR), bool)
+    img = _water()
+    img[60:200, 80:200] *= 4.0
+    polar = np.asarray(img, np.float32)
+    p = ObstacleParams(detector="evidence")
+    assert p.detect_coarse == 3
+    obs_f, lab_f, _ = _run(polar, gmask=no_ground, params=replace(p, detect_coarse=0))
+    obs_c, lab_c, _ = _run(polar, gmask=no_ground, params=p)
+    cov_f, cov_c = (lab_f[60:200, 80:200] > 0).mean(), (lab_c[60:200, 80:200] > 0).mean()
+    assert cov_f < 0.6 and cov_c > 0.9, (cov_f, cov_c)
+    assert 1 <= len(obs_c) <= len(obs_f)
+    # growing on top of the two-scale level adds nothing (the level is the coarse one already)
+    obs_g, lab_g, _ = _run(polar, gmask=no_ground, params=replace(p, grow_coarse=3))
+    assert np.array_equal(lab_g, lab_c)
+    # on the ground (the keep mask) the two-scale and the fine level agree cell for cell
+    g = _ground()
+    g[120:130, 150:158] *= 3.0
+    _, lab_gf, _ = _run(g, params=replace(p, detect_coarse=0))
+    _, lab_gc, _ = _run(g, params=p)
+    assert np.array_equal(lab_gf > 0, lab_gc > 0) and _hits(lab_gc, slice(120, 130), slice(150, 158))
+
+
 def test_coarse_level_needs_local_levels_own_answer():
     import pytest as _pytest
 
@@ -280,9 +309,12 @@ def test_min_area_is_a_share_of_the_fan():
     big, small = fan(95, 90.0), fan(30, 5.0)
     a_big = 0.5 * big.fov * (big.ranges.max() ** 2 - big.ranges.min() ** 2) * 3.5e-5
     assert min_area_m2(big) == pytest.approx(a_big) and 0.2 < a_big < 0.26
-    assert min_area_m2(small) < 3e-4
+    # the absolute floor (0.02 m2) is the larger on the small fan; the share alone is a few cm2 there
+    assert min_area_m2(small) == 0.02
+    assert min_area_m2(small, ObstacleParams(min_area_m2=0.0)) < 3e-4
     assert min_area_m2(big, ObstacleParams(min_area_m2=1.0)) == 1.0
-    assert min_area_m2(big, ObstacleParams(min_area_fraction=0.0)) == 0.0
+    assert min_area_m2(big, ObstacleParams(min_area_fraction=0.0)) == 0.02
+    assert min_area_m2(big, ObstacleParams(min_area_fraction=0.0, min_area_m2=0.0)) == 0.0
     # a bright blob at 20 m on the 32 m test frame: kept at the default share; a share of the fan
     # just above its own area drops it, one just under keeps it
     g = _ground()

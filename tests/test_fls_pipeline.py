@@ -284,8 +284,8 @@ def test_cli_classify_real_samples_with_boxes(tmp_path, capsys):
 
 
 def test_cli_classify_evidence_obstacles_on_the_aris_frames(tmp_path, capsys):
-    """``--obstacles evidence``: the same boxes are hit with fewer obstacles outside them than the
-    default detector finds on the same frames; an unknown detector is one error line."""
+    """``--obstacles evidence`` (the default) hits every box with at most one obstacle outside them a
+    frame, and more boxes than ``--obstacles old``; an unknown detector is one error line."""
     aris = real_file("aris", "boxes.json").parent
     got = {}
     for det in ("old", "evidence"):
@@ -294,15 +294,19 @@ def test_cli_classify_evidence_obstacles_on_the_aris_frames(tmp_path, capsys):
                             "--no-images", "--obstacles", det], capsys)
         assert code == 0, err
         got[det] = json.loads((out / "frames.json").read_text())["boxes_summary"]
-    assert got["evidence"]["found"] == got["old"]["found"]
-    assert got["evidence"]["obstacles_outside_per_frame"] < got["old"]["obstacles_outside_per_frame"]
+    # the old detector (one scale, the bearing's spread floor) keeps only 2 of the 6 boxes since
+    # the 0.02 m2 area floor; the evidence detector all 6 at no more than one obstacle outside a frame
+    assert got["evidence"]["found"] == 6 > got["old"]["found"]
+    assert got["evidence"]["obstacles_outside_per_frame"] <= 1.0
     code, _, err = run(["fls", "classify", str(aris), "--out", str(tmp_path / "x"), "--obstacles", "best"], capsys)
     assert code == 2 and err.strip().splitlines() == ["sonarkit: error: --obstacles must be old or evidence, not 'best'"]
 
 
 def test_cli_whole_objects_on_the_aris_frames(tmp_path, capsys):
-    """``--whole-objects``: the same boxes hit, no more obstacles outside them, and the obstacles
-    touching each annotated box cover it better (mean IoU of their union's bounding box)."""
+    """The default two-scale detection covers each annotated box well (the mean IoU of the union's
+    bounding box of the obstacles touching it; 0.52 at the fine scale alone, the wall of frame 1001
+    0.27), and ``--whole-objects``, which grew the fine scale's obstacles to the same end, now
+    changes nothing and says so."""
     aris = real_file("aris", "boxes.json").parent
     truth = json.loads((aris / "boxes.json").read_text())["frames"]
 
@@ -313,11 +317,13 @@ def test_cli_whole_objects_on_the_aris_frames(tmp_path, capsys):
         return i / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - i)
 
     got = {}
+    warned = {}
     for flag in ([], ["--whole-objects"]):
         out = tmp_path / ("w" if flag else "d")
         code, _, err = run(["fls", "classify", str(aris), "--out", str(out), "--boxes", str(aris / "boxes.json"),
                             "--no-images"] + flag, capsys)
         assert code == 0, err
+        warned[bool(flag)] = "--whole-objects" in err and "changes nothing" in err
         doc = json.loads((out / "frames.json").read_text())
         ious = []
         for f in doc["frames"]:
@@ -330,9 +336,9 @@ def test_cli_whole_objects_on_the_aris_frames(tmp_path, capsys):
                 ious.append(iou(u, bb) if u else 0.0)
         got[bool(flag)] = (doc["boxes_summary"], float(np.mean(ious)))
     (d, iou_d), (w, iou_w) = got[False], got[True]
-    assert w["found"] == d["found"] == 6
-    assert w["obstacles_outside_per_frame"] <= d["obstacles_outside_per_frame"]
-    assert iou_w > iou_d + 0.05, (iou_d, iou_w)
+    assert w == d and w["found"] == 6 and iou_w == iou_d
+    assert iou_d > 0.6, iou_d
+    assert warned[True] and not warned[False]
     code, _, err = run(["fls", "classify", str(aris), "--out", str(tmp_path / "o"), "--whole-objects",
                         "--obstacles", "old"], capsys)
     assert one_line_error(code, err) and "--whole-objects" in err

@@ -182,13 +182,6 @@ def _save_frame_png(path: Path, frame, labels) -> None:
         raise InputError(f"{path}: cannot write the PNG")
 
 
-def _boxes_for(boxes_doc: dict, source: str):
-    frames = boxes_doc.get("frames") if isinstance(boxes_doc, dict) else None
-    if not isinstance(frames, dict):
-        return None
-    return frames.get(source)
-
-
 def _overwrites_input(out: Path, inputs: list) -> bool:
     """Whether writing ``out`` would replace something reading ``inputs`` reads: an input file, an
     existing file inside an input folder (a ROS 2 bag's, a simulated set's) or in the folder of a
@@ -207,27 +200,6 @@ def _overwrites_input(out: Path, inputs: list) -> bool:
         if out.exists() and p.suffix.lower() in (".db3", ".mcap") and o.parent == p.parent:
             return True
     return False
-
-
-def _check_boxes(path, frames: dict) -> None:
-    """Every frame's boxes a list of ``{"x", "y", "w", "h"}`` (finite numbers, ``w`` and ``h``
-    positive): one line naming the file, the frame and the box otherwise."""
-    for name, bx in frames.items():
-        if not isinstance(bx, list):
-            raise InputError(f"{path}: the boxes of {name} are not a list")
-        for j, b in enumerate(bx):
-            if not isinstance(b, dict):
-                raise InputError(f"{path}: box {j} of {name} is not an object")
-            for key in ("x", "y", "w", "h"):
-                v = b.get(key)
-                try:
-                    ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-                except OverflowError:                  # an integer beyond any float
-                    ok = False
-                if not ok:
-                    raise InputError(f"{path}: box {j} of {name} needs a number '{key}', not {str(v)[:40]}")
-            if b["w"] <= 0 or b["h"] <= 0:
-                raise InputError(f"{path}: box {j} of {name} has a width or height of {b['w']} x {b['h']}")
 
 
 def _score_boxes(frame, result, boxes: list) -> dict:
@@ -257,8 +229,9 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
                  modem_mask: str = "pattern", topic: Optional[str] = None, sidecar: Optional[Path] = None) -> dict:
     """Classify every frame of ``inputs``; ``out/frames.json`` and a label PNG per frame.
     ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence);
-    ``whole_objects``: grow the evidence detector's obstacles at a coarser scale
-    (``ObstacleParams.grow_coarse`` 3); ``modem_mask``: pattern (the modem's periodic pattern taken
+    ``whole_objects``: kept for old command lines: the evidence detector now measures every
+    obstacle at both scales (``ObstacleParams.detect_coarse``), which is what the flag's growth
+    (``grow_coarse``) did, so it changes nothing and says so; ``modem_mask``: pattern (the modem's periodic pattern taken
     out, ``ClassifyParams.modem_destripe``) | document (its pixels between the background's 3
     sigma and the modem level); ``topic``, ``sidecar``: see :func:`_frames_of`."""
     import dataclasses
@@ -271,8 +244,10 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     check_choice("--modem-mask", modem_mask, ["pattern", "document"])
     if whole_objects and obstacles != "evidence":
         raise InputError("--whole-objects grows the evidence detector's obstacles: use it with --obstacles evidence")
-    cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles,
-                                                                             grow_coarse=3 if whole_objects else 0),
+    if whole_objects:
+        warnings.warn("--whole-objects: the evidence detector measures every obstacle at both scales by default "
+                      "since 2026-12-24 (wide objects whole); the flag changes nothing")
+    cparams = dataclasses.replace(ClassifyParams(), obstacles=ObstacleParams(detector=obstacles),
                                   modem_destripe=modem_mask == "pattern")
 
     if not inputs:
@@ -283,17 +258,11 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             raise InputError(f"{out}: is also an input folder; its label PNGs would be read as frames by the next "
                              "run: give --out another folder")
     model = load_model(model_path) if model_path is not None else default_model()
-    boxes_doc = None
+    box_frames = None
     if boxes is not None:
-        try:
-            boxes_doc = json.loads(Path(boxes).read_text())
-        except FileNotFoundError:
-            raise InputError(f"{boxes}: no such boxes file") from None
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{boxes}: not a JSON boxes file ({exc.__class__.__name__})") from None
-        if not isinstance(boxes_doc, dict) or not isinstance(boxes_doc.get("frames"), dict):
-            raise InputError(f"{boxes}: needs {{\"frames\": {{\"FRAME.png\": [{{\"x\", \"y\", \"w\", \"h\"}}]}}}}")
-        _check_boxes(boxes, boxes_doc["frames"])
+        from ..io.boxes import read_boxes
+
+        box_frames = read_boxes(boxes)         # our JSON or a folder of XML annotations
     frames = list(_frames_of(inputs, topic=topic, sidecar=sidecar))
     if not frames:
         raise InputError(f"{inputs[0]}: no frames")
@@ -357,8 +326,8 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
                    "obstacles_px": [o["px"] for o in res.obstacles], "units": f.units,
                    "model_applies": applies[n],
                    "ms": round(1000 * t_all[-1], 2)}
-            if boxes_doc is not None:
-                bx = _boxes_for(boxes_doc, f.source)
+            if box_frames is not None:
+                bx = box_frames.get(f.source)
                 if bx is not None:
                     row["boxes"] = _score_boxes(f, res, bx)
                     box_rows.append(row["boxes"])
@@ -369,8 +338,8 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             bar.update(task, completed=n + 1)
         doc = {"frames": rows, "model": str(model_path) if model_path else "shipped",
                "background": "model" if model.background is not None else "estimated from the input frames"}
-        if boxes_doc is not None and not box_rows:
-            warnings.warn(f"{boxes}: none of its {len(boxes_doc['frames'])} frame name(s) is an input frame's "
+        if box_frames is not None and not box_rows:
+            warnings.warn(f"{boxes}: none of its {len(box_frames)} frame name(s) is an input frame's "
                           f"(the first input: {rows[0]['source'] if rows else inputs[0]}); no box was scored")
         if box_rows:
             doc["boxes_summary"] = {"frames": len(box_rows), "boxes": sum(b["n_boxes"] for b in box_rows),
@@ -441,15 +410,17 @@ def fls_classify(
     out: Path = typer.Option(..., "--out", help="output folder"),
     model: Optional[Path] = typer.Option(None, "--model", help="a model from `sonarkit fls train` (default: the "
                                                                 "shipped templates, background from the input)"),
-    boxes: Optional[Path] = typer.Option(None, "--boxes", help="annotated boxes JSON ({\"frames\": {NAME: [{x,y,w,h}]}}): "
-                                                                "which boxes our obstacles hit"),
+    boxes: Optional[Path] = typer.Option(None, "--boxes", help="annotated boxes: a JSON file ({\"frames\": {NAME: "
+                                                                "[{x,y,w,h}]}}) or a folder of XML annotations "
+                                                                "(Pascal VOC, or x y w h as the marine-debris "
+                                                                "data sets): which boxes our obstacles hit"),
     images: bool = typer.Option(True, "--images/--no-images", help="write a label PNG per frame"),
     obstacles: str = typer.Option("evidence", "--obstacles", help="obstacle detector: evidence (default: "
                                                                   "clusters by peak or shadow, fewer false obstacles) | "
                                                                   "old (cells over a local level, ~2 ms faster)"),
-    whole_objects: bool = typer.Option(False, "--whole-objects", help="grow each obstacle over what stands out at a "
-                                                                      "coarser scale (objects wider than the local "
-                                                                      "window; ~4 ms a 1024 x 461 frame)"),
+    whole_objects: bool = typer.Option(False, "--whole-objects", help="changes nothing: wide objects are found "
+                                                                      "whole at two scales by default (kept for old "
+                                                                      "command lines)"),
     modem_mask: str = typer.Option("pattern", "--modem-mask", help="in a modem frame: pattern (default: the "
                                                                    "modem's periodic pattern taken out, so that "
                                                                    "obstacles under it are seen; ~8 ms) | document "

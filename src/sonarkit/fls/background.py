@@ -74,6 +74,14 @@ class BackgroundParams:
     bearing_window: running-median window across bearings of the robust estimate (ours; 1: none).
     range_profile: :func:`fit_background` also fits the level's profile along the range (ours; see
         the module docstring); False: the document's per-bearing model.
+    median_profile: :func:`fit_background_robust` by the median (``robust_level``) carries the
+        water's range profile too, as the lowest mode does (ours, issue 9; False: the per-bearing
+        Gaussian alone, the rule before). A frame whose bed brightens over part of the range (an
+        ARIS frame's near tank floor) has a per-bearing spread several times the spread at any one
+        range, and that spread floors the obstacles' local spread: on the ARIS water-tank frames
+        (every 20th of the set) the profile raised the boxes found from 52.5 to 80.3 % (held out,
+        the 93 frames 10 on: 46.6 to 73.6 %), at 3.64 instead of 1.83 obstacles outside a box a
+        frame before the area floor (``ObstacleParams.min_area_m2``) took most of those away.
     """
 
     n_sigma: float = 3.0
@@ -84,6 +92,7 @@ class BackgroundParams:
     robust_level: str = "median"
     bearing_window: int = 9
     range_profile: bool = True
+    median_profile: bool = True
 
     def __post_init__(self):
         if self.n_sigma <= 0 or not 0 < self.score <= 1 or self.hist_bins < 8 or self.bearing_window < 1:
@@ -417,7 +426,7 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
 
     mu, sigma = per_bearing(per)
     model = BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "robust")
-    if params.robust_level == "lowest_mode" and params.range_profile and nr >= 8:
+    if (params.robust_level == "lowest_mode" or params.median_profile) and params.range_profile and nr >= 8:
         # the water's level along the range (a ring-down near the sonar, a range gain), from the
         # pixels near the water's level only (the bed and the objects lie far above it)
         prof = _water_profile(stack, mu, sigma)

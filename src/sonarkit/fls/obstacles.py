@@ -39,7 +39,15 @@ class ObstacleParams:
 
     link_px: polar cells closer than this (along the range and across beams) join one obstacle
         (the proximity grouping; in cells, so that it holds for a 90 m BlueView and a 5 m ARIS alike).
-    min_area_m2: smaller clusters are no hazard (0: the cell count decides).
+    min_area_m2: smaller clusters are no hazard (ours; 0: the cell count and the fan's share
+        decide). 0.02 m2 (a 14 cm square), chosen on the ARIS water-tank frames (issue 9: every
+        20th of the data set's 1,868 annotated frames, 94 frames; held out: the 93 frames 10 on,
+        and the whole set), where the objects sought are bottles, cans and tyres 0.1-0.5 m across
+        and the tank's own fittings and specks of its floor are not annotated: 0.015 m2 found
+        86.9 / 81.2 % (chosen / held out) of the boxes at 1.15 / 1.22 obstacles outside a box a
+        frame, 0.02 m2 81.8 / 70.7 % at 0.83 / 0.92. On a 90 m BlueView the fan's share (below,
+        0.23 m2) is the larger, so the simulated figures do not move. The areas of the ARIS frames
+        rest on their sidecar's assumed 5 m range.
     min_area_fraction: (ours) nor are clusters smaller than this share of the fan's area (3.5e-5:
         0.23 m2 of a 95 degree, 90 m fan, 2.3 cm2 of a 30 degree, 5 m one): a sonar's range is set
         to the scale of what is sought. On the second simulator (:mod:`sonarkit.sim.seabed`, 40
@@ -100,11 +108,23 @@ class ObstacleParams:
         (the wall of frame 1001 0.27 -> 0.92), with the same boxes hit and the same obstacles
         outside them; on the simulated seeds 24 / 26 recall and precision were unchanged (one
         frame in 18 grows). Off by default: it costs about 4 ms a 1024 x 461 frame (the budget
-        is 25 ms), 3 ms an ARIS frame.
+        is 25 ms), 3 ms an ARIS frame. With ``detect_coarse`` (the default) the level is the
+        coarse one already and growing adds nothing.
+    detect_coarse: the evidence detector's cells measured against two scales (ours, issue 9; 0
+        or 1: the fine scale alone): the lower of the fine and the ``detect_coarse`` times coarser
+        surroundings (:func:`coarse_level`), the fitted ground keeping the fine one (its far
+        texture is not the nearer water's). A wide object (a tank wall, a chain, a tyre seen
+        close) is its own surroundings in the fine window, which then finds only its rim or
+        nothing; the coarse window sees past it. On the ARIS frames (every 20th of the set, the
+        background estimated from each frame) it raised the boxes found from 80.3 to 94.4 % (walls
+        38 -> 56 of 56), and with the 0.02 m2 area floor from 55.6 to 81.8 % at 0.63 -> 0.83
+        obstacles outside a box a frame. On the simulated seeds 60-63 the recall moves by -0.9
+        to 0 points (the ground keeps the fine level), on the 256-beam, 60 degree, 40 m set
+        (the model's background does not apply there) +11 points.
     """
 
     link_px: int = 3
-    min_area_m2: float = 0.0
+    min_area_m2: float = 0.02
     min_area_fraction: float = 3.5e-5
     min_pixels: int = 30
     min_contrast_sigma: float = 0.0
@@ -135,6 +155,7 @@ class ObstacleParams:
     ring_max_m: float = 3.0
     ring_min_fov_deg: float = 60.0
     grow_coarse: int = 0
+    detect_coarse: int = 3
 
     def __post_init__(self):
         if self.link_px < 0 or self.min_area_m2 < 0 or self.min_pixels < 1 or self.open_px < 0:
@@ -1178,6 +1199,8 @@ def _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level,
     contrast against the coarse level)."""
     import dataclasses
 
+    if level._quant is None:                      # the level is a coarse one already (detect_coarse)
+        return obstacles, olab
     lc = coarse_level(level, bg, params.grow_coarse, keep=gmask if gmask.any() else None)
     if lc is level:
         return obstacles, olab
@@ -1209,6 +1232,8 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         # the old detector and its shadow rescue keep the floor their figures were measured with
         local = dataclasses.replace(local, floor="bearing")
     level = local_level(s, bg, local)
+    if params.detector == "evidence" and params.detect_coarse > 1:
+        level = coarse_level(level, bg, params.detect_coarse, keep=gmask if gmask.any() else None)
     onset = float(np.nanmedian(np.where(gmask.any(axis=1), frame.ranges[np.argmax(gmask, axis=1)], np.nan))) \
         if gmask.any() else math.nan
     if params.detector == "evidence":
