@@ -50,12 +50,15 @@ def test_bad_xml_files_are_left_out_with_one_warning(tmp_path):
     (tmp_path / "nan.xml").write_text(XYWH.format(name="z.png").replace("<w>40</w>", "<w>nan</w>"))
     (tmp_path / "big.xml").write_bytes(b"<annotation>" + b" " * MAX_XML_BYTES + b"</annotation>")
     (tmp_path / "notes.txt").write_text("not an annotation")
+    bomb = ('<?xml version="1.0"?><!DOCTYPE a [<!ENTITY l "lol"><!ENTITY l2 "&l;&l;&l;&l;&l;&l;&l;&l;">'
+            '<!ENTITY l3 "&l2;&l2;&l2;&l2;&l2;&l2;&l2;&l2;">]><annotation><filename>&l3;</filename></annotation>')
+    (tmp_path / "bomb.xml").write_text(bomb)
     with pytest.warns(UserWarning) as rec:
         frames = read_boxes(tmp_path)
     assert frames == {"g.png": WANT}
     msgs = [str(w.message) for w in rec]
-    assert len(msgs) == 1 and "4 of 5 XML annotation file(s) unreadable" in msgs[0]
-    for bad in ("big.xml", "cut.xml", "nan.xml", "neg.xml"):
+    assert len(msgs) == 1 and "5 of 6 XML annotation file(s) unreadable" in msgs[0]
+    for bad in ("big.xml", "bomb.xml", "cut.xml", "nan.xml", "neg.xml"):
         with pytest.raises(ValueError):
             read_xml_boxes(tmp_path / bad)
 

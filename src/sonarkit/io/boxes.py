@@ -12,7 +12,7 @@
 :func:`read_boxes` returns ``{picture name: [box, ...]}`` either way. A picture is named by the
 XML's ``<filename>`` or, without one, by the XML file's own name with ``.png``. Unreadable XML
 files are skipped with one warning (how many, the first and why); a file over 1 MB is not
-parsed (no annotation of a picture is that large).
+parsed (no annotation of a picture is that large), nor one that declares a DTD or entities.
 """
 
 from __future__ import annotations
@@ -49,8 +49,13 @@ def read_xml_boxes(path: Path) -> tuple:
     size = path.stat().st_size
     if size > MAX_XML_BYTES:
         raise ValueError(f"{size} bytes, over {MAX_XML_BYTES}")
+    data = path.read_bytes()
+    if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
+        # no annotation needs a DTD; entity declarations are how XML bombs expand (expat before
+        # 2.4 has no limit of its own)
+        raise ValueError("declares a DTD or entities (not read)")
     try:
-        root = ET.fromstring(path.read_bytes())
+        root = ET.fromstring(data)
     except ET.ParseError as exc:
         raise ValueError(f"not XML ({exc})") from None
     fn = root.findtext("filename")
