@@ -275,15 +275,20 @@ def test_two_scale_detection_finds_a_wide_object_whole():
     cov_f, cov_c = (lab_f[60:200, 80:200] > 0).mean(), (lab_c[60:200, 80:200] > 0).mean()
     assert cov_f < 0.6 and cov_c > 0.9, (cov_f, cov_c)
     assert 1 <= len(obs_c) <= len(obs_f)
-    # growing on top of the two-scale level adds nothing (the level is the coarse one already)
-    obs_g, lab_g, _ = _run(polar, gmask=no_ground, params=replace(p, grow_coarse=3))
+    # growing at the detection's own scale is skipped; a coarser growth still grows
+    _, lab_g, _ = _run(polar, gmask=no_ground, params=replace(p, grow_coarse=3))
     assert np.array_equal(lab_g, lab_c)
-    # on the ground (the keep mask) the two-scale and the fine level agree cell for cell
-    g = _ground()
-    g[120:130, 150:158] *= 3.0
-    _, lab_gf, _ = _run(g, params=replace(p, detect_coarse=0))
-    _, lab_gc, _ = _run(g, params=p)
-    assert np.array_equal(lab_gf > 0, lab_gc > 0) and _hits(lab_gc, slice(120, 130), slice(150, 158))
+    _, lab_g5, _ = _run(polar, gmask=no_ground, params=replace(p, grow_coarse=5))
+    assert (lab_g5 > 0).sum() >= (lab_c > 0).sum()
+    with pytest.raises(ValueError):
+        ObstacleParams(detect_coarse=-1)
+    # the same wide object on the fitted ground: the ground keeps the fine level (its far texture
+    # is not the nearer water's), so only the rim is found, cell for cell as at the fine scale
+    on_ground = np.ones((NB, NR), bool)
+    _, lab_kf, _ = _run(polar, gmask=on_ground, params=replace(p, detect_coarse=0))
+    _, lab_kc, _ = _run(polar, gmask=on_ground, params=p)
+    assert np.array_equal(lab_kf > 0, lab_kc > 0)
+    assert (lab_kc[60:200, 80:200] > 0).mean() < 0.6
 
 
 def test_coarse_level_needs_local_levels_own_answer():

@@ -336,13 +336,9 @@ def test_cli_whole_objects_on_the_aris_frames(tmp_path, capsys):
                 ious.append(iou(u, bb) if u else 0.0)
         got[bool(flag)] = (doc["boxes_summary"], float(np.mean(ious)))
     (d, iou_d), (w, iou_w) = got[False], got[True]
-    assert w == d and w["found"] == 6 and iou_w == iou_d
+    assert w == d and w["found"] == 6 and iou_w == iou_d        # the flag is ignored ...
+    assert warned[True] and not warned[False]                   # ... and says so
     assert iou_d > 0.6, iou_d
-    assert warned[True] and not warned[False]
-    code, _, err = run(["fls", "classify", str(aris), "--out", str(tmp_path / "o"), "--whole-objects",
-                        "--obstacles", "old"], capsys)
-    assert one_line_error(code, err) and "--whole-objects" in err
-    assert not (tmp_path / "o").exists()
 
 
 def test_the_mask_mixture_is_the_score_mixture():

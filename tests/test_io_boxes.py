@@ -23,7 +23,7 @@ XYWH = """<?xml version="1.0" ?><annotation><filename>{name}</filename>
 <object><name>Can</name><bndbox><x>100.5</x><y>200</y><w>10</w><h>30</h></bndbox></object>
 </annotation>"""
 
-ALPHABET = b" 0123456789.-<>/xyzwh"
+ALPHABET = b" 0123456789.-<>/xyzwh?!=\"ENTITYDOCencoding"
 
 WANT = [{"name": "Tire", "x": 10.0, "y": 20.0, "w": 40.0, "h": 60.0},
         {"name": "Can", "x": 100.5, "y": 200.0, "w": 10.0, "h": 30.0}]
@@ -36,6 +36,10 @@ def test_voc_corners_and_xywh_boxes_read_alike(tmp_path):
     assert read_xml_boxes(a) == ("f1.png", WANT)
     assert read_xml_boxes(b) == ("f2.png", WANT)           # the picture's name, not its folder
     # without <filename>, the XML file's own name with .png
+    w = tmp_path / "win.xml"                                 # a Windows path, and objects nested in one
+    w.write_text(VOC.format(name="C:\\data\\f3.png").replace("</object>", "<object><name>x</name></object></object>", 1))
+    assert read_xml_boxes(w) == ("f3.png", WANT)
+    w.unlink()
     c = tmp_path / "frame-7.xml"
     c.write_text(VOC.format(name="").replace("<filename></filename>", ""))
     assert read_xml_boxes(c)[0] == "frame-7.png"
@@ -53,12 +57,17 @@ def test_bad_xml_files_are_left_out_with_one_warning(tmp_path):
     bomb = ('<?xml version="1.0"?><!DOCTYPE a [<!ENTITY l "lol"><!ENTITY l2 "&l;&l;&l;&l;&l;&l;&l;&l;">'
             '<!ENTITY l3 "&l2;&l2;&l2;&l2;&l2;&l2;&l2;&l2;">]><annotation><filename>&l3;</filename></annotation>')
     (tmp_path / "bomb.xml").write_text(bomb)
+    (tmp_path / "bomb16.xml").write_bytes(bomb.replace('<?xml version="1.0"?>', "").encode("utf-16"))
+    (tmp_path / "enc.xml").write_bytes(b'<?xml version="1.0" encoding="bogus"?><annotation/>')
+    (tmp_path / "cfg.xml").write_text("<config><object/></config>")
+    (tmp_path / "inf.xml").write_text(VOC.format(name="i.png").replace("<xmin>10</xmin>", "<xmin>-1e308</xmin>")
+                                      .replace("<xmax>50</xmax>", "<xmax>1e308</xmax>"))
     with pytest.warns(UserWarning) as rec:
         frames = read_boxes(tmp_path)
     assert frames == {"g.png": WANT}
     msgs = [str(w.message) for w in rec]
-    assert len(msgs) == 1 and "5 of 6 XML annotation file(s) unreadable" in msgs[0]
-    for bad in ("big.xml", "bomb.xml", "cut.xml", "nan.xml", "neg.xml"):
+    assert len(msgs) == 1 and "9 of 10 XML annotation file(s) unreadable" in msgs[0]
+    for bad in ("big.xml", "bomb.xml", "bomb16.xml", "enc.xml", "cfg.xml", "inf.xml", "cut.xml", "nan.xml", "neg.xml"):
         with pytest.raises(ValueError):
             read_xml_boxes(tmp_path / bad)
 
@@ -73,6 +82,10 @@ def test_a_folder_without_readable_annotations_is_one_error(tmp_path):
             read_boxes(tmp_path)
     with pytest.raises(InputError, match="no such boxes file"):
         read_boxes(tmp_path / "missing.json")
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 200000)
+    with pytest.raises(InputError, match="not a JSON boxes file"):
+        read_boxes(deep)
 
 
 def test_mutated_xml_gives_boxes_a_warning_or_our_error(tmp_path):

@@ -242,8 +242,6 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
 
     check_choice("--obstacles", obstacles, ["old", "evidence"])
     check_choice("--modem-mask", modem_mask, ["pattern", "document"])
-    if whole_objects and obstacles != "evidence":
-        raise InputError("--whole-objects grows the evidence detector's obstacles: use it with --obstacles evidence")
     if whole_objects:
         warnings.warn("--whole-objects: the evidence detector measures every obstacle at both scales by default "
                       "since 2026-12-24 (wide objects whole); the flag changes nothing")
@@ -417,7 +415,7 @@ def fls_classify(
     images: bool = typer.Option(True, "--images/--no-images", help="write a label PNG per frame"),
     obstacles: str = typer.Option("evidence", "--obstacles", help="obstacle detector: evidence (default: "
                                                                   "clusters by peak or shadow, fewer false obstacles) | "
-                                                                  "old (cells over a local level, ~2 ms faster)"),
+                                                                  "old (cells over a local level, ~4 ms faster)"),
     whole_objects: bool = typer.Option(False, "--whole-objects", help="changes nothing: wide objects are found "
                                                                       "whole at two scales by default (kept for old "
                                                                       "command lines)"),

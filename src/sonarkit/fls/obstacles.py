@@ -108,8 +108,10 @@ class ObstacleParams:
         (the wall of frame 1001 0.27 -> 0.92), with the same boxes hit and the same obstacles
         outside them; on the simulated seeds 24 / 26 recall and precision were unchanged (one
         frame in 18 grows). Off by default: it costs about 4 ms a 1024 x 461 frame (the budget
-        is 25 ms), 3 ms an ARIS frame. With ``detect_coarse`` (the default) the level is the
-        coarse one already and growing adds nothing.
+        is 25 ms), 3 ms an ARIS frame. Since the two-scale detection (``detect_coarse``, the
+        default) finds wide objects whole, growing at a scale no coarser than it adds nothing
+        and is skipped (``sonarkit fls classify --whole-objects`` now only says so); a coarser
+        ``grow_coarse`` still grows.
     detect_coarse: the evidence detector's cells measured against two scales (ours, issue 9; 0
         or 1: the fine scale alone): the lower of the fine and the ``detect_coarse`` times coarser
         surroundings (:func:`coarse_level`), the fitted ground keeping the fine one (its far
@@ -162,6 +164,8 @@ class ObstacleParams:
             raise ValueError("ObstacleParams: link_px, min_area_m2, open_px >= 0 and min_pixels >= 1")
         if not self.peak_false >= 0:
             raise ValueError("ObstacleParams: peak_false must be >= 0 (0: the fixed k_peak)")
+        if self.detect_coarse < 0 or self.grow_coarse < 0:
+            raise ValueError("ObstacleParams: detect_coarse and grow_coarse must be >= 0 (0 or 1: off)")
 
 
 @dataclass(frozen=True)
@@ -1199,8 +1203,8 @@ def _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level,
     contrast against the coarse level)."""
     import dataclasses
 
-    if level._quant is None:                      # the level is a coarse one already (detect_coarse)
-        return obstacles, olab
+    if params.detect_coarse > 1 and params.grow_coarse <= params.detect_coarse:
+        return obstacles, olab                  # detected at that scale already: nothing to grow
     lc = coarse_level(level, bg, params.grow_coarse, keep=gmask if gmask.any() else None)
     if lc is level:
         return obstacles, olab
@@ -1231,9 +1235,9 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
     if params.detector != "evidence" and local.floor != "bearing":
         # the old detector and its shadow rescue keep the floor their figures were measured with
         local = dataclasses.replace(local, floor="bearing")
-    level = local_level(s, bg, local)
+    level = fine = local_level(s, bg, local)
     if params.detector == "evidence" and params.detect_coarse > 1:
-        level = coarse_level(level, bg, params.detect_coarse, keep=gmask if gmask.any() else None)
+        level = coarse_level(fine, bg, params.detect_coarse, keep=gmask if gmask.any() else None)
     onset = float(np.nanmedian(np.where(gmask.any(axis=1), frame.ranges[np.argmax(gmask, axis=1)], np.nan))) \
         if gmask.any() else math.nan
     if params.detector == "evidence":
@@ -1255,7 +1259,7 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         obstacles, olab = find_obstacles(m, frame, s, gmask, onset, p2, g_level, bg, level=level,
                                          components=(n, lab), _sums=sums)
         if params.grow_coarse > 1 and obstacles:
-            obstacles, olab = _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level, params,
+            obstacles, olab = _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, fine, params,
                                     ring_cols)
         return obstacles, olab, cand
     bright = level.exceeds(s, local.k_sigma, observed)

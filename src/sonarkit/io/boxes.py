@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from pathlib import Path
+from pathlib import Path, PureWindowsPath
 from typing import Dict, List
 
 from ..core.errors import InputError
@@ -40,6 +40,26 @@ def _number(el, key):
     return v
 
 
+def _refuse_declarations(data: bytes) -> None:
+    """``ValueError`` when the document declares a DTD or entities (no annotation needs them;
+    entity declarations are how XML bombs expand, and expat before 2.4 has no limit of its own):
+    found by expat itself, whatever the document's encoding."""
+    import xml.parsers.expat as expat
+
+    def refuse(*_args):
+        raise ValueError("declares a DTD or entities (not read)")
+
+    p = expat.ParserCreate()
+    p.StartDoctypeDeclHandler = refuse
+    p.EntityDeclHandler = refuse
+    try:
+        p.Parse(data, True)
+    except expat.ExpatError as exc:
+        raise ValueError(f"not XML ({exc})") from None
+    except LookupError as exc:                            # an unknown encoding
+        raise ValueError(f"not XML ({exc})") from None
+
+
 def read_xml_boxes(path: Path) -> tuple:
     """``(picture name, [box, ...])`` of one XML annotation file (see the module docstring).
     Raises ``ValueError`` naming what is wrong."""
@@ -50,18 +70,18 @@ def read_xml_boxes(path: Path) -> tuple:
     if size > MAX_XML_BYTES:
         raise ValueError(f"{size} bytes, over {MAX_XML_BYTES}")
     data = path.read_bytes()
-    if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
-        # no annotation needs a DTD; entity declarations are how XML bombs expand (expat before
-        # 2.4 has no limit of its own)
-        raise ValueError("declares a DTD or entities (not read)")
+    _refuse_declarations(data)
     try:
         root = ET.fromstring(data)
-    except ET.ParseError as exc:
+    except (ET.ParseError, LookupError) as exc:           # LookupError: an unknown encoding
         raise ValueError(f"not XML ({exc})") from None
-    fn = root.findtext("filename")
-    name = Path(fn.strip()).name if fn and fn.strip() else path.stem + ".png"
+    if root.tag != "annotation":
+        raise ValueError(f"its root is <{str(root.tag)[:40]}>, not <annotation>")
+    fn = (root.findtext("filename") or "").strip()
+    name = PureWindowsPath(fn).name if fn else ""         # a Windows or a POSIX path: its last part
+    name = name or path.stem + ".png"
     boxes = []
-    for j, obj in enumerate(root.iter("object")):
+    for j, obj in enumerate(root.findall("object")):
         bb = obj.find("bndbox")
         if bb is None:
             raise ValueError(f"object {j} has no <bndbox>")
@@ -73,7 +93,7 @@ def read_xml_boxes(path: Path) -> tuple:
                 x, y, w, h = (_number(bb, k) for k in ("x", "y", "w", "h"))
         except ValueError as exc:
             raise ValueError(f"object {j}: {exc}") from None
-        if w <= 0 or h <= 0:
+        if not (math.isfinite(w) and math.isfinite(h)) or w <= 0 or h <= 0:
             raise ValueError(f"object {j} has a width or height of {w:g} x {h:g}")
         boxes.append({"name": (obj.findtext("name") or str(j)).strip(), "x": x, "y": y, "w": w, "h": h})
     return name, boxes
@@ -128,7 +148,7 @@ def read_boxes(path) -> Dict[str, List[dict]]:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
         raise InputError(f"{path}: no such boxes file") from None
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:
         raise InputError(f"{path}: not a JSON boxes file ({exc.__class__.__name__})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("frames"), dict):
         raise InputError(f"{path}: needs {{\"frames\": {{\"FRAME.png\": [{{\"x\", \"y\", \"w\", \"h\"}}]}}}}")
