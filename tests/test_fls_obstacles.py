@@ -257,6 +257,40 @@ def test_whole_objects_grows_a_wide_object_but_adds_no_new_one():
     assert (lab3 == small3).sum() < 3 * (lab2 == small2).sum()
 
 
+def test_min_evidence_weighs_area_by_contrast():
+    """A cluster stays when its area times its mean contrast reaches ``min_evidence_m2`` (sigma
+    m2): a blob goes when the floor passes its own evidence and stays just under it; a smaller blob
+    twice as bright, of about the same evidence, stays at the same floor, where an area floor at
+    the first blob's area drops it."""
+    from dataclasses import replace
+
+    g = _ground()
+    rows, cols = slice(128, 134), slice(180, 188)
+    g[rows, cols] += 250
+    p = ObstacleParams(detector="evidence", min_evidence_m2=0.0)
+    obs, olab, _ = _run(g, params=p)
+    assert _hits(olab, rows, cols)
+    o = obs[int(olab[130, 183]) - 1]
+    ev = o["area_m2"] * o["contrast_sigma"]
+    assert ev > ObstacleParams().min_evidence_m2                     # the default keeps it
+    _, lab_hi, _ = _run(g, params=replace(p, min_evidence_m2=1.05 * ev))
+    _, lab_lo, _ = _run(g, params=replace(p, min_evidence_m2=0.95 * ev))
+    assert not _hits(lab_hi, rows, cols) and _hits(lab_lo, rows, cols)
+    # a smaller, brighter blob elsewhere: under the first blob's area, at a comparable evidence
+    g2 = _ground()
+    r2, c2 = slice(60, 64), slice(100, 106)
+    g2[r2, c2] += 700
+    obs2, olab2, _ = _run(g2, params=p)
+    o2 = obs2[int(olab2[62, 103]) - 1]
+    ev2 = o2["area_m2"] * o2["contrast_sigma"]
+    assert o2["area_m2"] < o["area_m2"] and ev2 > 0.5 * ev, (o2, o)
+    _, lab_e, _ = _run(g2, params=replace(p, min_evidence_m2=0.9 * ev2))
+    _, lab_a, _ = _run(g2, params=replace(p, min_area_m2=o["area_m2"]))
+    assert _hits(lab_e, r2, c2) and not _hits(lab_a, r2, c2)
+    with pytest.raises(ValueError):
+        ObstacleParams(min_evidence_m2=-1.0)
+
+
 def test_two_scale_detection_finds_a_wide_object_whole():
     """The default evidence detector measures each cell against the lower of the fine and the
     coarse surroundings (``detect_coarse`` 3): the wide object the fine scale finds only the rim of
@@ -314,12 +348,9 @@ def test_min_area_is_a_share_of_the_fan():
     big, small = fan(95, 90.0), fan(30, 5.0)
     a_big = 0.5 * big.fov * (big.ranges.max() ** 2 - big.ranges.min() ** 2) * 3.5e-5
     assert min_area_m2(big) == pytest.approx(a_big) and 0.2 < a_big < 0.26
-    # the absolute floor (0.02 m2) is the larger on the small fan; the share alone is a few cm2 there
-    assert min_area_m2(small) == 0.02
-    assert min_area_m2(small, ObstacleParams(min_area_m2=0.0)) < 3e-4
+    assert min_area_m2(small) < 3e-4
     assert min_area_m2(big, ObstacleParams(min_area_m2=1.0)) == 1.0
-    assert min_area_m2(big, ObstacleParams(min_area_fraction=0.0)) == 0.02
-    assert min_area_m2(big, ObstacleParams(min_area_fraction=0.0, min_area_m2=0.0)) == 0.0
+    assert min_area_m2(big, ObstacleParams(min_area_fraction=0.0)) == 0.0
     # a bright blob at 20 m on the 32 m test frame: kept at the default share; a share of the fan
     # just above its own area drops it, one just under keeps it
     g = _ground()

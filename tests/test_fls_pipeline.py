@@ -294,8 +294,8 @@ def test_cli_classify_evidence_obstacles_on_the_aris_frames(tmp_path, capsys):
                             "--no-images", "--obstacles", det], capsys)
         assert code == 0, err
         got[det] = json.loads((out / "frames.json").read_text())["boxes_summary"]
-    # the old detector (one scale, the bearing's spread floor) keeps only 2 of the 6 boxes since
-    # the 0.02 m2 area floor; the evidence detector all 6 at no more than one obstacle outside a frame
+    # the old detector (one scale, the bearing's spread floor) hits 3 of the 6 boxes since the
+    # evidence floor (min_evidence_m2); the evidence detector all 6 at no more than one outside a frame
     assert got["evidence"]["found"] == 6 > got["old"]["found"]
     assert got["evidence"]["obstacles_outside_per_frame"] <= 1.0
     code, _, err = run(["fls", "classify", str(aris), "--out", str(tmp_path / "x"), "--obstacles", "best"], capsys)

@@ -81,7 +81,7 @@ class BackgroundParams:
         range, and that spread floors the obstacles' local spread: on the ARIS water-tank frames
         (every 20th of the set) the profile raised the boxes found from 52.5 to 80.3 % (held out,
         the 93 frames 10 on: 46.6 to 73.6 %), at 3.64 instead of 1.83 obstacles outside a box a
-        frame before the area floor (``ObstacleParams.min_area_m2``) took most of those away.
+        frame before the evidence floor (``ObstacleParams.min_evidence_m2``) took most of those away.
     """
 
     n_sigma: float = 3.0

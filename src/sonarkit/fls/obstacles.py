@@ -39,14 +39,19 @@ class ObstacleParams:
 
     link_px: polar cells closer than this (along the range and across beams) join one obstacle
         (the proximity grouping; in cells, so that it holds for a 90 m BlueView and a 5 m ARIS alike).
-    min_area_m2: smaller clusters are no hazard (ours; 0: the cell count and the fan's share
-        decide). 0.02 m2 (a 14 cm square), chosen on the ARIS water-tank frames (issue 9: every
+    min_area_m2: smaller clusters are no hazard (0: the cell count and the fan's share decide).
+    min_evidence_m2: (ours, issue 9; 0: off) nor are clusters whose area times their mean
+        contrast (local sigmas) is under this, in sigma m2: the echo's evidence summed over its
+        extent, so that a bright small object and a faint large one stay, and a faint speck goes.
+        0.09 (e.g. 0.02 m2 at 4.5 sigmas), chosen on the ARIS water-tank frames (issue 9: every
         20th of the data set's 1,868 annotated frames, 94 frames; held out: the 93 frames 10 on,
         and the whole set), where the objects sought are bottles, cans and tyres 0.1-0.5 m across
-        and the tank's own fittings and specks of its floor are not annotated: 0.015 m2 found
-        86.9 / 81.2 % (chosen / held out) of the boxes at 1.15 / 1.22 obstacles outside a box a
-        frame, 0.02 m2 81.8 / 70.7 % at 0.83 / 0.92. On a 90 m BlueView the fan's share (below,
-        0.23 m2) is the larger, so the simulated figures do not move. The areas of the ARIS frames
+        and the tank's own fittings and specks of its floor are not annotated. Against an area
+        floor alone at the same obstacles outside the boxes, 3-8 points more boxes found (a tyre's
+        lit rim at near range is small but bright): 0.09 found 84.8 / 78.8 % (chosen / held out)
+        at 0.90 / 1.00 obstacles outside a box a frame, an area floor of 0.02 m2 81.8 / 70.7 % at
+        0.83 / 0.92. On a 90 m BlueView the fan's share (below, 0.23 m2, at 2.5 sigmas or more)
+        keeps every cluster over it, so the simulated figures do not move. The ARIS frames' areas
         rest on their sidecar's assumed 5 m range.
     min_area_fraction: (ours) nor are clusters smaller than this share of the fan's area (3.5e-5:
         0.23 m2 of a 95 degree, 90 m fan, 2.3 cm2 of a 30 degree, 5 m one): a sonar's range is set
@@ -119,14 +124,15 @@ class ObstacleParams:
         close) is its own surroundings in the fine window, which then finds only its rim or
         nothing; the coarse window sees past it. On the ARIS frames (every 20th of the set, the
         background estimated from each frame) it raised the boxes found from 80.3 to 94.4 % (walls
-        38 -> 56 of 56), and with the 0.02 m2 area floor from 55.6 to 81.8 % at 0.63 -> 0.83
-        obstacles outside a box a frame. On the simulated seeds 60-63 the recall moves by -0.9
+        38 -> 56 of 56), and with the evidence floor (``min_evidence_m2``) from 51.5 to 84.8 % at
+        0.65 -> 0.90 obstacles outside a box a frame. On the simulated seeds 60-63 the recall moves by -0.9
         to 0 points (the ground keeps the fine level), on the 256-beam, 60 degree, 40 m set
         (the model's background does not apply there) +11 points.
     """
 
     link_px: int = 3
-    min_area_m2: float = 0.02
+    min_area_m2: float = 0.0
+    min_evidence_m2: float = 0.09
     min_area_fraction: float = 3.5e-5
     min_pixels: int = 30
     min_contrast_sigma: float = 0.0
@@ -160,8 +166,9 @@ class ObstacleParams:
     detect_coarse: int = 3
 
     def __post_init__(self):
-        if self.link_px < 0 or self.min_area_m2 < 0 or self.min_pixels < 1 or self.open_px < 0:
-            raise ValueError("ObstacleParams: link_px, min_area_m2, open_px >= 0 and min_pixels >= 1")
+        if self.link_px < 0 or self.min_area_m2 < 0 or self.min_pixels < 1 or self.open_px < 0 \
+                or not self.min_evidence_m2 >= 0:
+            raise ValueError("ObstacleParams: link_px, min_area_m2, min_evidence_m2, open_px >= 0 and min_pixels >= 1")
         if not self.peak_false >= 0:
             raise ValueError("ObstacleParams: peak_false must be >= 0 (0: the fixed k_peak)")
         if self.detect_coarse < 0 or self.grow_coarse < 0:
@@ -870,6 +877,8 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     if mode:
         contrast = zsum / np.maximum(count, 1)
         keep &= contrast >= params.min_contrast_sigma
+        if params.min_evidence_m2 > 0 and frame.units == "m":
+            keep &= area * contrast >= params.min_evidence_m2
     out = []
     # the kept components' cells grouped by component (row-major within one) and the label image
     rs, cs, starts, final = _gather_kept(m, lab, keep, count)
