@@ -43,12 +43,16 @@ class ObstacleParams:
     min_evidence_m2: (ours, issue 9; 0: off) nor are clusters whose area times their mean
         contrast (local sigmas) is under this, in sigma m2: the echo's evidence summed over its
         extent, so that a bright small object and a faint large one stay, and a faint speck goes.
+        It needs a measured contrast (``find_obstacles`` given ``smoothed`` and a ``level``, as
+        the chain gives them; with a ``background`` only, the contrast is in that model's
+        per-bearing sigmas); without one only the fan's share and ``min_pixels`` apply. The
+        shadow rescue's faint clusters are judged by their shadow and not by it.
         0.09 (e.g. 0.02 m2 at 4.5 sigmas), chosen on the ARIS water-tank frames (issue 9: every
         20th of the data set's 1,868 annotated frames, 94 frames; held out: the 93 frames 10 on,
         and the whole set), where the objects sought are bottles, cans and tyres 0.1-0.5 m across
         and the tank's own fittings and specks of its floor are not annotated. Against an area
-        floor alone at the same obstacles outside the boxes, 3-8 points more boxes found (a tyre's
-        lit rim at near range is small but bright): 0.09 found 84.8 / 78.8 % (chosen / held out)
+        floor alone, 3-8 points more boxes found at 0.07-0.08 more obstacles outside a box a frame
+        (a tyre's lit rim at near range is small, 0.017 m2, but bright, up to 7.6 sigmas): 0.09 found 84.8 / 78.8 % (chosen / held out)
         at 0.90 / 1.00 obstacles outside a box a frame, an area floor of 0.02 m2 81.8 / 70.7 % at
         0.83 / 0.92. On a 90 m BlueView the fan's share (below, 0.23 m2, at 2.5 sigmas or more)
         keeps every cluster over it, so the simulated figures do not move. The ARIS frames' areas
@@ -781,7 +785,8 @@ def shadow_rescue(obstacles, olab, faint, frame, smoothed, ground_mask, ground_o
     if not good.any():
         return obstacles, olab
     sel = _select(lab, fm, good)
-    p2 = dataclasses.replace(params, min_pixels=int(params.rescue_min_pixels), open_px=0, min_contrast_sigma=0.0)
+    p2 = dataclasses.replace(params, min_pixels=int(params.rescue_min_pixels), open_px=0, min_contrast_sigma=0.0,
+                             min_evidence_m2=0.0)
     ob2, lab2 = find_obstacles(sel, frame, smoothed, ground_mask, ground_onset_m, p2, ground_level, background,
                                level=level)
     if not ob2:
