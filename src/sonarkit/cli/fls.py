@@ -231,9 +231,10 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     ``obstacles``: the obstacle detector (``ObstacleParams.detector``: old | evidence);
     ``whole_objects``: kept for old command lines: the evidence detector now measures every
     obstacle at both scales (``ObstacleParams.detect_coarse``), which is what the flag's growth
-    (``grow_coarse``) did, so it changes nothing and says so; ``modem_mask``: pattern (the modem's periodic pattern taken
-    out, ``ClassifyParams.modem_destripe``) | document (its pixels between the background's 3
-    sigma and the modem level); ``topic``, ``sidecar``: see :func:`_frames_of`."""
+    (``grow_coarse``) did, so it changes nothing and says so; ``modem_mask``: pattern (the
+    modem's periodic pattern taken out, ``ClassifyParams.modem_destripe``) | document (its pixels
+    between the background's 3 sigma and the modem level); ``topic``, ``sidecar``: see
+    :func:`_frames_of`."""
     import dataclasses
 
     from ..fls.model import default_model, load_model

@@ -51,10 +51,10 @@ class ObstacleParams:
         20th of the data set's 1,868 annotated frames, 94 frames; held out: the 93 frames 10 on,
         and the whole set), where the objects sought are bottles, cans and tyres 0.1-0.5 m across
         and the tank's own fittings and specks of its floor are not annotated. Against an area
-        floor alone, 3-8 points more boxes found at 0.07-0.08 more obstacles outside a box a frame
-        (a tyre's lit rim at near range is small, 0.017 m2, but bright, up to 7.6 sigmas): 0.09 found 84.8 / 78.8 % (chosen / held out)
-        at 0.90 / 1.00 obstacles outside a box a frame, an area floor of 0.02 m2 81.8 / 70.7 % at
-        0.83 / 0.92. On a 90 m BlueView the fan's share (below, 0.23 m2, at 2.5 sigmas or more)
+        floor alone, 3-8 points more boxes found at 0.07-0.08 more obstacles outside a box a
+        frame (a tyre's lit rim at near range is small, 0.017 m2, but bright, up to 7.6 sigmas):
+        0.09 found 84.8 / 78.8 % (chosen / held out) at 0.90 / 1.00 obstacles outside a box a
+        frame, an area floor of 0.02 m2 81.8 / 70.7 % at 0.83 / 0.92. On a 90 m BlueView the fan's share (below, 0.23 m2, at 2.5 sigmas or more)
         keeps every cluster over it, so the simulated figures do not move. The ARIS frames' areas
         rest on their sidecar's assumed 5 m range.
     min_area_fraction: (ours) nor are clusters smaller than this share of the fan's area (3.5e-5:
@@ -129,9 +129,9 @@ class ObstacleParams:
         nothing; the coarse window sees past it. On the ARIS frames (every 20th of the set, the
         background estimated from each frame) it raised the boxes found from 80.3 to 94.4 % (walls
         38 -> 56 of 56), and with the evidence floor (``min_evidence_m2``) from 51.5 to 84.8 % at
-        0.65 -> 0.90 obstacles outside a box a frame. On the simulated seeds 60-63 the recall moves by -0.9
-        to 0 points (the ground keeps the fine level), on the 256-beam, 60 degree, 40 m set
-        (the model's background does not apply there) +11 points.
+        0.65 -> 0.90 obstacles outside a box a frame. On the simulated seeds 60-63 the recall
+        moves by -0.9 to 0 points (the ground keeps the fine level), on the 256-beam, 60 degree,
+        40 m set (the model's background does not apply there) +11 points.
     """
 
     link_px: int = 3
