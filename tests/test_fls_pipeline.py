@@ -277,6 +277,12 @@ def test_cli_classify_real_samples_with_boxes(tmp_path, capsys):
     doc = json.loads((out / "frames.json").read_text())
     assert [f["source"] for f in doc["frames"]][:3] == sorted(p.name for p in aris.glob("*.png"))
     assert doc["boxes_summary"]["frames"] == 3 and doc["boxes_summary"]["boxes"] == 6
+    # per class (the annotation's names): Wall twice, one each of the others; found counts add up
+    by = doc["boxes_summary"]["by_class"]
+    assert {k: v["boxes"] for k, v in by.items()} == {"Chain": 1, "Drink-carton": 1, "Propeller": 1, "Valve": 1,
+                                                        "Wall": 2}
+    assert sum(v["found"] for v in by.values()) == doc["boxes_summary"]["found"]
+    assert all(0 <= v["found"] <= v["boxes"] for v in by.values())
     for f in doc["frames"][:3]:
         assert len(f["obstacles_px"]) == len(f["obstacles"])
         for b in f["obstacles_px"]:        # boxes in the 320 x 480 input picture

@@ -341,9 +341,15 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             warnings.warn(f"{boxes}: none of its {len(box_frames)} frame name(s) is an input frame's "
                           f"(the first input: {rows[0]['source'] if rows else inputs[0]}); no box was scored")
         if box_rows:
+            by_class = {}
+            for b in (b for r in box_rows for b in r["boxes"]):
+                c = by_class.setdefault(b["name"], {"boxes": 0, "found": 0})
+                c["boxes"] += 1
+                c["found"] += bool(b["hit"])
             doc["boxes_summary"] = {"frames": len(box_rows), "boxes": sum(b["n_boxes"] for b in box_rows),
                                     "found": sum(b["found"] for b in box_rows),
-                                    "obstacles_outside_per_frame": sum(b["obstacles_outside"] for b in box_rows) / len(box_rows)}
+                                    "obstacles_outside_per_frame": sum(b["obstacles_outside"] for b in box_rows) / len(box_rows),
+                                    "by_class": dict(sorted(by_class.items()))}
         from ..core.jsonsafe import jsonable
 
         (stage / "frames.json").write_text(json.dumps(jsonable(doc), indent=1, allow_nan=False))
