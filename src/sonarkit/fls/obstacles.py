@@ -54,9 +54,10 @@ class ObstacleParams:
         floor alone, 3-8 points more boxes found at 0.07-0.08 more obstacles outside a box a
         frame (a tyre's lit rim at near range is small, 0.017 m2, but bright, up to 7.6 sigmas):
         0.09 found 84.8 / 78.8 % (chosen / held out) at 0.90 / 1.00 obstacles outside a box a
-        frame, an area floor of 0.02 m2 81.8 / 70.7 % at 0.83 / 0.92. On a 90 m BlueView the fan's share (below, 0.23 m2, at 2.5 sigmas or more)
-        keeps every cluster over it, so the simulated figures do not move. The ARIS frames' areas
-        rest on their sidecar's assumed 5 m range.
+        frame, an area floor of 0.02 m2 81.8 / 70.7 % at 0.83 / 0.92. On a 90 m BlueView the
+        fan's share (below, 0.23 m2, at 2.5 sigmas or more) keeps every cluster over it, so the
+        simulated figures do not move. The ARIS frames' areas rest on their sidecar's assumed 5 m
+        range.
     min_area_fraction: (ours) nor are clusters smaller than this share of the fan's area (3.5e-5:
         0.23 m2 of a 95 degree, 90 m fan, 2.3 cm2 of a 30 degree, 5 m one): a sonar's range is set
         to the scale of what is sought. On the second simulator (:mod:`sonarkit.sim.seabed`, 40
@@ -1126,8 +1127,8 @@ def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, le
     cluster rather than of single cells (see :class:`ObstacleParams`): at least ``min_cells`` cells
     and a peak of the frame's threshold (:func:`peak_threshold`: ``k_peak`` sigmas or, where the
     frame's speckle is well behaved, down to ``k_peak_min``) above the surroundings, or
-    ``k_peak_shadow`` with a shadow behind it on the fitted ground. Returns ``(mask uint8, info)``, ``info`` per kept cluster its peak and
-    shadow share (for tests and diagnostics)."""
+    ``k_peak_shadow`` with a shadow behind it on the fitted ground. Returns ``(mask uint8, info)``,
+    ``info`` per kept cluster its peak and shadow share (for tests and diagnostics)."""
     params = params or ObstacleParams()
     ev = _evidence(candidates, frame, smoothed, level, ground_mask, params)
     if ev is None:

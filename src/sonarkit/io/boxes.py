@@ -54,9 +54,7 @@ def _refuse_declarations(data: bytes) -> None:
     p.EntityDeclHandler = refuse
     try:
         p.Parse(data, True)
-    except expat.ExpatError as exc:
-        raise ValueError(f"not XML ({exc})") from None
-    except LookupError as exc:                            # an unknown encoding
+    except (expat.ExpatError, LookupError) as exc:        # LookupError: an unknown encoding
         raise ValueError(f"not XML ({exc})") from None
 
 
