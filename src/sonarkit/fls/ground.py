@@ -65,7 +65,7 @@ from .background import order_stats, smooth
 __all__ = ["GroundParams", "GroundTemplate", "GroundFit", "learn_ground_template", "ground_seeds", "nadir_line",
            "fit_ground", "ground_mask_polar", "ground_top_edge", "ground_fit_terms", "ground_fit_score",
            "fit_class", "FIT_CLASSES", "silhouette", "fitted_mask", "EdgeParams",
-           "refine_ground_edge"]
+           "refine_ground_edge", "FrameStats"]
 
 #: the document's classes of the weighted fit score (Sec. IV.B): (name, upper bound, bound included)
 FIT_CLASSES = (("excellent", 200.0, False), ("good", 500.0, False), ("poor", 1000.0, True),
@@ -1004,6 +1004,71 @@ def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
     return float(np.clip(np.median(f), 1.0, 10.0))
 
 
+class FrameStats:
+    """One frame's range profile (:func:`_range_profile`), display type (:func:`_display_is_log`) and
+    nadir blocks (:func:`_nadir_blocks`), each computed once and shared by the steps that read them (ours, for speed: the pulse's nadir line
+    and the ground's edge read the same ones). Built on the frame's smoothed and raw polar images;
+    asked for another image, or the profile for another background, it computes afresh without
+    keeping the answer, so a result never depends on whether the cache was given."""
+
+    def __init__(self, smoothed: np.ndarray, raw: np.ndarray):
+        self.smoothed = smoothed
+        self.raw = raw
+        self._log = None
+        self._prof = []                   # (open_bins, mu, sigma, profile)
+        self._blocks = []                 # (key, mu, sigma, profile, blocks)
+
+    def _mine(self, s, raw) -> bool:
+        return s is self.smoothed and raw is self.raw
+
+    def display_is_log(self, raw, s) -> bool:
+        if not self._mine(s, raw):
+            return _display_is_log(raw, s)
+        if self._log is None:
+            self._log = _display_is_log(raw, s)
+        return self._log
+
+    def range_profile(self, s, raw, mu, valid, sg, open_bins: int) -> np.ndarray:
+        """:func:`_range_profile` ``(s, mu, valid, sg, open_bins=open_bins)``, ``valid`` being
+        ``raw > 0`` (the answer is shared: not to be written to)."""
+        if not self._mine(s, raw):
+            return _range_profile(s, mu, valid, sg, open_bins=open_bins)
+        for ob, m, g, prof in self._prof:
+            if ob == open_bins and np.array_equal(m, mu) and np.array_equal(g, sg):
+                return prof
+        prof = _range_profile(s, mu, valid, sg, open_bins=open_bins)
+        self._prof.append((open_bins, np.array(mu, copy=True), np.array(sg, copy=True), prof))
+        return prof
+
+    def nadir_blocks(self, s, raw, valid, mu, sg, prof, log: bool, p: "EdgeParams") -> np.ndarray:
+        """:func:`_nadir_blocks` ``(s, valid, mu, sg, prof, log, p)``, ``valid`` being ``raw > 0``
+        (the answer is shared: not to be written to)."""
+        if not self._mine(s, raw):
+            return _nadir_blocks(s, valid, mu, sg, prof, log, p)
+        key = (bool(log), int(p.nadir_beams), float(p.nadir_block_k))
+        for k, m, g, pr, blk in self._blocks:
+            if k == key and np.array_equal(pr, prof) and np.array_equal(m, mu) and np.array_equal(g, sg):
+                return blk
+        blk = _nadir_blocks(s, valid, mu, sg, prof, log, p)
+        self._blocks.append((key, np.array(mu, copy=True), np.array(sg, copy=True), np.array(prof, copy=True), blk))
+        return blk
+
+
+def _profile_and_log(s, raw, valid, mu, sg, p, stats: Optional["FrameStats"], need_log: bool = True):
+    """The range profile (ones when ``p.range_profile`` is off) and whether the display is
+    logarithmic (False when not ``need_log``), through ``stats`` when given."""
+    nr = s.shape[1]
+    if not p.range_profile:
+        prof = np.ones(nr, np.float32)
+    elif stats is not None:
+        prof = stats.range_profile(s, raw, mu, valid, sg, p.profile_open_bins)
+    else:
+        prof = _range_profile(s, mu, valid, sg, open_bins=p.profile_open_bins)
+    if not need_log:
+        return prof, False
+    return prof, (stats.display_is_log(raw, s) if stats is not None else _display_is_log(raw, s))
+
+
 def _range_profile(s, mu, valid, sg, q: float = 20.0, step: int = 4, open_bins: int = 0) -> np.ndarray:
     """Per range bin the background's level over ``mu``: the ``q``-th percentile over bearings of
     ``s / mu`` lifted by that percentile's offset of a Gaussian, smoothed along range, then held
@@ -1216,12 +1281,13 @@ def _onsets(s, raw, valid, mu, sg, ranges, p: EdgeParams, lo_bin=None, hi_bin=No
     return _first_run(above, dr, p, lo_bin, hi_bin, start_bin), f
 
 
-def _above(s, raw, valid, mu, sg, p, info=None, model_prof=None):
+def _above(s, raw, valid, mu, sg, p, info=None, model_prof=None, stats=None):
     """The cells above the onset level (see :class:`EdgeParams`) and the level's spread factor;
     ``info`` (a dict, optional) receives the range profile (``"prof"``) and whether the display is
-    logarithmic (``"log"``)."""
+    logarithmic (``"log"``); ``stats`` (a :class:`FrameStats`, optional) shares the frame's profile
+    and display type."""
     nb, nr = s.shape
-    prof = _range_profile(s, mu, valid, sg, open_bins=p.profile_open_bins) if p.range_profile else np.ones(nr, np.float32)
+    prof, is_log = _profile_and_log(s, raw, valid, mu, sg, p, stats, need_log=p.level == "auto")
     if model_prof is not None and p.range_profile:
         # the model's shape at the frame's gain when the frame is brighter: scaled up by the frame's
         # profile over the model's in the first 2 % of the bins (the ring-down, before most beds;
@@ -1243,7 +1309,7 @@ def _above(s, raw, valid, mu, sg, p, info=None, model_prof=None):
     mu_sub = mu32[::step, None] * prof32[None, :]
     s32 = np.ascontiguousarray(s, dtype=np.float32)
     v8 = np.ascontiguousarray(valid, dtype=bool)
-    if p.level == "auto" and _display_is_log(raw, s):
+    if p.level == "auto" and is_log:
         if info is not None:
             info["log"] = True
         sd = _local_sd(raw, s, mu_sub, step, subsampled=True)
@@ -1398,7 +1464,8 @@ def _nadir_blocks_nb(s, valid, mu, prof, edges, log, thr):
 
 
 def nadir_line(smoothed: np.ndarray, raw: np.ndarray, background, ranges, params: EdgeParams = EdgeParams(),
-               share: float = 0.9, dark: float = 0.2, margin: int = 3) -> Optional[tuple]:
+               share: float = 0.9, dark: float = 0.2, margin: int = 3,
+               stats: Optional[FrameStats] = None) -> Optional[tuple]:
     """The seabed's nadir line as an interference detector must know it (ours, issue 9): the first
     run of range bins where at least ``share`` of the bearings' blocks (:func:`_nadir_blocks`, with
     ``params.nadir_block_k`` and ``nadir_beams``) stand over the background, thinner than
@@ -1409,6 +1476,8 @@ def nadir_line(smoothed: np.ndarray, raw: np.ndarray, background, ranges, params
 
     smoothed, raw: the frame's smoothed and raw polar images (n_beams, n_bins); background: ``mu``
     and ``sigma`` per bearing (carried to the frame's bearings); ranges: the bins' centres.
+    stats: optional, a :class:`FrameStats` of the frame (its profile and display type shared with
+    :func:`refine_ground_edge`; the same answer).
     Returns ``(bin0, bin1)`` widened by ``margin`` bins each side (the smoothing's reach), or None
     (no such line, ``share`` 0 or ``nadir_block_k`` 0)."""
     if share <= 0 or params.nadir_block_k <= 0:
@@ -1424,9 +1493,9 @@ def nadir_line(smoothed: np.ndarray, raw: np.ndarray, background, ranges, params
     dr = float(ranges[1] - ranges[0])
     if not dr > 0:
         return None
-    prof = _range_profile(s, mu, valid, sg, open_bins=params.profile_open_bins) if params.range_profile \
-        else np.ones(nr, np.float32)
-    blk = _nadir_blocks(s, valid, mu, sg, prof, _display_is_log(raw, s), params)
+    prof, is_log = _profile_and_log(s, raw, valid, mu, sg, params, stats)
+    blk = stats.nadir_blocks(s, raw, valid, mu, sg, prof, is_log, params) if stats is not None else \
+        _nadir_blocks(s, valid, mu, sg, prof, is_log, params)
     n_lit, n_valid = _col_counts_nb(np.ascontiguousarray(blk, dtype=bool), np.ascontiguousarray(valid, dtype=bool))
     frac = n_lit / np.maximum(n_valid, 1)                   # of the valid bearings (a blanked fan edge)
     width = max(1, int(math.floor(params.nadir_max_m / dr)))
@@ -1513,7 +1582,8 @@ def _model_profile(background, nr: int):
 
 
 def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, background,
-                       params: EdgeParams = EdgeParams(), cart_valid: Optional[np.ndarray] = None) -> "GroundFit":
+                       params: EdgeParams = EdgeParams(), cart_valid: Optional[np.ndarray] = None,
+                       stats: Optional[FrameStats] = None) -> "GroundFit":
     """Beyond the document: the ground's top edge found per bearing in the polar frame and
     regularised across bearings, the mask everything beyond it.
 
@@ -1536,6 +1606,8 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
     params: :class:`EdgeParams`.
     cart_valid: optional, the fan in the Cartesian image (boolean, the fit's mask's shape: the
         frame's valid polar cells remapped "nearest", as the pipeline has it); None: remapped here.
+    stats: optional, a :class:`FrameStats` of the frame (its range profile and display type shared
+    with :func:`nadir_line`; the same answer).
 
     Returns a new :class:`GroundFit`: the template's parameters, ``mask`` the refined Cartesian
     ground, ``polar_mask`` the refined polar ground (:func:`ground_mask_polar` returns it), and
@@ -1566,17 +1638,23 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
             lo = np.maximum(0, t - params.window_m[0] / dr).astype(int)
             hi = np.minimum(nr - 1, t + params.window_m[1] / dr).astype(int)
     if params.mask == "pixels":
-        return _pixel_ground(fit, frame, s, raw, valid, mu, sg, params)
+        return _pixel_ground(fit, frame, s, raw, valid, mu, sg, params, stats)
     if params.mask != "edge":
         raise ValueError(f"EdgeParams.mask must be 'edge' or 'pixels', not {params.mask!r}")
     info = {}
-    above, _ = _above(s, raw, valid, mu, sg, params, info, _model_profile(bgm, nr) if params.model_profile else None)
+    above, _ = _above(s, raw, valid, mu, sg, params, info, _model_profile(bgm, nr) if params.model_profile else None,
+                      stats)
     opened = _open_bearings(above, params.open_bearings)
     rings = _rings(opened, dr, params) if params.ring_share < 1 else []
     start = rings[-1][1] + max(1, int(round(params.ring_gap_m / dr))) if rings else None
     nad = None
     if params.nadir:
-        blocks = _nadir_blocks(s, valid, mu, sg, info["prof"], info["log"], params) if params.nadir_block_k > 0 else None
+        if params.nadir_block_k <= 0:
+            blocks = None
+        elif stats is not None:
+            blocks = stats.nadir_blocks(s, raw, valid, mu, sg, info["prof"], info["log"], params)
+        else:
+            blocks = _nadir_blocks(s, valid, mu, sg, info["prof"], info["log"], params)
         nad = _nadir_ring(above, valid, dr, params, float(ranges[0]) - dr / 2, blocks)
 
     def onsets(start_bin):
@@ -1637,7 +1715,7 @@ def _regularise(b, meas, p: EdgeParams, r_max: float) -> np.ndarray:
     return np.where(np.isfinite(edge) & (edge < r_max), edge, np.nan)
 
 
-def _pixel_ground(fit, frame, s, raw, valid, mu, sg, p: EdgeParams):
+def _pixel_ground(fit, frame, s, raw, valid, mu, sg, p: EdgeParams, stats=None):
     """``mask="pixels"``: the ground as the pixels whose echo rises above the background's level
     (:func:`_above`'s level: ``mu (1 + k cv)``, or ``mu + k_log sd`` in a log display), the level
     estimated from the raw image averaged over ``pixel_beams`` neighbouring bearings only (a thin
@@ -1650,10 +1728,9 @@ def _pixel_ground(fit, frame, s, raw, valid, mu, sg, p: EdgeParams):
     from ..core.fls import fan_to_cartesian
 
     nb, nr = s.shape
-    prof = _range_profile(s, mu, valid, sg, open_bins=p.profile_open_bins) if p.range_profile \
-        else np.ones(nr, np.float32)
+    prof, is_log = _profile_and_log(s, raw, valid, mu, sg, p, stats, need_log=p.level == "auto")
     mu_loc = mu[:, None] * prof[None, :]
-    if p.level == "auto" and _display_is_log(raw, s):
+    if p.level == "auto" and is_log:
         lvl = mu_loc + np.float32(p.k_log * _local_sd(raw, s, mu_loc))
     else:
         lvl = mu_loc * np.float32(1 + p.k_sigma * _local_cv(raw, s, mu_loc))

@@ -483,8 +483,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     """Classify one frame (see the module docstring). ``model``: an
     :class:`~sonarkit.fls.model.FLSModel`; ``background``: a background model to use instead of the
     model's (e.g. :func:`frame_background` of the recording); with neither, the frame's own."""
-    from .ground import (fit_class, fit_ground, ground_fit_score, ground_mask_polar, ground_seeds, nadir_line,
-                         refine_ground_edge)
+    from .ground import (FrameStats, fit_class, fit_ground, ground_fit_score, ground_mask_polar, ground_seeds,
+                         nadir_line, refine_ground_edge)
     from .interference import (interference_scores, modem_mask, modem_pattern, pattern_mask, pulse_band_boxes,
                                pulse_boxes, pulse_mask, score_info)
 
@@ -494,6 +494,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     t0 = time.perf_counter()
     s = smooth(frame.polar)
     valid = frame.polar > 0
+    stats = FrameStats(s, frame.polar)      # the range profile and display type, shared by the edge steps
     t["smooth"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -522,7 +523,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         if want_p and it.pulse is not None and not {"ncc", "sad", "band"} & set(want_p):
             want_p = want_p + ("ncc",)        # the statistics' band is marked where a template matches best
         if want_p and params.pulse_nadir_share > 0:
-            pulse_exclude = nadir_line(s, frame.polar, bg, frame.ranges, params.edge, share=params.pulse_nadir_share)
+            pulse_exclude = nadir_line(s, frame.polar, bg, frame.ranges, params.edge, share=params.pulse_nadir_share,
+                                       stats=stats)
         sc = interference_scores(s, it, want_p, want_m, exclude_bins=pulse_exclude) if (want_m or want_p) \
             else {"modem": {}, "pulse": {}}
         ms, ps = sc["modem"], sc["pulse"]
@@ -572,7 +574,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
         seeds = ground_seeds(cart_obs, params.ground.min_cluster_px)
         fit = fit_ground(cart, model.ground, seeds, params.ground, smoothed=True, valid=cart_valid)
         if params.refine_edge:
-            fit = refine_ground_edge(fit, frame, s, bg, params.edge, cart_valid=cart_valid)
+            fit = refine_ground_edge(fit, frame, s, bg, params.edge, cart_valid=cart_valid, stats=stats)
         if fit.accepted:
             gdict = fit.to_dict()
             gmask = ground_mask_polar(fit, frame) & valid
