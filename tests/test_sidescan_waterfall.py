@@ -378,6 +378,28 @@ def test_cli_writes_the_waterfall_files(sample, tmp_path, capsys):
     assert "hit channel 1 sample 138 ping 281" in so
 
 
+
+def test_cli_a_file_without_a_frequency_writes_null(sample, tmp_path, capsys):
+    # a converted recording (e.g. WizMap's) leaves every frequency field at 0: the reader gives NaN,
+    # which the JSON must carry as null (strict JSON), not end the run with a traceback
+    import struct
+
+    b = bytearray(sample.read_bytes())
+    for ch in range(2):                              # the file header's CHANINFO Frequency (float32)
+        struct.pack_into("<f", b, 256 + 128 * ch + 32, 0.0)
+    size = struct.unpack_from("<I", b, 1024 + 10)[0]
+    n_samples = 1024
+    for off in range(1024, len(b) - size + 1, size):  # each ping's two channel headers' Frequency (u16)
+        for ch in range(2):
+            struct.pack_into("<H", b, off + 256 + ch * (64 + 2 * n_samples) + 26, 0)
+    src = tmp_path / "nofreq.xtf"
+    src.write_bytes(bytes(b))
+    out = tmp_path / "wf"
+    code, so, err = run(["sidescan", "waterfall", str(src), "--pings", "200:260", "--out", str(out)], capsys)
+    assert code == 0, err
+    doc = json.loads((out / "waterfall.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    assert doc["frequency_khz"] is None and doc["pings"]["count"] == 60
+
 def test_cli_slant_range_without_square_pixels(sample, tmp_path, capsys):
     out = tmp_path / "s"
     code, so, err = run(["sidescan", "waterfall", str(sample), "--slant-range", "--no-square", "--normalise", "none",

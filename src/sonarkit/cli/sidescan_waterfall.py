@@ -150,7 +150,10 @@ def _plot(path: Path, wf, u8, title: str, hits: list[dict]) -> None:
 
 
 def _dumps(doc: dict) -> str:
-    """JSON indented for reading, with the long number lists each on one line."""
+    """JSON indented for reading, with the long number lists each on one line (non-finite numbers,
+    e.g. a frequency the file leaves at 0, as null)."""
+    from ..core.jsonsafe import jsonable
+
     longs = {}
 
     def strip(o):
@@ -164,7 +167,7 @@ def _dumps(doc: dict) -> str:
             return [strip(v) for v in o]
         return o
 
-    text = json.dumps(strip(doc), indent=1, allow_nan=False)
+    text = json.dumps(strip(jsonable(doc)), indent=1, allow_nan=False)
     for key, val in longs.items():
         text = text.replace(f'"{key}"', val, 1)
     return text

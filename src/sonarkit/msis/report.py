@@ -57,14 +57,10 @@ def _atomic_text(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, doc: dict) -> None:
-    def default(o):
-        if isinstance(o, (np.floating, np.integer)):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        raise TypeError(type(o))
+    """``doc`` as strict JSON (numpy values as Python ones, a non-finite number as null)."""
+    from ..core.jsonsafe import jsonable
 
-    _atomic_text(Path(path), json.dumps(doc, indent=1, default=default, allow_nan=True))
+    _atomic_text(Path(path), json.dumps(jsonable(doc), indent=1, allow_nan=False))
 
 
 def write_corners_csv(path: Path, scans: list[dict]) -> None:
