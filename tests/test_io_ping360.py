@@ -530,6 +530,72 @@ def test_pingviewer_truncated_and_corrupt(tmp_path):
     assert "5 beams were read before it" in str(w[0].message)
 
 
+def _persian_times(raw: bytes, rec_starts) -> bytes:
+    """The log with each record's "hh:mm:ss.zzz" in Persian digits (U+06F0-06F9), as PingViewer
+    writes it on a Windows machine set to Farsi (50 real logs of AmiraliQdi/Ping-Reader)."""
+    b = bytearray(raw)
+    for r in rec_starts:
+        assert b[r:r + 4] == b"\x00\x00\x00\x18"
+        for k in range(r + 4, r + 28, 2):
+            if b[k] == 0 and 0x30 <= b[k + 1] <= 0x39:
+                b[k], b[k + 1] = 0x06, 0xF0 + b[k + 1] - 0x30
+    return bytes(b)
+
+
+def test_pingviewer_locale_digits_are_read_and_resynchronised(tmp_path):
+    beams = synthetic_beams(n=10)
+    p = tmp_path / "log.bin"
+    for i, b in enumerate(beams):
+        b.time = 3725.25 + i                        # 01:02:05.250 on
+    pingviewer.write(p, beams)
+    ref = list(pingviewer.read(p))
+    recs = [b.offset - 32 for b in ref]             # each record's time-stamp length field
+    fa = tmp_path / "fa.bin"
+    fa.write_bytes(_persian_times(p.read_bytes(), recs))
+    assert "\u06f1:\u06f0\u06f2".encode("utf-16-be") in fa.read_bytes()      # 01:02:05.250 in Persian
+    back, w = read_all_pv(fa)
+    assert not w and [b.time for b in back] == [b.time for b in ref] and back[0].time == pytest.approx(3725.25)
+    # garbage in the middle of the record structure: resynchronised at the next record, whose
+    # time stamp has Persian digits (before, every record after the damage was lost)
+    c = tmp_path / "corrupt.bin"
+    raw = fa.read_bytes()
+    c.write_bytes(raw[:recs[5]] + b"\xff" * 77 + raw[recs[5]:])
+    back, w = read_all_pv(c)
+    assert len(back) == 10 and len(w) == 1 and "77 bytes skipped" in str(w[0].message)
+    # a record-like run whose "digits" are not digits is no record start
+    assert not pingviewer._is_record_start(b"\x00\x00\x00\x18" + "ab:cd:ef.ghi".encode("utf-16-be"), 0)
+
+
+def test_a_links_stray_bytes_before_the_first_beam_are_no_damage(sample_bytes, tmp_path):
+    """Real PingViewer logs commonly hold a lone 0xFE record as the link opened: read without a
+    warning; the same byte after the first beam, or more than a few bytes, still warn."""
+    spans = message_spans(sample_bytes)
+    msgs = [sample_bytes[a:b] for a, b in spans]
+
+    def log(records, name):
+        out = [pingviewer.qstring("PingViewer sensor log file"), struct.pack(">I", 1)]
+        out += [pingviewer.qstring(s) for s in ("6ec938b", "2020-02-25", "v2.1.0", "Windows 7 SP 1 (6.1)", "7sp1")]
+        out += [struct.pack(">ii", 1, 2)]
+        out += [pingviewer.qstring(pingviewer.format_time(0.1 * i)) + pingviewer.qbytearray(r)
+                for i, r in enumerate(records)]
+        q = tmp_path / name
+        q.write_bytes(b"".join(out))
+        return q
+
+    back, w = read_all_pv(log([b"\xfe"] + msgs, "noise_first.bin"))
+    assert len(back) == 100 and not w
+    back, w = read_all_pv(log(msgs[:1] + [b"\xfe\xfe"] + msgs[1:], "noise_after_one.bin"))
+    assert len(back) == 100 and len(w) == 1 and "2 bytes skipped" in str(w[0].message)
+    back, w = read_all_pv(log([b"\xfe" * 17] + msgs, "noise_long.bin"))
+    assert len(back) == 100 and len(w) == 1 and "17 bytes skipped" in str(w[0].message)
+    # the raw stream reader judges the same way
+    for lead, warned in ((b"\xfe", False), (b"\xfe" * (ping360.CONNECT_NOISE_BYTES + 1), True)):
+        r = tmp_path / f"lead{len(lead)}.ping360.bin"
+        r.write_bytes(lead + sample_bytes)
+        back, w = read_all(r)
+        assert len(back) == 100 and bool(w) == warned
+
+
 def test_pingviewer_not_a_log(tmp_path, sample_bytes):
     p = tmp_path / "x.bin"
     p.write_bytes(sample_bytes)

@@ -85,6 +85,9 @@ PING360_DB_PER_COUNT = 80.0 / 255.0
 #: default transmit frequency of the writer (kHz), the Ping360's usual 750 kHz
 DEFAULT_FREQUENCY_KHZ = 750
 SAMPLE_PERIOD_S = 25e-9
+#: the most stray bytes before a stream's first beam taken for a link's connection noise, not damage
+#: (real PingViewer logs commonly hold one or two, e.g. a lone 0xFE record as the link opened)
+CONNECT_NOISE_BYTES = 16
 
 _HEADER = struct.Struct("<2sHHBB")
 _DD = struct.Struct("<BBHHHHHH")            # 2300 fixed part (14 bytes)
@@ -127,6 +130,13 @@ class PingFramer:
         self.bad_regions = 0
         self.first_bad = -1
         self.n_messages = 0
+
+    def connect_noise_only(self, n_beams_before_bad: Optional[int]) -> bool:
+        """Whether the only bytes skipped are a few of line noise before the first beam (at most
+        :data:`CONNECT_NOISE_BYTES` in one run: a serial link's stray bytes as the device was
+        connected, which real PingViewer logs commonly hold): no damage to warn of."""
+        return (self.bad_regions == 1 and 0 < self.skipped <= CONNECT_NOISE_BYTES
+                and n_beams_before_bad == 0)
 
     def mark_bad(self, start: int, end: int) -> None:
         """Count ``[start, end)`` (stream positions) as a bad region."""
@@ -405,7 +415,7 @@ def _read(path: Path, decoder: BeamDecoder, chunk_size: int, chunks: Optional[It
     if n_ok == 0 and chunks is None:
         raise FormatError(f"{path}: not a Ping360 recording (ping-protocol messages, but no "
                           f"device_data (2300) / auto_device_data (2301) with samples)")
-    if framer.skipped:
+    if framer.skipped and not framer.connect_noise_only(n_before_bad):
         if n_before_bad is None:
             n_before_bad = n_ok
         warn_truncated(path, framer.first_bad,

@@ -21,7 +21,9 @@ Records, one per chunk of data the link delivered, until the end of the file::
 A ``QString`` is a quint32 byte count followed by UTF-16BE text (0xFFFFFFFF = null string); a
 ``QByteArray`` is a quint32 byte count and the bytes (0xFFFFFFFF = null). The decoded sample
 next to the test data (``test_ping_log.decoded``) shows exactly these header fields, and its
-time stamps with a NUL before every character (UTF-16BE read as bytes).
+time stamps with a NUL before every character (UTF-16BE read as bytes). The digits are the
+recording machine's locale's: real logs from a Windows machine set to Farsi hold Persian digits
+(U+06F0-06F9), which are read as well (``parse_time``, and the record search after damage).
 
 The record data are concatenated and framed with :class:`sonarkit.io.ping360.PingFramer`, so a
 message split across records is still found; each beam takes the time of the record holding
@@ -55,10 +57,32 @@ _NULL = 0xFFFFFFFF
 _CHUNK = 1 << 20
 _MAX_STRING = 1 << 16           # header strings longer than this mean a corrupt header
 _MAX_RECORD = 1 << 24           # a record's data longer than this means corruption
-# a record start: quint32 24 then "hh:mm:ss.zzz" in UTF-16BE
+# a record start: quint32 24 then "hh:mm:ss.zzz" in UTF-16BE, the digits the locale's: ASCII, or
+# e.g. Persian (U+06F0-06F9) on a Windows machine set to Farsi, as real logs hold (each digit is
+# checked with str.isdecimal, _is_record_start)
 _RECORD_START = re.compile(
-    rb"\x00\x00\x00\x18(?:\x00[0-9]){2}\x00:(?:\x00[0-9]){2}\x00:(?:\x00[0-9]){2}\x00\.(?:\x00[0-9]){3}")
+    rb"\x00\x00\x00\x18(?:..){2}\x00:(?:..){2}\x00:(?:..){2}\x00\.(?:..){3}", re.DOTALL)
 _RECORD_START_LEN = 4 + 24
+
+
+def _is_record_start(buf: bytes, p: int) -> bool:
+    """Whether the ``_RECORD_START`` match at ``p`` holds decimal digits where the digits go."""
+    try:
+        t = buf[p + 4:p + _RECORD_START_LEN].decode("utf-16-be")
+    except UnicodeDecodeError:
+        return False
+    return all(c.isdecimal() for i, c in enumerate(t) if i not in (2, 5, 8))
+
+
+def _find_record_start(buf: bytes, p: int):
+    """The first record start at or after ``p`` (its offset), or None."""
+    while True:
+        m = _RECORD_START.search(buf, p)
+        if m is None:
+            return None
+        if _is_record_start(buf, m.start()):
+            return m.start()
+        p = m.start() + 1
 
 
 # --------------------------------------------------------------------------------------------
@@ -209,14 +233,14 @@ class _Records:
             n = len(buf)
             while p < n:
                 if resync:
-                    m = _RECORD_START.search(buf, p)
+                    m = _find_record_start(buf, p)
                     if m is None:
                         keep = n if eof else max(p, n - (_RECORD_START_LEN - 1))
                         self._mark(self.file_pos + p, self.file_pos + keep)
                         p = keep
                         break
-                    self._mark(self.file_pos + p, self.file_pos + m.start())
-                    p = m.start()
+                    self._mark(self.file_pos + p, self.file_pos + m)
+                    p = m
                     resync = False
                 if p + 4 > n:
                     break
@@ -327,8 +351,9 @@ def _read(path: Path, decoder: BeamDecoder, chunk_size: int) -> Iterator[Beam]:
             raise FormatError(f"{path}: PingViewer sensor log without a readable ping message")
         raise FormatError(f"{path}: PingViewer sensor log without Ping360 device_data / auto_device_data")
     bad_offsets = [a for a, _ in recs.bad]
-    if first_bad_file >= 0:
-        bad_offsets.append(first_bad_file)
+    if first_bad_file >= 0 and not (not recs.bad and recs.truncated_at < 0 and framer.connect_noise_only(
+            bisect.bisect_left(offsets, first_bad_file))):
+        bad_offsets.append(first_bad_file)     # (a link's few stray bytes before the first beam: no damage)
     if recs.truncated_at >= 0:
         bad_offsets.append(recs.truncated_at)
     if bad_offsets:
