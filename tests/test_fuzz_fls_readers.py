@@ -88,6 +88,17 @@ def test_fuzz_oculus_real(tmp_path):
     assert frames > 0 and outcomes.get("warned", 0) > 0, outcomes
 
 
+def test_fuzz_oculus_viewpoint_logs(tmp_path):
+    blobs = []
+    for k, (container, compress) in enumerate((("log", False), ("log", True), ("sqlite", False), ("sqlite", True))):
+        p = tmp_path / f"seed{k}.oculus"
+        write_oculus(p, _frames(40 + k, n=3, nb=48, nr=120), version=1 + k % 2, data_bits=8 * (1 + k % 2),
+                     container=container, compress=compress)
+        blobs.append(p.read_bytes())
+    outcomes, frames = _campaign(tmp_path, blobs, "m.oculus", 160, 9150, header_bytes=400)
+    assert frames > 0 and outcomes.get("warned", 0) > 0 and outcomes.get("our_error", 0) > 0, outcomes
+
+
 def test_fuzz_images(tmp_path):
     import cv2
 

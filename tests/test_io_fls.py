@@ -88,6 +88,105 @@ def test_oculus_garbage_between_and_before(tmp_path):
         assert len(list(read_oculus(q))) == 2
 
 
+def _messages(raw: bytes) -> list:
+    """The messages of a capture, cut at each SimplePingResult's messageSize."""
+    out, off = [], 0
+    while off < len(raw):
+        n = int.from_bytes(raw[off + 10:off + 14], "little") + 16          # payloadSize + the header
+        out.append(raw[off:off + n])
+        off += n
+    return out
+
+
+@pytest.mark.parametrize("container,compress", [("log", False), ("log", True), ("sqlite", False), ("sqlite", True)])
+def test_oculus_viewpoint_logs(tmp_path, container, compress):
+    """ViewPoint's own .oculus logs: v1 record files and v2 SQLite databases. Before they were read,
+    an SQLite log of 30 pings came out as 14 frames of garbage without a warning (a ping's image
+    spans the database's overflow pages)."""
+    frames = [_frame(nb=64, nr=900, seed=i) for i in range(12)]     # images over one 4 KiB page
+    for i, f in enumerate(frames):
+        f.time_s = 0.25 * i
+    p = tmp_path / "log.oculus"
+    write_oculus(p, frames, version=2, data_bits=16, container=container, compress=compress)
+    head = p.read_bytes()[:16]
+    assert head == b"SQLite format 3\x00" if container == "sqlite" else head[:4] == b"\x44\x33\x22\x11"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = list(read_frames(p))
+    assert len(got) == 12
+    for a, b in zip(frames, got):
+        np.testing.assert_array_equal(a.polar, b.polar)
+    assert [round(g.time_s - 1.7e9, 3) for g in got] == [0.25 * i for i in range(12)]   # the log's clock
+    assert detect(p) == "oculus"
+
+
+def test_oculus_viewpoint_log_of_the_real_pings(tmp_path):
+    raw = real_file("oculus", "three_pings_8bit.raw").read_bytes()
+    ref = list(read_oculus(real_file("oculus", "three_pings_8bit.raw")))
+    msgs = _messages(raw)
+    assert len(msgs) == 3 and b"".join(msgs) == raw
+    import sqlite3
+    import struct
+    import zlib
+    # a v1 log, each ping a record (the second qCompress-ed), as the SDK's logger writes them
+    head = struct.pack("<II16sHH4xqd", 0x11223344, 48, b"Oculus", 1, 0, 0, 1.7e9)
+
+    def rec(typ, body, t, comp=0, orig=None):
+        return struct.pack("<IIHH4xdH2xII4x", 0xAABBCCDD, 40, typ, 0, t, comp,
+                           len(body) if orig is None else orig, len(body)) + body
+    body = [msgs[0], struct.pack(">I", len(msgs[1])) + zlib.compress(msgs[1]), msgs[2]]
+    log = head + rec(500, b"view info", 1.7e9) + b"".join(
+        rec(10, b, 1.7e9 + i, 1 if i == 1 else 0, len(msgs[i])) for i, b in enumerate(body))
+    p = tmp_path / "real.oculus"
+    p.write_bytes(log)
+    got = list(read_oculus(p))
+    assert len(got) == 3 and all(np.array_equal(a.polar, b.polar) for a, b in zip(ref, got))
+    assert [g.time_s for g in got] == [1.7e9, 1.7e9 + 1, 1.7e9 + 2]
+    # damage inside the first record's header: reported, the walk resumes at the next record
+    bad = bytearray(log)
+    r1 = 48 + 40 + len(b"view info")                                    # the first ping's record
+    bad[r1 + 4:r1 + 8] = b"\xff\xff\xff\x7f"                                # its header size
+    p.write_bytes(bytes(bad))
+    with pytest.warns(TruncatedDataWarning, match=rf"real\.oculus.*at byte {r1};"):
+        assert len(list(read_oculus(p))) == 2
+    # the same pings in a v2 (SQLite) log
+    q = tmp_path / "real2.oculus"
+    con = sqlite3.connect(q)
+    con.execute("CREATE TABLE data (entryId INTEGER PRIMARY KEY, timestamp INT, type INT, dataSourceId INT, "
+                "length INT, payload BLOB)")
+    for i, m in enumerate(msgs):
+        con.execute("INSERT INTO data VALUES (?, ?, 10, 0, ?, ?)", (i + 1, 1_700_000_000_000 + 100 * i, len(m), m))
+    con.commit()
+    con.close()
+    got = list(read_oculus(q))
+    assert len(got) == 3 and all(np.array_equal(a.polar, b.polar) for a, b in zip(ref, got))
+    assert got[2].time_s == pytest.approx(1.7e9 + 0.2)
+
+
+def test_oculus_sqlite_damage_and_other_databases(tmp_path):
+    import sqlite3
+
+    p = tmp_path / "log.oculus"
+    write_oculus(p, [_frame(seed=i) for i in range(3)], container="sqlite")
+    con = sqlite3.connect(p)
+    con.execute("UPDATE data SET payload = ? WHERE entryId = 3", (b"not a message at all",))
+    con.commit()
+    con.close()
+    with pytest.warns(TruncatedDataWarning, match=r"log\.oculus.*data row 3"):
+        assert len(list(read_oculus(p))) == 2
+    other = tmp_path / "other.oculus"
+    con = sqlite3.connect(other)
+    con.execute("CREATE TABLE songs (title TEXT)")
+    con.commit()
+    con.close()
+    with pytest.raises(FormatError, match=r"other\.oculus: an SQLite file without a ViewPoint 'data' table"):
+        list(read_oculus(other))
+    cut = tmp_path / "cut.oculus"
+    cut.write_bytes(p.read_bytes()[:3000])
+    with pytest.raises(InputError, match=r"cut\.oculus"):
+        list(read_oculus(cut))
+
+
 def test_oculus_truncated_and_not_oculus(tmp_path):
     p = tmp_path / "t.raw"
     write_oculus(p, [_frame(seed=i) for i in range(3)])

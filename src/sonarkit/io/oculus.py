@@ -40,8 +40,24 @@ the image starts at ``imageOffset`` from the message's first byte: ``nRanges`` r
 range line (nearest first), each ``nBeams`` samples of ``dataSize``; when the gain flag is set
 every row starts with a 4-byte gain (liboculus reads it as a float32), so
 ``imageSize = nRanges * (nBeams * size + 4)``. ``messageSize`` is the message's total length.
-(The sample capture's ``payloadSize`` is 32 bytes short of ``messageSize``; we trust the image
-offsets and sizes, checked against the file, and look for the next "SO" marker after the image.)
+(``payloadSize`` is ``messageSize`` less the 16-byte header, as in the sample capture; we trust
+the image offsets and sizes, checked against the file, and look for the next "SO" marker after the
+image.)
+
+ViewPoint's own log files (``.oculus``) are read too (layouts from the SDK's ``RmLogger.h`` as
+public Oculus driver repositories carry it, and the ``oculus-python`` package's v2 schema):
+
+* **v1, a record file**: a 48-byte header (``u32 0x11223344, u32 header size, char[16] source,
+  u16 version, u16 encryption, 4 pad, i64 key, f64 creation time``), then records, each a 40-byte
+  header (``u32 0xAABBCCDD, u32 header size, u16 type (10: sonar), u16 version, 4 pad, f64 time
+  (Unix s), u16 compression (0 none, 1 Qt qCompress), 2 pad, u32 original size, u32 payload size,
+  4 pad``) and its payload, the message as the sonar sent it. Records are walked by their sizes
+  (checked against the file); a damaged one is reported and the walk resumes at the next record
+  marker; the frames take the record's time.
+* **v2, an SQLite database** (``SQLite format 3``): the ``data`` table's rows of ``type`` 10, in
+  ``entryId`` order, ``payload`` one message, ``timestamp`` ms since the epoch. It is read through
+  ``sqlite3`` (read only): a ping's image spans the database's overflow pages, which a byte scan
+  would read as one run of garbage.
 
 Frames: ``polar`` is the image transposed (rows = beams, bearings ascending port to starboard:
 the Oculus' negative bearings are to port, as ours); ranges are bin centres
@@ -91,10 +107,24 @@ _DATA_SIZES = {0: 1, 1: 2, 2: 3, 3: 4}
 MAX_BEAMS = 2048
 MAX_RANGES = 1 << 16
 FLAG_GAIN = 0x04
+# ViewPoint logs (the SDK's RmLogger): v1 a record file, v2 an SQLite database
+LOG_MAGIC = 0x11223344
+ITEM_MAGIC = 0xAABBCCDD
+LOG_SONAR = 10                                           # a record of sonar messages
+SQLITE_MAGIC = b"SQLite format 3\x00"
+MAX_RECORD = 1 << 26                                     # a record's unpacked payload, at most
+_LOG_HEAD = struct.Struct("<II16sHH4xqd")                # 48: magic, size, source, version, encryption, key, time
+_ITEM_HEAD = struct.Struct("<IIHH4xdH2xII4x")            # 40: magic, size, type, version, time, compression,
+#                                                          original size, payload size
+_ITEM_MAGIC_BYTES = struct.pack("<I", ITEM_MAGIC)
+_U32 = struct.Struct("<I")
+_U32BE = struct.Struct(">I")
 
 
 def sniff_oculus(head: bytes) -> bool:
     """Does a file starting with ``head`` look like Oculus messages (a plausible header at 0)?"""
+    if len(head) >= 4 and _U32.unpack_from(head, 0)[0] == LOG_MAGIC:
+        return True                                    # a ViewPoint v1 log
     if len(head) < _HEAD.size or head[:2] != MARKER:
         return False
     _, _, _, msg_id, ver, payload, _ = _HEAD.unpack_from(head, 0)
@@ -221,6 +251,9 @@ def read_oculus(path, **_options) -> Iterator[FLSFrame]:
         size = _fsize(fh)
         if size == 0:
             raise FormatError(f"{path}: not an Oculus recording (file is empty)")
+        if fh.read(len(SQLITE_MAGIC)) == SQLITE_MAGIC:
+            yield from _sqlite_frames(path)
+            return
         try:
             buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
         except (ValueError, OSError) as exc:
@@ -239,24 +272,63 @@ def _fsize(fh) -> int:
     return os.fstat(fh.fileno()).st_size
 
 
+class _Acc:
+    """What a read has met so far: frames yielded, whether a marker was seen, the first damage."""
+
+    __slots__ = ("index", "seen_marker", "problem")
+
+    def __init__(self):
+        self.index = 0
+        self.seen_marker = False
+        self.problem: Optional[str] = None      # where the first damage is ("byte N", "data row N")
+
+    def damaged(self, where: str) -> None:
+        if self.problem is None:
+            self.problem = where
+
+
 def _frames(path: Path, buf, size: int) -> Iterator[FLSFrame]:
-    off = 0
-    index = 0
-    problem: Optional[int] = None       # offset of the first damaged SimplePingResult
-    seen_marker = False
+    """The frames of a file: a ViewPoint log (v1 record file) walked record by record, else the
+    bytes scanned for messages."""
+    acc = _Acc()
+    if size >= _LOG_HEAD.size and _U32.unpack_from(buf, 0)[0] == LOG_MAGIC:
+        yield from _log_frames(path, buf, size, acc)
+    else:
+        yield from _scan(path, buf, 0, size, acc)
+    _finish(path, acc)
+
+
+def _finish(path: Path, acc: _Acc) -> None:
+    if acc.index == 0:
+        if not acc.seen_marker:
+            raise FormatError(f"{path}: not an Oculus recording (no 0x4f53 message marker)")
+        if acc.problem is not None:
+            raise FormatError(f"{path}: no readable Oculus SimplePingResult (damaged message at "
+                              f"{acc.problem})")
+        raise FormatError(f"{path}: not an Oculus recording (no SimplePingResult message)")
+    if acc.problem is not None:
+        warnings.warn(TruncatedDataWarning(
+            f"{path}: truncated or corrupt Oculus message at {acc.problem}; {acc.index} frame(s) read"))
+
+
+def _scan(path: Path, buf, start: int, size: int, acc: _Acc, time_s: Optional[float] = None,
+          where: Optional[str] = None) -> Iterator[FLSFrame]:
+    """The SimplePingResult frames in ``buf[start:size]``, found by their marker. ``time_s``: the
+    frames' time (a log record's), else the ping's own start time; ``where``: the damage's place to
+    report (a log's record), else the byte offset."""
+    off = start
     last_end = -1
     while off < size:
-        k = buf.find(MARKER, off)
+        k = buf.find(MARKER, off, size)
         if k < 0:
             break
-        seen_marker = True
+        acc.seen_marker = True
         off = k + 1
         if size - k < _HEAD.size:
             # the file ends inside a header: a ping's (its id says so, or it follows the last one)
             left = size - k
-            if problem is None and ((left >= 8 and buf[k + 6:k + 8] == b"\x23\x00") or
-                                    (left < 8 and k == last_end)):
-                problem = k
+            if (left >= 8 and buf[k + 6:k + 8] == b"\x23\x00") or (left < 8 and k == last_end):
+                acc.damaged(where or f"byte {k}")
             break
         _, _, _, msg_id, ver, _, _ = _HEAD.unpack_from(buf, k)
         if msg_id != MSG_SIMPLE_PING_RESULT or ver > 2:
@@ -264,8 +336,7 @@ def _frames(path: Path, buf, size: int) -> Iterator[FLSFrame]:
         try:
             f, bear, img_start, n_r, n_b, s, gain, end = _parse(buf, k, size)
         except (_Bad, struct.error):
-            if problem is None:
-                problem = k
+            acc.damaged(where or f"byte {k}")
             continue
         img, gains = _image(buf, img_start, n_r, n_b, s, gain)
         bearings = np.deg2rad(bear / 100.0)
@@ -275,32 +346,144 @@ def _frames(path: Path, buf, size: int) -> Iterator[FLSFrame]:
             img = img[:, ::-1]
             port_at_left = False
         elif n_b > 1 and np.any(np.diff(bearings) <= 0):
-            if problem is None:
-                problem = k                            # a corrupt bearing table
+            acc.damaged(where or f"byte {k}")          # a corrupt bearing table
             continue
         ranges = (np.arange(n_r) + 0.5) * f["range_resolution_m"]
         extra = dict(f)
         if gains is not None:
             extra["row_gain"] = gains.tolist()
-        t = f.get("ping_start_time_s")
+        t = time_s if time_s is not None else f.get("ping_start_time_s")
         yield FLSFrame(polar=np.ascontiguousarray(img.T), bearings=bearings, ranges=ranges,
-                       time_s=float(t) if t is not None else math.nan, index=index, source=path.name,
+                       time_s=float(t) if t is not None else math.nan, index=acc.index, source=path.name,
                        units="m",
                        geometry=InputGeometry("polar_range_rows", shape=(n_r, n_b), far_at_top=False,
                                               port_at_left=port_at_left),
                        extra=extra)
-        index += 1
+        acc.index += 1
         off = last_end = end
-    if index == 0:
-        if not seen_marker:
-            raise FormatError(f"{path}: not an Oculus recording (no 0x4f53 message marker)")
-        if problem is not None:
-            raise FormatError(f"{path}: no readable Oculus SimplePingResult (damaged message at byte "
-                              f"{problem})")
-        raise FormatError(f"{path}: not an Oculus recording (no SimplePingResult message)")
-    if problem is not None:
-        warnings.warn(TruncatedDataWarning(
-            f"{path}: truncated or corrupt Oculus message at byte {problem}; {index} frame(s) read"))
+
+
+def _payload(data, compression: int, original: int) -> Optional[bytes]:
+    """A log record's payload as sent: as stored, or Qt's qCompress undone (``compression`` 1: a
+    big-endian u32 of the original size, then a zlib stream), bounded by the original size the
+    record states (at most :data:`MAX_RECORD` bytes); None when it does not unpack to that size."""
+    import zlib
+
+    if compression == 0:
+        return bytes(data)
+    if compression != 1 or len(data) < 4 or not 0 < original <= min(MAX_RECORD, 1032 * len(data)):
+        return None                        # (deflate packs at most ~1032:1: the size is checked first)
+    n = _U32BE.unpack_from(data, 0)[0]
+    if n != original:
+        return None
+    d = zlib.decompressobj()
+    try:
+        out = d.decompress(bytes(data[4:]), original + 1)
+    except zlib.error:
+        return None
+    return out if len(out) == original else None
+
+
+def _log_frames(path: Path, buf, size: int, acc: _Acc) -> Iterator[FLSFrame]:
+    """A ViewPoint / Oculus SDK log (v1 ``.oculus``, the SDK's ``RmLogger``): the 48-byte file
+    header, then records, each a 40-byte header and its payload; the sonar's records (type 10)
+    hold the messages as the sonar sent them, time-stamped by the logger (Unix seconds). A damaged
+    record is reported and the walk goes on at the next record marker."""
+    acc.seen_marker = True                 # a log of ours: what is missing is said as damage
+    hsize = _U32.unpack_from(buf, 4)[0]
+    off = hsize if _LOG_HEAD.size <= hsize <= min(size, 4096) else _LOG_HEAD.size
+    if off != hsize:
+        acc.damaged("byte 4 (the log's header size)")
+    while off < size:
+        if size - off < _ITEM_HEAD.size:
+            acc.damaged(f"byte {off}")
+            break
+        magic, ih, typ, ver, t, comp, original, psize = _ITEM_HEAD.unpack_from(buf, off)
+        p0 = off + ih
+        if magic != ITEM_MAGIC or not _ITEM_HEAD.size <= ih <= 1024 or psize > size - min(p0, size):
+            acc.damaged(f"byte {off}")
+            if magic == ITEM_MAGIC and _ITEM_HEAD.size <= ih <= 1024 and p0 <= size:
+                # a record cut short by the end of the file: its complete messages still count
+                if typ == LOG_SONAR:
+                    yield from _scan(path, buf, p0, size, acc, _finite_time(t), f"byte {off}")
+                break
+            k = buf.find(_ITEM_MAGIC_BYTES, off + 1)
+            if k < 0:
+                break
+            off = k
+            continue
+        if typ == LOG_SONAR:
+            if comp == 0:
+                yield from _scan(path, buf, p0, p0 + psize, acc, _finite_time(t), f"byte {off}")
+            else:
+                data = _payload(memoryview(buf)[p0:p0 + psize], comp, original)
+                if data is None:
+                    acc.damaged(f"byte {off} (a compressed record that does not unpack)")
+                else:
+                    yield from _scan(path, data, 0, len(data), acc, _finite_time(t), f"byte {off}")
+        off = p0 + psize
+
+
+def _finite_time(t: float) -> Optional[float]:
+    return float(t) if math.isfinite(t) and 0 <= t < 1e11 else None
+
+
+def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
+    """A ViewPoint v2 log (``.oculus``, an SQLite database): the ``data`` table's rows of type 10,
+    each one message as the sonar sent it (``payload``, possibly qCompress-ed) and its time
+    (``timestamp``, ms since the Unix epoch), in ``entryId`` order. Read only, through Python's
+    ``sqlite3`` (the database's pages are no byte stream to scan: a ping's image spans overflow
+    pages that need not be in order)."""
+    try:
+        import sqlite3
+    except ImportError:
+        raise FormatError(f"{path}: a ViewPoint SQLite log, and this Python has no sqlite3 module") from None
+    acc = _Acc()
+    acc.seen_marker = True
+    try:
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+    except sqlite3.Error as exc:
+        raise FormatError(f"{path}: cannot open the ViewPoint SQLite log ({exc})") from None
+    con.text_factory = lambda b: b.decode("utf-8", "replace")       # a damaged page's text is no error
+    try:
+        try:
+            cols = {str(r[1]) for r in con.execute("PRAGMA table_info(data)")}
+            if not {"timestamp", "type", "payload"} <= cols:
+                raise FormatError(f"{path}: an SQLite file without a ViewPoint 'data' table "
+                                  f"(timestamp, type, payload)")
+            key = "entryId" if "entryId" in cols else "rowid"
+            has_len = "length" in cols
+            rows = con.execute(f"SELECT {key}, timestamp, type, payload{', length' if has_len else ''} "
+                               f"FROM data ORDER BY {key}")
+            for row in rows:
+                rid, ts, typ, payload = row[:4]
+                if typ != LOG_SONAR:
+                    continue
+                where = f"data row {rid}"
+                if not isinstance(payload, bytes):
+                    acc.damaged(where)
+                    continue
+                data = payload if payload[:2] == MARKER else _qcompressed(payload)
+                if data is None:
+                    acc.damaged(where + " (a payload that is no Oculus message)")
+                    continue
+                t = ts / 1000.0 if isinstance(ts, (int, float)) and math.isfinite(ts) else None
+                yield from _scan(path, data, 0, len(data), acc, t, where)
+        except (sqlite3.Error, ValueError) as exc:           # (ValueError: a damaged schema's text)
+            if acc.index == 0:
+                raise FormatError(f"{path}: damaged ViewPoint SQLite log ({exc.__class__.__name__}: "
+                                  f"{' '.join(str(exc).split())[:100]})") from None
+            acc.damaged(f"a damaged database page ({exc.__class__.__name__})")
+    finally:
+        con.close()
+    _finish(path, acc)
+
+
+def _qcompressed(data: bytes) -> Optional[bytes]:
+    """A qCompress-ed payload undone (the size it states, at most :data:`MAX_RECORD`), or None."""
+    if len(data) < 4:
+        return None
+    return _payload(data, 1, _U32BE.unpack_from(data, 0)[0])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -309,18 +492,25 @@ def _frames(path: Path, buf, size: int) -> Iterator[FLSFrame]:
 
 def write_oculus(path, frames: Sequence[FLSFrame], version: int = 1, data_bits: int = 8,
                  gain: bool = False, frequency_hz: float = 2.1e6, sound_speed: float = 1500.0,
-                 gap: bytes = b"") -> None:
+                 gap: bytes = b"", container: str = "messages", compress: bool = False,
+                 t0: float = 1.7e9) -> None:
     """Write ``frames`` (metres, equally spaced ranges starting at half a bin) as Oculus
     SimplePingResult messages (``version`` 1 or 2, 8/16/32-bit samples, optional per-row gains
-    of 1.0), with ``gap`` bytes between messages. Intensities are clipped to the sample type."""
+    of 1.0). Intensities are clipped to the sample type. ``container``: ``"messages"`` one after
+    another with ``gap`` bytes between them (a network capture); ``"log"`` a ViewPoint v1 log
+    (a record a message, qCompress-ed when ``compress``, after a view-info record); ``"sqlite"``
+    a ViewPoint v2 log. The logs' times are ``t0`` plus each frame's ``time_s`` (its index when
+    not finite), Unix seconds."""
     from .base import atomic_write
 
     if version not in (1, 2) or data_bits not in (8, 16, 32):
         raise InputError(f"{path}: cannot write Oculus version {version}, {data_bits}-bit")
+    if container not in ("messages", "log", "sqlite"):
+        raise InputError(f"{path}: container must be 'messages', 'log' or 'sqlite', not {container!r}")
     code = {8: 0, 16: 1, 32: 3}[data_bits]
     s = data_bits // 8
     dtype = {8: np.uint8, 16: "<u2", 32: "<u4"}[data_bits]
-    out = bytearray()
+    msgs = []
     for i, fr in enumerate(frames):
         n_b, n_r = fr.polar.shape
         fixed = V2_SIZE if version == 2 else V1_SIZE
@@ -350,6 +540,60 @@ def write_oculus(path, frames: Sequence[FLSFrame], version: int = 1, data_bits: 
             g = np.full((n_r, 1), 1.0, dtype="<f4").view(np.uint8).reshape(n_r, 4)
             rows = np.concatenate([g, rows.view(np.uint8).reshape(n_r, n_b * s)], axis=1)
         m += rows.tobytes()
-        out += m + gap
+        msgs.append(bytes(m))
+    times = [t0 + (fr.time_s if math.isfinite(fr.time_s) else float(i)) for i, fr in enumerate(frames)]
+    if container == "sqlite":
+        _write_sqlite_log(Path(path), msgs, times, compress)
+        return
+    if container == "messages":
+        out = b"".join(m + gap for m in msgs)
+    else:
+        import zlib
+
+        recs = [_LOG_HEAD.pack(LOG_MAGIC, _LOG_HEAD.size, b"Oculus", 1, 0, 0, t0),
+                _record(500, 1, t0, bytes(range(64)))]              # a view-info record: skipped
+        for m, t in zip(msgs, times):
+            body = _U32BE.pack(len(m)) + zlib.compress(m) if compress else m
+            recs.append(_record(LOG_SONAR, version, t, body, 1 if compress else 0, len(m)))
+        out = b"".join(recs)
     with atomic_write(path) as fh:
-        fh.write(bytes(out))
+        fh.write(out)
+
+
+def _record(typ: int, ver: int, t: float, body: bytes, compression: int = 0, original: Optional[int] = None):
+    return _ITEM_HEAD.pack(ITEM_MAGIC, _ITEM_HEAD.size, typ, ver, t, compression,
+                           len(body) if original is None else original, len(body)) + body
+
+
+def _write_sqlite_log(path: Path, msgs, times, compress: bool) -> None:
+    """A ViewPoint v2 log of ``msgs`` (the schema the ``oculus-python`` package documents), written
+    beside ``path`` and renamed into place."""
+    import os
+    import sqlite3
+    import zlib
+
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.unlink(missing_ok=True)
+    try:
+        con = sqlite3.connect(tmp)
+        try:
+            con.execute("CREATE TABLE metadata (key TEXT NOT NULL, value ANY NOT NULL)")
+            con.execute("CREATE TABLE dataSources (dataSourceId INT PRIMARY KEY, dataSourceType INT NOT NULL, "
+                        "dataSourceName TEXT NOT NULL)")
+            con.execute("CREATE TABLE data (entryId INTEGER PRIMARY KEY, timestamp INT NOT NULL, type INT NOT NULL, "
+                        "dataSourceId INT, length INT NOT NULL, payload BLOB NOT NULL)")
+            con.executemany("INSERT INTO metadata VALUES (?, ?)", [("logVersion", 1),
+                                                                   ("compressionLevel", 1 if compress else 0)])
+            con.execute("INSERT INTO dataSources VALUES (0, 0, 'Oculus')")
+            con.execute("INSERT INTO data (timestamp, type, dataSourceId, length, payload) VALUES (?, 500, 0, 4, ?)",
+                        (int(times[0] * 1000) if times else 0, b"view"))
+            for m, t in zip(msgs, times):
+                body = _U32BE.pack(len(m)) + zlib.compress(m) if compress else m
+                con.execute("INSERT INTO data (timestamp, type, dataSourceId, length, payload) VALUES (?, ?, 0, ?, ?)",
+                            (int(round(t * 1000)), LOG_SONAR, len(m), body))
+            con.commit()
+        finally:
+            con.close()
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
