@@ -39,6 +39,29 @@ def test_depth_on_the_simulated_transect_is_within_5_cm(transect, tmp_path, caps
     assert (tmp_path / "d" / "echogram.png").stat().st_size > 1000
 
 
+def test_depth_of_the_transect_as_a_lowrance_sl3_log(transect, tmp_path, capsys):
+    """The simulated transect written as a Lowrance SL3 log (its primary channel): the command
+    tells the format from the suffix and finds the same bed, within 5 cm of the truth (below the
+    transducer: an SL3 log carries no transducer depth, 6 cm in the simulation)."""
+    import dataclasses
+
+    from sonarkit.io.lowrance import write_lowrance
+
+    tr = read_traces(transect / "transect.npz")
+    tr = dataclasses.replace(tr, channel="primary", samples=np.clip(tr.samples, 0, 255).astype(np.uint8))
+    log = tmp_path / "transect.sl3"
+    write_lowrance(log, [tr], fmt=3)
+    code, out, err = run(["echo", "depth", str(log), "--out", str(tmp_path / "d"), "--filters", "nn,mr,er"], capsys)
+    assert code == 0, err
+    rows = list(csv.DictReader(open(tmp_path / "d" / "depth.csv")))
+    truth = json.loads((transect / "truth.json").read_text())
+    d = np.array([float(r["depth_m"]) if r["depth_m"] else np.nan for r in rows])
+    t = np.array([np.nan if v is None else v for v in truth["depth_m"]], float) - tr.transducer_depth_m
+    ok = np.isfinite(d) & np.isfinite(t)
+    assert tr.transducer_depth_m > 0.05 and len(rows) == tr.n_pings and ok.sum() >= 0.9 * np.isfinite(t).sum()
+    assert np.median(np.abs(d[ok] - t[ok])) <= 0.05
+
+
 def test_map_writes_the_ply_grid_and_sediment(transect, tmp_path, capsys):
     code, out, err = run(["echo", "map", str(transect / "transect.npz"), "--out", str(tmp_path / "m")], capsys)
     assert code == 0, err

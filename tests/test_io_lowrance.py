@@ -160,3 +160,107 @@ def test_bench_reports_rows(tmp_path):
 
     res = bench_readers(tmp_path, repeats=1)             # no samples here: rows marked skipped
     assert all("skipped" in r for r in res["humminbird"] + res["lowrance"])
+
+
+# ------------------------------------------------------------------------------------------------ SL3
+
+
+def _sim_channels(P=40, seed=3):
+    """Simulated channels of a survey: primary (a bed at a known depth), DownScan, the composite
+    side-scan and an SL3-only channel 7; positions, course, speed and the unit's depth."""
+    from sonarkit.core.traces import EchoTraces
+
+    rng = np.random.default_rng(seed)
+    t = 0.2 * np.arange(P)
+    depth = 6.0 + 1.5 * np.sin(np.arange(P) / 9.0)
+    lon, lat = 147.3376 + 1e-5 * np.arange(P), -42.8859 + 2e-5 * np.arange(P)
+    out = []
+    for name, n, dr, r0 in (("primary", 600, 0.02, 0.0), ("downscan", 400, 0.03, 0.0),
+                            ("sidescan", 500, 0.06, -15.0), ("channel_7", 300, 0.04, 0.0)):
+        r = r0 + (np.arange(n) + 0.5) * dr
+        s = rng.normal(60, 8, (P, n))
+        s += 120 * (np.abs(r)[None, :] >= depth[:, None])
+        out.append(EchoTraces(np.clip(s, 0, 255).astype(np.uint8), np.full(P, n), np.full(P, dr), np.full(P, r0),
+                              t + 0.01 * len(out), depth, lon, lat, "degrees", np.full(P, 35.0), np.full(P, 1.2),
+                              None, None, 0.0, 1500.0, name))
+    return out, depth
+
+
+@pytest.mark.parametrize("fmt", [2, 3])
+def test_sl2_and_sl3_written_and_read_back(tmp_path, fmt):
+    from sonarkit.io.lowrance import read_sl2_channels, write_lowrance
+
+    chans, depth = _sim_channels()
+    if fmt == 2:
+        chans = chans[:3]                               # SL2 knows channels 0-5 only
+    p = tmp_path / f"sim.sl{fmt}"
+    write_lowrance(p, chans, fmt=fmt)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        back = read_sl2_channels(p)
+    assert set(back) == {c.channel for c in chans}
+    for c in chans:
+        b = back[c.channel]
+        assert b.extra["log_format"] == f"SL{fmt}" and b.n_pings == c.n_pings
+        assert np.array_equal(b.samples, c.samples)
+        np.testing.assert_allclose(b.range_start_m, c.range_start_m, atol=1e-5)
+        np.testing.assert_allclose(b.sample_m, c.sample_m, rtol=1e-5)
+        np.testing.assert_allclose(b.unit_depth_m, depth, atol=1e-5)
+        np.testing.assert_allclose(b.x, c.x, atol=2e-6)
+        np.testing.assert_allclose(b.y, c.y, atol=2e-6)
+        np.testing.assert_allclose(b.heading_deg, 35.0, atol=1e-4)
+        np.testing.assert_allclose(b.time_s, c.time_s - chans[0].time_s[0], atol=1e-3)
+    if fmt == 3:
+        raw = p.read_bytes()
+        sizes = {int.from_bytes(raw[o + 12:o + 14], "little"):
+                 int.from_bytes(raw[o + 8:o + 10], "little") - int.from_bytes(raw[o + 44:o + 48], "little")
+                 for o in back["primary"].extra["byte_offset"].tolist() + back["channel_7"].extra["byte_offset"].tolist()}
+        assert sizes == {0: 168, 7: 128}                # both header lengths, as real SL3 logs hold
+        assert np.isnan(back["primary"].frequency_khz).all()
+        assert read_sl2(p, "channel_7").n_pings == 40 and read_sl2(p, 7).n_pings == 40
+
+
+def test_sl3_truncated_corrupt_and_fuzzed(tmp_path):
+    from sonarkit.io.lowrance import read_sl2_channels, write_lowrance
+
+    chans, _ = _sim_channels(P=60)
+    p = tmp_path / "sim.sl3"
+    write_lowrance(p, chans, fmt=3)
+    blob = p.read_bytes()
+    full = read_sl2(p)
+    o = int(full.extra["byte_offset"][30])
+    cut = tmp_path / "cut.sl3"
+    cut.write_bytes(blob[:o + 300])
+    res, tw = read_quiet(cut)
+    assert res.n_pings == 30 and len(tw) == 1 and "truncated" in str(tw[0].message)
+    assert np.array_equal(res.samples, full.samples[:30])
+    b = bytearray(blob)
+    b[o - 2000:o + 500] = bytes(2500)
+    z = tmp_path / "z.sl3"
+    z.write_bytes(bytes(b))
+    res, tw = read_quiet(z)
+    assert len(tw) == 1 and "corrupt" in str(tw[0].message) and 55 <= res.n_pings < 60
+    f = tmp_path / "fuzz.sl3"
+    problems, outcomes = [], {}
+    for i in range(150):
+        f.write_bytes(fuzz_case(blob, np.random.default_rng([8803, i]), header_bytes=8 + 2 * 168))
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            try:
+                got = read_sl2_channels(f)
+                res = got[next(iter(got))]
+            except InputError as exc:
+                res = exc
+        out, problem = traces_fuzz_outcome(res, [x for x in w if issubclass(x.category, TruncatedDataWarning)], f)
+        if problem:
+            problems.append(f"{i}: {problem}")
+        outcomes[out] = outcomes.get(out, 0) + 1
+    assert not problems, problems[:5]
+    assert outcomes.get("warned", 0) > 30, outcomes
+
+
+def test_an_slg_log_is_named_in_the_error(tmp_path):
+    p = tmp_path / "old.slg"
+    p.write_bytes(b"\x01\x00\x00\x00\x00\x00\x00\x00" + bytes(400))
+    with pytest.raises(FormatError, match=r"old\.slg: not a Lowrance SL2 / SL3 log \(an SLG log"):
+        read_sl2(p)

@@ -22,7 +22,7 @@ SPARSE_PINGS = 100
 
 def read_echo_input(path: Path, channel: Optional[str] = None, format: str = "auto"):
     """Any single-beam input as :class:`~sonarkit.core.traces.EchoTraces`: a Humminbird recording
-    (.DAT, .SON or its folder), a Lowrance .sl2, or sonarkit's traces .npz (``sonarkit sim echo``)."""
+    (.DAT, .SON or its folder), a Lowrance .sl2 / .sl3, or sonarkit's traces .npz (``sonarkit sim echo``)."""
     check_choice("--format", format, FORMATS)
     path = Path(path)
     if not path.exists():
@@ -30,7 +30,7 @@ def read_echo_input(path: Path, channel: Optional[str] = None, format: str = "au
     fmt = format
     if fmt == "auto":
         suf = path.suffix.lower()
-        if suf in (".sl2",):
+        if suf in (".sl2", ".sl3"):
             fmt = "lowrance"
         elif suf in (".dat", ".son", ".idx") or path.is_dir():
             fmt = "humminbird"
@@ -198,7 +198,7 @@ def run_map(input: Path, out: Path, channel: Optional[str] = None, format: str =
 
 @echo_app.command("depth")
 def echo_depth(
-    input: Path = typer.Argument(..., help="Humminbird .DAT/.SON (or folder), Lowrance .sl2, or a traces .npz"),
+    input: Path = typer.Argument(..., help="Humminbird .DAT/.SON (or folder), Lowrance .sl2 / .sl3, or a traces .npz"),
     out: Path = typer.Option(..., "--out", help="output folder"),
     channel: Optional[str] = typer.Option(None, "--channel", help="humminbird: down | down_high | down_low | B00N; "
                                                                   "lowrance: primary | secondary | downscan"),

@@ -274,7 +274,7 @@ def run_waterfall(input: Path, out: Path, pings: Optional[str] = None, ground_ra
 
 @sidescan_app.command("waterfall")
 def sidescan_waterfall(
-    input: Path = typer.Argument(..., help="a side-scan recording: XTF, Lowrance .sl2, Humminbird .DAT / .SON / folder"),
+    input: Path = typer.Argument(..., help="a side-scan recording: XTF, Lowrance .sl2 / .sl3, Humminbird .DAT / .SON / folder"),
     out: Path = typer.Option(..., "--out", help="output folder"),
     pings: Optional[str] = typer.Option(None, "--pings", help="side-scan pings A:B (0-based, B excluded)"),
     ground_range: bool = typer.Option(True, "--ground-range/--slant-range",
@@ -284,5 +284,5 @@ def sidescan_waterfall(
                                 help="resample along track to square pixels (by speed x time) or keep one row a ping"),
     pixel: Optional[float] = typer.Option(None, "--pixel", help="pixel size in metres (default: the slant sample spacing)"),
 ):
-    """Waterfall of a side-scan recording (XTF, .sl2, Humminbird): PNG, 16-bit TIFF, nadir mask and waterfall.json with the geometry."""
+    """Waterfall of a side-scan recording (XTF, .sl2 / .sl3, Humminbird): PNG, 16-bit TIFF, nadir mask and waterfall.json with the geometry."""
     run_waterfall(input, out, pings=pings, ground_range=ground_range, normalise=normalise, square=square, pixel=pixel)

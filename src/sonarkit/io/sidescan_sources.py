@@ -1,6 +1,6 @@
 """Side-scan pings from the recreational sounders, as :class:`~sonarkit.io.xtf.SidescanPings`.
 
-* Lowrance ``.sl2`` (:func:`sl2_sidescan`): the composite side-scan channel (type 5, one packet a
+* Lowrance ``.sl2`` / ``.sl3`` (:func:`sl2_sidescan`): the composite side-scan channel (type 5, one packet a
   ping: the port half then the starboard half, the port half stored far range first -- as
   PING-Mapper / PINGVerter split it; the packet spans ``lower - upper`` = both sides, so each side
   reaches half the span), or else the separate left / right channels (types 3 / 4, each a packet
@@ -107,7 +107,7 @@ def _pad(rows, n) -> np.ndarray:
 
 
 def sl2_sidescan(path) -> SidescanPings:
-    """The side-scan pings of a Lowrance ``.sl2`` log (see the module docstring)."""
+    """The side-scan pings of a Lowrance ``.sl2`` / ``.sl3`` log (see the module docstring)."""
     from .lowrance import read_sl2_channels
 
     src = Path(path)
@@ -127,7 +127,8 @@ def sl2_sidescan(path) -> SidescanPings:
             stbd[i, :h] = tr.samples[i, n[i] - h:n[i]]
         R = np.asarray(tr.sample_m, dtype=float) * half
         return _pings(src, port, stbd, half, half, R, R, np.zeros(P), tr.extra["frame_index"], tr, down, True, (3, 4),
-                      "Lowrance SL2", {"sl2_channel": "sidescan (5): port half then starboard half, split here",
+                      f"Lowrance {tr.extra.get('log_format', 'SL2')}",
+                      {"sl2_channel": "sidescan (5): port half then starboard half, split here",
                                        "channels_note": "channels (3, 4) name the port / starboard halves of channel 5"})
     if "sidescan_left" in chans and "sidescan_right" in chans:
         lt, rt = chans["sidescan_left"], chans["sidescan_right"]
@@ -138,7 +139,7 @@ def sl2_sidescan(path) -> SidescanPings:
         rp = r0 + np.asarray(lt.sample_m, dtype=float)[:P] * nl
         rs = r0 + np.asarray(rt.sample_m, dtype=float)[:P] * nr
         return _pings(src, np.ascontiguousarray(lt.samples[:P]), np.ascontiguousarray(rt.samples[:P]), nl, nr, rp, rs,
-                      r0, lt.extra["frame_index"], lt, down, False, (3, 4), "Lowrance SL2",
+                      r0, lt.extra["frame_index"], lt, down, False, (3, 4), f"Lowrance {lt.extra.get('log_format', 'SL2')}",
                       {"sl2_channel": "sidescan_left (3) / sidescan_right (4), paired by order",
                        "port_pings": int(lt.samples.shape[0]), "starboard_pings": int(rt.samples.shape[0])})
     raise _no_sidescan(src, list(chans))
@@ -181,7 +182,7 @@ def _select(sp: SidescanPings, pings: Optional[slice]) -> SidescanPings:
 
 
 def read_sidescan(path, pings: Optional[slice] = None) -> SidescanPings:
-    """The side-scan pings of an XTF file, a Lowrance ``.sl2`` log or a Humminbird recording
+    """The side-scan pings of an XTF file, a Lowrance ``.sl2`` / ``.sl3`` log or a Humminbird recording
     (``.DAT``, a ``.SON`` or the recording's folder), chosen by the suffix; ``pings`` selects
     pings by their index among the recording's side-scan pings (as :func:`read_xtf` does)."""
     p = Path(path)
@@ -190,7 +191,7 @@ def read_sidescan(path, pings: Optional[slice] = None) -> SidescanPings:
         from .xtf import read_xtf
 
         return read_xtf(p, pings=pings)
-    if suf == ".sl2":
+    if suf in (".sl2", ".sl3"):
         return _select(sl2_sidescan(p), pings)
     if suf in (".dat", ".son") or p.is_dir() or (not p.exists() and (p.with_suffix(".DAT").is_file() or
                                                                      p.with_suffix(".dat").is_file())):
