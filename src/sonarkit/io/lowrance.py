@@ -78,6 +78,7 @@ one-line :class:`FormatError` naming it.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Union
 
@@ -127,19 +128,25 @@ SL3_DTYPE = np.dtype({
 })
 
 
+@dataclass(frozen=True)
 class _Layout:
-    """Where a format's frame header keeps the fields the walk checks."""
+    """Where a format's frame header keeps the fields the walk checks (offsets and widths in bytes)."""
 
-    def __init__(self, fmt: int, min_header: int, max_header: int, size_at: int, channel_at: int, channel_bytes: int,
-                 packet_at: int, packet_bytes: int, max_channel: int, dtype: np.dtype):
-        self.fmt, self.min_header, self.max_header = fmt, min_header, max_header
-        self.size_at, self.channel_at, self.channel_bytes = size_at, channel_at, channel_bytes
-        self.packet_at, self.packet_bytes, self.max_channel, self.dtype = packet_at, packet_bytes, max_channel, dtype
-        self.name = {2: "SL2", 3: "SL3"}[fmt]
+    fmt: int
+    name: str
+    min_header: int
+    max_header: int
+    size_at: int
+    channel_at: int
+    channel_bytes: int
+    packet_at: int
+    packet_bytes: int
+    max_channel: int
+    dtype: np.dtype
 
 
-SL2_LAYOUT = _Layout(2, FRAME_HEADER, 1 << 16, 28, 32, 2, 34, 2, 5, FRAME_DTYPE)   # (SL2: no bound on the header)
-SL3_LAYOUT = _Layout(3, SL3_HEADER, 256, 8, 12, 2, 44, 4, 15, SL3_DTYPE)
+SL2_LAYOUT = _Layout(2, "SL2", FRAME_HEADER, 1 << 16, 28, 32, 2, 34, 2, 5, FRAME_DTYPE)  # (no bound on the header)
+SL3_LAYOUT = _Layout(3, "SL3", SL3_HEADER, 256, 8, 12, 2, 44, 4, 15, SL3_DTYPE)
 
 
 def _channel_name(code: int) -> str:
