@@ -62,6 +62,24 @@ def test_depth_of_the_transect_as_a_lowrance_sl3_log(transect, tmp_path, capsys)
     assert np.median(np.abs(d[ok] - t[ok])) <= 0.05
 
 
+def test_a_channel_of_zeros_is_said(transect, tmp_path, capsys):
+    """A channel that holds no echo (the DownScan of real SL3 logs: zeros) is said, not left as
+    "found 0 %"; the log's other channel still gives its bed."""
+    import dataclasses
+
+    from sonarkit.io.lowrance import write_lowrance
+
+    tr = read_traces(transect / "transect.npz")
+    prim = dataclasses.replace(tr, channel="primary", samples=np.clip(tr.samples, 0, 255).astype(np.uint8))
+    down = dataclasses.replace(prim, channel="downscan", samples=np.zeros_like(prim.samples))
+    log = tmp_path / "two.sl3"
+    write_lowrance(log, [prim, down], fmt=3)
+    code, out, err = run(["echo", "depth", str(log), "--channel", "downscan", "--out", str(tmp_path / "d")], capsys)
+    assert code == 0 and "channel downscan holds almost no echo (0.00 %" in err
+    code, out, err = run(["echo", "depth", str(log), "--out", str(tmp_path / "p")], capsys)
+    assert code == 0 and "no echo" not in err and "(primary)" in out
+
+
 def test_map_writes_the_ply_grid_and_sediment(transect, tmp_path, capsys):
     code, out, err = run(["echo", "map", str(transect / "transect.npz"), "--out", str(tmp_path / "m")], capsys)
     assert code == 0, err

@@ -259,6 +259,19 @@ def test_sl3_truncated_corrupt_and_fuzzed(tmp_path):
     assert outcomes.get("warned", 0) > 30, outcomes
 
 
+def test_a_few_trailing_bytes_are_said_as_such(tmp_path):
+    from sonarkit.io.lowrance import write_lowrance
+
+    chans, _ = _sim_channels(P=5)
+    p = tmp_path / "tail.sl2"
+    write_lowrance(p, chans[:1], fmt=2)
+    p.write_bytes(p.read_bytes() + b"\x00\x01")
+    res, tw = read_quiet(p)
+    assert res.n_pings == 5 and len(tw) == 1
+    assert "2 trailing bytes, fewer than a frame header" in str(tw[0].message)
+    assert "5 frames were read before it" in str(tw[0].message)
+
+
 def test_an_slg_log_is_named_in_the_error(tmp_path):
     p = tmp_path / "old.slg"
     p.write_bytes(b"\x01\x00\x00\x00\x00\x00\x00\x00" + bytes(400))

@@ -78,6 +78,11 @@ def run_depth(input: Path, out: Path, channel: Optional[str] = None, filters: st
     tr = read_echo_input(input, channel, format)
     if tr.n_pings == 0:
         raise InputError(f"{input}: no pings could be read")
+    lit = float(np.count_nonzero(tr.samples)) / max(1, int(np.sum(tr.n_samples)))
+    if lit < 0.01:
+        # (the SL3 logs of an HDS unit carry a DownScan channel of zeros: nothing to find in it)
+        warnings.warn(f"{input}: channel {tr.channel} holds almost no echo ({100 * lit:.2f} % of its samples "
+                      f"are not 0); try another --channel")
     # the tracker gates with the ER idea itself; "er" in --filters adds the one-trace ER gate too
     from ..echo.track import recording_params
 

@@ -209,13 +209,13 @@ def read_regular(path, what: str) -> bytes:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
 
 
-def warn_truncated(path, offset: int, what: str, n_ok: int, in_all: str = "") -> None:
+def warn_truncated(path, offset: int, what: str, n_ok: int, in_all: str = "", unit: str = "beams") -> None:
     """The one warning every reader gives for a truncated / corrupt file: where (byte offset),
-    what, and how many beams were read before that point; ``in_all``: what a reader that
-    resynchronises past corrupt regions found over the whole file (how many regions, bytes and
-    beams), said after."""
+    what, and how many beams (``unit``: pings, frames) were read before that point; ``in_all``:
+    what a reader that resynchronises past corrupt regions found over the whole file (how many
+    regions, bytes and beams), said after."""
     warnings.warn(TruncatedDataWarning(
-        f"{path}: {what} at byte {offset}; {n_ok} beams were read before it" + (f"; {in_all}" if in_all else "")),
+        f"{path}: {what} at byte {offset}; {n_ok} {unit} were read before it" + (f"; {in_all}" if in_all else "")),
         stacklevel=3)
 
 

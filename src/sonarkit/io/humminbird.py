@@ -400,5 +400,6 @@ def read_humminbird(path, channel: str = "down") -> EchoTraces:
                         heading_deg, speed_mps, freq_khz, None, 0.0, 1500.0, name, str(son), extra)
     if problem is not None:
         off, what = problem
-        warn_truncated(son, off, f"{what} (returned {P} pings in all)", int(np.searchsorted(offs, off)))
+        warn_truncated(son, off, f"{what} (returned {P} pings in all)", int(np.searchsorted(offs, off)),
+                       unit="pings")
     return traces

@@ -232,6 +232,10 @@ def _walk(buf: bytes, src: Path):
             if problem is None:
                 problem = (pos, "truncated frame")
             break
+        if end - pos < lay.min_header:              # a tail too short for a frame header
+            if problem is None:
+                problem = (pos, f"{end - pos} trailing bytes, fewer than a frame header")
+            break
         if problem is None:
             problem = (pos, "corrupt frame")
         nxt = _resync(arr, buf, pos + 1, end, lay)
@@ -307,7 +311,7 @@ def _warn(src, offs, problem) -> None:
     if problem is not None:
         off, what = problem
         warn_truncated(src, off, f"{what} (returned {len(offs)} frames of all channels in all)",
-                       int(np.searchsorted(offs, off)))
+                       int(np.searchsorted(offs, off)), unit="frames")
 
 
 def _build(src, buf, offs, hdr, present, code, lay: _Layout = SL2_LAYOUT) -> EchoTraces:

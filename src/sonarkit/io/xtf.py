@@ -680,7 +680,7 @@ def _read(path, mm, size, pings, channels, port_far_first) -> SidescanPings:
             what += f" (and {n_problems - 1} more problems)"
         if n_all > before:
             what += f"; read past it: {n_all} pings in all"
-        warn_truncated(path, off, what, before)
+        warn_truncated(path, off, what, before, unit="pings")
 
     name = bytes(hdr["SonarName"]).split(b"\0")[0].decode("latin-1", "replace").strip()
     return SidescanPings(
