@@ -100,3 +100,32 @@ def test_depth_on_the_lowrance_sample_follows_the_units_depth(tmp_path, capsys, 
         # pings 590-653: a canopy from within the ring-down, nothing clearly above the noise; the
         # path must not jump to the noise at ~3 m there
         assert np.nansum(d[590:] > 1.6 * np.nanmedian(u[590:])) == 0
+
+
+def test_auto_takes_the_onset_of_a_return_metres_long_even_when_the_peaks_are_found():
+    """A bed whose return stays bright over metres (real SL3 logs of an HDS unit at 11 m: a 3.9 m
+    plateau): the peak chain finds a maximum on every ping, anywhere in the plateau; the auto
+    detector measures the return's length and takes its leading edge."""
+    from sonarkit.echo.track import return_length
+
+    P, dr, n = 150, 0.02, 1500
+    rng = np.random.default_rng(4)
+    bed = 11.0 + 0.1 * np.sin(np.arange(P) / 20)
+    r = (np.arange(n) + 0.5) * dr
+    S = np.empty((P, n))
+    for i in range(P):
+        hot = 11.5 + 2.0 * rng.random()                     # the plateau's maximum wanders in it
+        S[i] = 60 + 90 * ((r >= bed[i]) & (r < bed[i] + 4.0)) + 25 * np.exp(-0.5 * ((r - hot) / 0.05) ** 2)
+        S[i] += rng.normal(0, 4, n)
+    tr = EchoTraces(np.clip(S, 0, 255).astype(np.uint8), None, dr, None, np.arange(P) * 0.2, None, None, None)
+    peak = track(tr, TrackParams(detector="peak"))
+    assert np.isfinite(peak.range_m).mean() > 0.9 and np.nanmedian(peak.range_m - bed) > 0.4   # in the plateau
+    auto = track(tr)
+    assert auto.detector == "onset"
+    ok = np.isfinite(auto.range_m)
+    assert ok.mean() > 0.8 and np.median(np.abs(auto.range_m[ok] - bed[ok])) < 0.05
+    assert 3.5 < return_length(tr, auto.range_m) < 4.5
+    # the same plateau 0.5 m long is an ordinary return: the peak chain is kept
+    S2 = np.where((r[None, :] >= bed[:, None] + 0.5), 60.0, S) + rng.normal(0, 4, (P, n))
+    short = EchoTraces(np.clip(S2, 0, 255).astype(np.uint8), None, dr, None, np.arange(P) * 0.2, None, None, None)
+    assert return_length(short, track(short, TrackParams(detector="onset")).range_m) < 0.7

@@ -34,7 +34,8 @@ from ..core.jit import njit
 from .onset import OnsetParams, estimate_onsets
 from .range import RangeParams, candidate_snr, estimate_ranges
 
-__all__ = ["TrackParams", "TrackResult", "track", "bottom_track", "recording_params", "ringdown_end", "correct_depth", "sound_speed_factor"]
+__all__ = ["TrackParams", "TrackResult", "track", "bottom_track", "recording_params", "ringdown_end", "correct_depth",
+           "sound_speed_factor", "return_length"]
 
 
 @dataclass(frozen=True)
@@ -56,12 +57,19 @@ class TrackParams:
         :mod:`sonarkit.echo.onset`) or ``auto`` (default): per recording, the peak chain unless it
         finds the bed in fewer than ``auto_min_found`` of the pings while the onset detector's
         track finds at least ``auto_gain`` times as many -- the signature of a bed that is the
-        onset of a long bright return rather than a peak above the noise.
+        onset of a long bright return rather than a peak above the noise -- or unless the bed's
+        return is long (:func:`return_length`, its median over the pings at least
+        ``auto_long_m`` and ``auto_long_frac`` of the depth, with the onset's track finding the
+        bed in at least ``auto_long_found`` of the pings): the peak of a return that stays bright
+        over metres lies anywhere in it (real SL3 logs of an HDS unit at 11 m, a 3.9 m long
+        return: the peak chain 0.8 and 2.3 m below the unit's depth, the onset 2-3 cm from it).
     onset: the onset detector's parameters.
     onset_blanking_m: the onset detector's blanking (m); None: ``range.blanking_m``. The onset's
         before window tolerates the ring-down's tail (a falling step), so it needs no margin
         beyond the ring-down's end.
     auto_min_found, auto_gain: 0.7 and 1.25.
+    auto_long_m, auto_long_frac, auto_long_found: 1.0 m, 0.1 and 0.5 (ours, issue D's held-out
+        check; a bed's return of a pulse and a footprint is decimetres long: metres are a plateau).
     method: ``dp`` (default): one cheapest path through all pings' candidates (Viterbi; a
         candidate costs -log(strength / the recording's typical bed), a skipped ping
         ``skip_cost``, a step within the gate its fraction of the gate, beyond it
@@ -93,6 +101,9 @@ class TrackParams:
     onset_blanking_m: Optional[float] = None
     auto_min_found: float = 0.7
     auto_gain: float = 1.25
+    auto_long_m: float = 1.0
+    auto_long_frac: float = 0.1
+    auto_long_found: float = 0.5
     method: str = "dp"
     max_gap: int = 10
     multiple_penalty: float = 1.0
@@ -153,11 +164,67 @@ def track(traces, params: TrackParams = TrackParams(), expected_m=None) -> Track
     res = _track(traces, params, expected_m, estimate_ranges(traces, params.range, params.filters,
                                                              max_candidates=12), "peak")
     P = traces.n_pings
-    if det == "auto" and P and np.isfinite(res.range_m).mean() < params.auto_min_found:
-        alt = _track(traces, params, expected_m, estimate_onsets(traces, params.onset, orp, 12), "onset")
-        if np.isfinite(alt.range_m).sum() >= params.auto_gain * max(1, np.isfinite(res.range_m).sum()):
+    if det != "auto" or not P:
+        return res
+
+    def onset_track():
+        return _track(traces, params, expected_m, estimate_onsets(traces, params.onset, orp, 12), "onset")
+
+    n_peak = int(np.isfinite(res.range_m).sum())
+    if n_peak < params.auto_min_found * P:
+        alt = onset_track()
+        return alt if np.isfinite(alt.range_m).sum() >= params.auto_gain * max(1, n_peak) else res
+
+    def long_return(tr, r):
+        L = return_length(tr, r)
+        return np.isfinite(L) and L >= max(params.auto_long_m, params.auto_long_frac * float(np.nanmedian(r)))
+
+    # (first on the one-trace onsets of a few pings: a peaked bed, the common case, costs no onset
+    # track)
+    idx = np.linspace(0, P - 1, min(P, 60)).round().astype(int)
+    sub = traces.subset(idx)
+    if long_return(sub, np.where(np.isfinite(res.range_m[idx]), estimate_onsets(sub, params.onset, orp).range_m, np.nan)):
+        alt = onset_track()
+        if np.isfinite(alt.range_m).sum() >= params.auto_long_found * P and long_return(traces, alt.range_m):
             return alt
     return res
+
+
+def return_length(traces, onset_m, max_pings: int = 60, before_m: Tuple[float, float] = (1.0, 0.2),
+                  top_m: float = 1.0, smooth_m: float = 0.05) -> float:
+    """The median length (m) of the bed's return over (at most ``max_pings``, evenly spread) pings
+    with an onset: from its first sample past the onset above half-way, the run of the trace (a
+    running mean over ``smooth_m``) above half-way between the water before it (the median over ``before_m``, 1.0 to 0.2 m before the
+    onset) and the return's top (its maximum within ``top_m`` beyond the onset). NaN without a
+    ping to measure."""
+    from scipy.ndimage import uniform_filter1d
+
+    idx = np.flatnonzero(np.isfinite(np.asarray(onset_m, float)))
+    if len(idx) == 0:
+        return math.nan
+    idx = idx[np.linspace(0, len(idx) - 1, min(max_pings, len(idx))).round().astype(int)]
+    out = []
+    for i in idx:
+        dr = float(traces.sample_m[i])
+        n = int(traces.n_samples[i])
+        if not dr > 0 or n < 8:
+            continue
+        r0 = float(traces.range_start_m[i]) if np.isfinite(traces.range_start_m[i]) else 0.0
+        z = uniform_filter1d(np.asarray(traces.samples[i, :n], float), max(1, int(round(smooth_m / dr))),
+                             mode="nearest")
+        r = r0 + (np.arange(n) + 0.5) * dr
+        o = float(onset_m[i])
+        w = (r >= o - before_m[0]) & (r < o - before_m[1])
+        j = int(np.searchsorted(r, o))
+        top = z[j:j + max(1, int(round(top_m / dr))) + 1]
+        if w.sum() < 3 or len(top) == 0:
+            continue
+        half = 0.5 * (float(np.median(z[w])) + float(top.max()))
+        k0 = j + int(np.argmax(top >= half))             # the return's first sample above half
+        above = z[k0:] >= half
+        k = int(np.argmin(above)) if not above.all() else len(above)
+        out.append(k * dr)
+    return float(np.median(out)) if out else math.nan
 
 
 def _track(traces, params, expected_m, b, detector) -> TrackResult:
