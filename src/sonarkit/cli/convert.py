@@ -14,6 +14,7 @@ from .common import InputError, check_choice, check_out_dir, echo
 #: beam formats, so ``convert`` does not take them)
 FLS_FORMATS = (
     ("oculus", "r ", ".oculus, .raw", "Blue Print Oculus SimplePingResult v1 / v2: network captures, ViewPoint logs (v1, SQLite v2)"),
+    ("aris", "r ", ".aris", "Sound Metrics ARIS Explorer 1200 / 1800 / 3000 recordings"),
     ("image", "r ", ".png, .jpg, .tif, .bmp", "FLS frames as pictures, geometry from FRAME.png.json / geometry.json "
                                               "(--sidecar)"),
     ("rosbag", "r ", ".bag, ROS 2 folder", "ROS bags: marine_acoustic_msgs/ProjectedSonarImage, sensor_msgs/Image "

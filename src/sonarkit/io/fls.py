@@ -8,6 +8,8 @@ What a path is, in this order:
 * a file starting with an Oculus message marker (0x4f53, "SO", with a plausible header), or named
   ``.oculus`` / ``.raw``: :mod:`sonarkit.io.oculus` (which scans for the marker, so a capture
   starting with other bytes is read too);
+* a Sound Metrics ARIS recording (its version 0x05464444 at byte 0, or named ``.aris``):
+  :mod:`sonarkit.io.aris`;
 * an image (``.png .jpg .jpeg .tif .tiff .bmp``): :mod:`sonarkit.io.fls_image`;
 * a ROS bag (``.bag``, or ``.db3`` / ``.mcap`` in a bag folder): :mod:`sonarkit.io.fls_rosbag`.
 
@@ -26,20 +28,22 @@ from ..core.errors import FormatError, InputError
 from ..core.fls import FLSFrame
 from .fls_image import IMAGE_EXTENSIONS
 
-__all__ = ["FRAME_EXTENSIONS", "OCULUS_EXTENSIONS", "BAG_EXTENSIONS", "read_frames", "frame_files", "detect"]
+__all__ = ["FRAME_EXTENSIONS", "OCULUS_EXTENSIONS", "ARIS_EXTENSIONS", "BAG_EXTENSIONS", "read_frames", "frame_files", "detect"]
 
 OCULUS_EXTENSIONS = (".oculus", ".raw")
+ARIS_EXTENSIONS = (".aris",)
 BAG_EXTENSIONS = (".bag", ".db3", ".mcap")
 NPZ_EXTENSIONS = (".npz",)
 #: the file name endings read_frames takes (images, Oculus captures, our .npz, ROS bags)
-FRAME_EXTENSIONS = IMAGE_EXTENSIONS + OCULUS_EXTENSIONS + NPZ_EXTENSIONS + BAG_EXTENSIONS
+FRAME_EXTENSIONS = IMAGE_EXTENSIONS + OCULUS_EXTENSIONS + ARIS_EXTENSIONS + NPZ_EXTENSIONS + BAG_EXTENSIONS
 _OPTIONS = {"image": {"sidecar", "n_beams", "n_bins", "warn"}, "rosbag": {"topic", "sidecar"},
-            "oculus": set(), "npz": set()}
+            "oculus": set(), "aris": set(), "npz": set()}
 _ALL = set().union(*_OPTIONS.values())
 
 
 def detect(path) -> str:
-    """``"oculus"``, ``"npz"``, ``"image"``, ``"rosbag"`` or ``"folder"`` for ``path``."""
+    """``"oculus"``, ``"aris"``, ``"npz"``, ``"image"``, ``"rosbag"`` or ``"folder"`` for ``path``."""
+    from .aris import sniff_aris
     from .fls_npz import has_zip_directory, is_fls_npz
     from .fls_rosbag import is_rosbag
     from .oculus import sniff_oculus
@@ -61,6 +65,8 @@ def detect(path) -> str:
         return "npz"
     if sniff_oculus(head) or ext in OCULUS_EXTENSIONS:
         return "oculus"
+    if sniff_aris(head) or ext in ARIS_EXTENSIONS:
+        return "aris"
     if ext in IMAGE_EXTENSIONS:
         return "image"
     if is_rosbag(p):
@@ -70,7 +76,7 @@ def detect(path) -> str:
                           "cut short?)")
     if ext in NPZ_EXTENSIONS:
         raise FormatError(f"{p}: not a sonarkit FLS file (no 'sonarkit-fls' marker)")
-    raise FormatError(f"{p}: not an FLS recording sonarkit reads (Oculus capture, image, .npz, ROS bag)")
+    raise FormatError(f"{p}: not an FLS recording sonarkit reads (Oculus capture, ARIS, image, .npz, ROS bag)")
 
 
 def frame_files(folder) -> list[Path]:
@@ -100,6 +106,9 @@ def _read_one(path: Path, kind: str, options: dict) -> Iterator[FLSFrame]:
     if kind == "oculus":
         from .oculus import read_oculus
         yield from read_oculus(path)
+    elif kind == "aris":
+        from .aris import read_aris
+        yield from read_aris(path)
     elif kind == "npz":
         from .fls_npz import read_fls_npz
         yield from read_fls_npz(path)
