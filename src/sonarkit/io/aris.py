@@ -112,15 +112,9 @@ def beam_angles_deg(system_type: int, n_beams: int, telephoto: bool = False) -> 
 def read_aris(path, **_options) -> Iterator[FLSFrame]:
     """The frames of an ARIS recording, in file order (see the module docstring)."""
     path = Path(path)
-    try:
-        fh = open(path, "rb")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not an ARIS recording") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
-    with fh:
+    from .base import open_recording
+
+    with open_recording(path, "an ARIS recording") as fh:
         import os
 
         size = os.fstat(fh.fileno()).st_size

@@ -66,18 +66,28 @@ def get_format(name: str) -> Format:
     return fmts[name]
 
 
-def read_head(path, n: int = 4096) -> bytes:
-    """The first ``n`` bytes of a file, with one-line errors for a missing or unreadable one."""
+def open_recording(path, what: str = "a recording"):
+    """``path`` opened for binary reading, with one-line errors for a missing, folder or
+    unreadable one (``what`` names what a folder is not)."""
     path = Path(path)
     try:
-        with path.open("rb") as fh:
-            return fh.read(n)
+        return path.open("rb")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a recording") from None
+        raise InputError(f"{path}: is a directory, not {what}") from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def read_head(path, n: int = 4096) -> bytes:
+    """The first ``n`` bytes of a file, with one-line errors for a missing or unreadable one."""
+    path = Path(path)
+    with open_recording(path) as fh:
+        try:
+            return fh.read(n)
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def detect_format(path) -> str:

@@ -239,15 +239,9 @@ def read_oculus(path, **_options) -> Iterator[FLSFrame]:
     Other Oculus messages and bytes between messages are skipped. See the module docstring for
     the layout, the geometry and the error behaviour."""
     path = Path(path)
-    try:
-        fh = open(path, "rb")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not an Oculus recording") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
-    with fh:
+    from .base import open_recording
+
+    with open_recording(path, "an Oculus recording") as fh:
         size = _fsize(fh)
         if size == 0:
             raise FormatError(f"{path}: not an Oculus recording (file is empty)")
