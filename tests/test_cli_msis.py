@@ -26,3 +26,18 @@ def test_options_that_change_nothing_say_so(tmp_path, capsys):
     code, _, err = run_cli(["msis", "corners", str(f), "--out", str(tmp_path / "o2"), "--method", "window",
                             "--window", "13", "--plots", "0"], capsys)
     assert code == 0 and "change nothing" not in err, err
+
+
+def test_report_json_is_strict(tmp_path):
+    """corners.json, match.json and the evaluations' JSON parse with any reader: a NaN (a beam
+    without a time, a missing fit) is null, numpy values are plain numbers."""
+    import json
+
+    import numpy as np
+
+    from sonarkit.msis.report import write_json
+
+    p = tmp_path / "r.json"
+    write_json(p, {"a": float("nan"), "b": np.float32(1.5), "c": np.array([1.0, np.inf]), "d": {"e": np.int64(3)}})
+    doc = json.loads(p.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    assert doc == {"a": None, "b": 1.5, "c": [1.0, None], "d": {"e": 3}}

@@ -129,3 +129,4 @@ def test_auto_takes_the_onset_of_a_return_metres_long_even_when_the_peaks_are_fo
     S2 = np.where((r[None, :] >= bed[:, None] + 0.5), 60.0, S) + rng.normal(0, 4, (P, n))
     short = EchoTraces(np.clip(S2, 0, 255).astype(np.uint8), None, dr, None, np.arange(P) * 0.2, None, None, None)
     assert return_length(short, track(short, TrackParams(detector="onset")).range_m) < 0.7
+    assert track(short).detector == "peak"

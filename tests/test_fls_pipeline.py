@@ -108,6 +108,28 @@ def test_classify_frame_on_simulated_frames(trained):
             assert o["n_pixels"] >= ObstacleParams().min_cells and o["px"]["w"] >= 1
 
 
+def test_the_shared_frame_statistics_change_no_result(trained, monkeypatch):
+    """FrameStats (one range profile, display type and nadir blocks a frame, shared by the pulse's
+    nadir line and the ground's edge) gives what computing each afresh gives, label for label."""
+    from sonarkit.fls import ground as G
+
+    model, _, _ = trained
+    frames, _ = simulate_set(8, seed=9, modem_rate=0.4, pulse_rate=0.4, exact_rates=True)
+    cached = [classify_frame(f, model) for f in frames]
+    calls = {"n": 0}
+    orig = G.FrameStats._mine
+
+    def never(self, s, raw):                           # every question computed afresh
+        calls["n"] += orig(self, s, raw)
+        return False
+    monkeypatch.setattr(G.FrameStats, "_mine", never)
+    fresh = [classify_frame(f, model) for f in frames]
+    assert calls["n"] > 2 * len(frames)                # the cache was asked (and would have answered)
+    for a, b in zip(cached, fresh):
+        assert np.array_equal(a.labels, b.labels) and np.array_equal(a.obstacle_labels, b.obstacle_labels)
+        assert (a.modem, a.pulse, a.ground_class, a.pulse_exclude) == (b.modem, b.pulse, b.ground_class, b.pulse_exclude)
+
+
 def test_model_file_errors(tmp_path):
     p = tmp_path / "bad.json"
     p.write_text("{")

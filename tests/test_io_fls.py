@@ -187,6 +187,49 @@ def test_oculus_sqlite_damage_and_other_databases(tmp_path):
         list(read_oculus(cut))
 
 
+def test_oculus_viewpoint_logs_cut_short_or_damaged_keep_what_is_readable(tmp_path):
+    import sqlite3
+    import struct
+
+    frames = [_frame(nb=64, nr=900, seed=i) for i in range(6)]
+    for i, f in enumerate(frames):
+        f.time_s = float(i)
+    p = tmp_path / "six.oculus"
+    write_oculus(p, frames, container="sqlite")
+    blob = p.read_bytes()
+    # cut inside the database (SQLite refuses a file shorter than its pages: what is there is read)
+    for cut, most in ((int(0.8 * len(blob)), 5), (len(blob) - 1000, 6)):
+        q = tmp_path / f"cut{cut}.oculus"
+        q.write_bytes(blob[:cut])
+        with pytest.warns(TruncatedDataWarning, match=r"cut\d+\.oculus.*cut short"):
+            got = list(read_oculus(q))
+        assert 1 <= len(got) <= most
+        for a, b in zip(frames, got):
+            np.testing.assert_array_equal(a.polar, b.polar)
+    # a row without a usable type (a zero-filled page) and an absurd time stamp
+    con = sqlite3.connect(p)
+    con.execute("UPDATE data SET type = 'x' WHERE entryId = 3")              # (a NULL, as a zeroed page gives)
+    con.execute("UPDATE data SET timestamp = ? WHERE entryId = 4", (-5,))
+    con.commit()
+    con.close()
+    with pytest.warns(TruncatedDataWarning, match=r"data row 3"):
+        got = list(read_oculus(p))
+    # (entry 1 is the log's view-info row: entries 3 and 4 are the second and third pings)
+    assert len(got) == 5 and math.isnan(got[1].time_s) and got[2].time_s == pytest.approx(1.7e9 + 3)
+    # a v1 log whose second ping's payload size is damaged: its frame is kept up to the next
+    # record, and the walk goes on there with the later records' own times
+    v1 = tmp_path / "v1.oculus"
+    write_oculus(v1, frames[:4], container="log")
+    raw = bytearray(v1.read_bytes())
+    rec = [i for i in range(len(raw) - 4) if raw[i:i + 4] == struct.pack("<I", 0xAABBCCDD)]
+    assert len(rec) == 5                                  # the view-info record, then the four pings
+    struct.pack_into("<I", raw, rec[2] + 32, 0xFFFFFFF0)
+    v1.write_bytes(bytes(raw))
+    with pytest.warns(TruncatedDataWarning, match=rf"v1\.oculus.*at byte {rec[2]};"):
+        got = list(read_oculus(v1))
+    assert [round(g.time_s - 1.7e9, 3) for g in got] == [0.0, 1.0, 2.0, 3.0]
+
+
 def test_oculus_truncated_and_not_oculus(tmp_path):
     p = tmp_path / "t.raw"
     write_oculus(p, [_frame(seed=i) for i in range(3)])

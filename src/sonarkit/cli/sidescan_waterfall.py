@@ -159,7 +159,7 @@ def _dumps(doc: dict) -> str:
     def strip(o):
         if isinstance(o, dict):
             return {k: strip(v) for k, v in o.items()}
-        if isinstance(o, list) and len(o) > 16 and all(isinstance(v, (int, float)) for v in o):
+        if isinstance(o, list) and len(o) > 16 and all(v is None or isinstance(v, (int, float)) for v in o):
             key = f"@@list{len(longs)}@@"
             longs[key] = json.dumps(o, separators=(",", ":"), allow_nan=False)
             return key

@@ -59,8 +59,8 @@ logs", as used by sonarlight and pingverter; the reading code here is our own), 
   ``extra["frequency_code"]``) nor its keel depth (NaN).
 
 Conventions: lengths in metres (1 ft = 0.3048 m), ``sample_m = (lower - upper) / packet_size``,
-``range_start_m = upper``; ``time_s`` from the time offset at +140 relative to the log's first
-frame; ``heading_deg`` is the course over ground (the GPS heading, always filled by the unit; the
+``range_start_m = upper``; ``time_s`` from the time offset (SL2 +140, SL3 +124) relative to the
+log's first frame; ``heading_deg`` is the course over ground (the GPS heading, always filled by the unit; the
 compass heading at +128, 0 without a compass, is in ``extra["compass_heading_deg"]``); speed
 in m/s from knots. Positions (0, 0) are NaN. Nothing in the frames gives a sound speed or the
 transducer's depth below the surface: ``sound_speed`` stays the model default and the keel offset

@@ -119,6 +119,7 @@ _ITEM_HEAD = struct.Struct("<IIHH4xdH2xII4x")            # 40: magic, size, type
 _ITEM_MAGIC_BYTES = struct.pack("<I", ITEM_MAGIC)
 _U32 = struct.Struct("<I")
 _U32BE = struct.Struct(">I")
+_U16BE = struct.Struct(">H")
 
 
 def sniff_oculus(head: bytes) -> bool:
@@ -396,12 +397,12 @@ def _log_frames(path: Path, buf, size: int, acc: _Acc) -> Iterator[FLSFrame]:
         p0 = off + ih
         if magic != ITEM_MAGIC or not _ITEM_HEAD.size <= ih <= 1024 or psize > size - min(p0, size):
             acc.damaged(f"byte {off}")
-            if magic == ITEM_MAGIC and _ITEM_HEAD.size <= ih <= 1024 and p0 <= size:
-                # a record cut short by the end of the file: its complete messages still count
-                if typ == LOG_SONAR:
-                    yield from _scan(path, buf, p0, size, acc, _finite_time(t), f"byte {off}")
-                break
-            k = buf.find(_ITEM_MAGIC_BYTES, off + 1)
+            intact_head = magic == ITEM_MAGIC and _ITEM_HEAD.size <= ih <= 1024 and p0 <= size
+            k = buf.find(_ITEM_MAGIC_BYTES, p0 if intact_head else off + 1)
+            if intact_head and typ == LOG_SONAR:
+                # a record whose size is damaged, or that the end of the file cuts short: its
+                # complete messages up to the next record marker (or the end) still count
+                yield from _scan(path, buf, p0, size if k < 0 else k, acc, _finite_time(t), f"byte {off}")
             if k < 0:
                 break
             off = k
@@ -439,8 +440,14 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
     except sqlite3.Error as exc:
         raise FormatError(f"{path}: cannot open the ViewPoint SQLite log ({exc})") from None
     con.text_factory = lambda b: b.decode("utf-8", "replace")       # a damaged page's text is no error
+    short, page = _sqlite_cut_short(path)
+    if short:
+        acc.damaged(short)
     try:
         try:
+            # (a database cut short says it has more pages than the file holds, and SQLite then
+            # refuses it whole: not checking the schema's own page count reads what is there)
+            con.execute("PRAGMA writable_schema=ON")
             cols = {str(r[1]) for r in con.execute("PRAGMA table_info(data)")}
             if not {"timestamp", "type", "payload"} <= cols:
                 raise FormatError(f"{path}: an SQLite file without a ViewPoint 'data' table "
@@ -449,19 +456,29 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
             has_len = "length" in cols
             rows = con.execute(f"SELECT {key}, timestamp, type, payload{', length' if has_len else ''} "
                                f"FROM data ORDER BY {key}")
+            last = None
             for row in rows:
                 rid, ts, typ, payload = row[:4]
+                where = f"data row {rid}"
+                if not isinstance(typ, int) or isinstance(typ, bool) or not isinstance(rid, int) or \
+                        (last is not None and rid <= last):
+                    acc.damaged(where + " (no record type or entry number: a damaged page)")
+                    continue
+                last = rid
                 if typ != LOG_SONAR:
                     continue
-                where = f"data row {rid}"
                 if not isinstance(payload, bytes):
                     acc.damaged(where)
+                    continue
+                if short and _zero_run(payload) >= page - 8:        # (page: the run a lost page leaves)
+                    # a page past the cut reads as zeros: the row's payload is not whole
+                    acc.damaged(where + " (a payload cut short with the database)")
                     continue
                 data = payload if payload[:2] == MARKER else _qcompressed(payload)
                 if data is None:
                     acc.damaged(where + " (a payload that is no Oculus message)")
                     continue
-                t = ts / 1000.0 if isinstance(ts, (int, float)) and math.isfinite(ts) else None
+                t = _finite_time(ts / 1000.0) if isinstance(ts, (int, float)) and not isinstance(ts, bool) else None
                 yield from _scan(path, data, 0, len(data), acc, t, where)
         except (sqlite3.Error, ValueError) as exc:           # (ValueError: a damaged schema's text)
             if acc.index == 0:
@@ -471,6 +488,37 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
     finally:
         con.close()
     _finish(path, acc)
+
+
+def _sqlite_cut_short(path: Path) -> tuple[Optional[str], int]:
+    """``(damage, zeros)``: the damage to report when an SQLite file is shorter than its header's
+    page size x page count (bytes 16 and 28, big-endian), else None; ``zeros`` the run of zero
+    bytes the lost part leaves in a payload read across it (a page, or the last page's lost end)."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(100)
+            size = path.stat().st_size
+    except OSError:
+        return None, 4096
+    if len(head) < 32:
+        return f"byte {len(head)} (the database header cut short)", 4096
+    page = _U16BE.unpack_from(head, 16)[0]
+    page = 65536 if page == 1 else max(page, 512)
+    n = _U32BE.unpack_from(head, 28)[0]
+    if n and page * n > size:
+        # the zeros a lost page (or the lost end of the last one) leaves in a payload
+        run = max(64, min(page, page * n - size))
+        return f"byte {size} (the database cut short: {page * n} bytes in its {n} pages)", run
+    return None, page
+
+
+def _zero_run(b: bytes) -> int:
+    """The longest run of zero bytes in ``b``."""
+    z = np.frombuffer(b, np.uint8) == 0
+    if not z.any():
+        return 0
+    d = np.diff(np.concatenate([[0], z.view(np.int8), [0]]))
+    return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max())
 
 
 def _qcompressed(data: bytes) -> Optional[bytes]:
