@@ -34,6 +34,7 @@ def test_report_json_is_strict(tmp_path):
     import json
 
     import numpy as np
+    import pytest
 
     from sonarkit.msis.report import write_json
 
