@@ -13,7 +13,7 @@ from .common import InputError, check_choice, check_out_dir, echo
 #: the forward-looking sonar frame formats (``sonarkit fls classify`` / ``train`` read them; not
 #: beam formats, so ``convert`` does not take them)
 FLS_FORMATS = (
-    ("oculus", "r ", ".oculus, .raw", "Blue Print Oculus SimplePingResult v1 / v2: network captures, ViewPoint logs (v1, SQLite v2)"),
+    ("oculus", "r ", ".oculus, .raw", "Blue Print Oculus SimplePingResult v1 / v2: captures, ViewPoint logs"),
     ("aris", "r ", ".aris", "Sound Metrics ARIS Explorer 1200 / 1800 / 3000 recordings"),
     ("image", "r ", ".png, .jpg, .tif, .bmp", "FLS frames as pictures, geometry from FRAME.png.json / geometry.json "
                                               "(--sidecar)"),

@@ -183,7 +183,8 @@ def track(traces, params: TrackParams = TrackParams(), expected_m=None) -> Track
     # track)
     idx = np.linspace(0, P - 1, min(P, 60)).round().astype(int)
     sub = traces.subset(idx)
-    if long_return(sub, np.where(np.isfinite(res.range_m[idx]), estimate_onsets(sub, params.onset, orp).range_m, np.nan)):
+    sub_onsets = np.where(np.isfinite(res.range_m[idx]), estimate_onsets(sub, params.onset, orp).range_m, np.nan)
+    if long_return(sub, sub_onsets):
         alt = onset_track()
         if np.isfinite(alt.range_m).sum() >= params.auto_long_found * P and long_return(traces, alt.range_m):
             return alt
@@ -194,9 +195,9 @@ def return_length(traces, onset_m, max_pings: int = 60, before_m: Tuple[float, f
                   top_m: float = 1.0, smooth_m: float = 0.05) -> float:
     """The median length (m) of the bed's return over (at most ``max_pings``, evenly spread) pings
     with an onset: from its first sample past the onset above half-way, the run of the trace (a
-    running mean over ``smooth_m``) above half-way between the water before it (the median over ``before_m``, 1.0 to 0.2 m before the
-    onset) and the return's top (its maximum within ``top_m`` beyond the onset). NaN without a
-    ping to measure."""
+    running mean over ``smooth_m``) above half-way between the water before it (the median over
+    ``before_m``, 1.0 to 0.2 m before the onset) and the return's top (its maximum within
+    ``top_m`` beyond the onset). NaN without a ping to measure."""
     from scipy.ndimage import uniform_filter1d
 
     idx = np.flatnonzero(np.isfinite(np.asarray(onset_m, float)))

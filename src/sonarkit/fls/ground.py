@@ -1006,8 +1006,8 @@ def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
 
 class FrameStats:
     """One frame's range profile (:func:`_range_profile`), display type (:func:`_display_is_log`) and
-    nadir blocks (:func:`_nadir_blocks`), each computed once and shared by the steps that read them (ours, for speed: the pulse's nadir line
-    and the ground's edge read the same ones). Built on the frame's smoothed and raw polar images
+    nadir blocks (:func:`_nadir_blocks`), each computed once and shared by the steps that read them
+    (ours, for speed: the pulse's nadir line and the ground's edge read the same ones). Built on the frame's smoothed and raw polar images
     and keyed on those very arrays (``is``: they must not be changed in place while it is used):
     asked about other images it computes afresh and keeps nothing; answers for other backgrounds
     (``mu``, ``sigma``, compared by value) or parameters are kept beside the first. A result never

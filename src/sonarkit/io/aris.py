@@ -220,7 +220,8 @@ def write_aris(path, frames: Sequence[FLSFrame], system_type: int = 1, telephoto
         for k, v in vals.items():
             off, fmt = _F[k]
             struct.pack_into(fmt, h, off, v)
-        data = np.clip(np.rint(np.asarray(fr.polar)[::-1].T), 0, 255).astype(np.uint8)   # (samples, beams), starboard first
+        # (samples, beams), the starboard-most beam first
+        data = np.clip(np.rint(np.asarray(fr.polar)[::-1].T), 0, 255).astype(np.uint8)
         out += h + data.tobytes()
     with atomic_write(path) as fh:
         fh.write(bytes(out))

@@ -68,9 +68,9 @@ is in ``extra["keel_depth_m"]``.
 
 Every frame is checked before its samples are taken: it must sit where its own offset field
 says, be at least a header long and fit in the bytes left, its packet must fit in the frame
-and its channel be one of the six (SL3: one of 0-15, a header of 128 to 256 bytes). A frame that does not check out starts a corrupt region: the
-reader resynchronises on the next offset whose first four bytes hold that offset and whose
-frame checks out. A truncated or corrupt log returns the readable frames and gives one
+and its channel be one of the six (SL3: one of 0-15, a header of 128 to 256 bytes). A frame
+that does not check out starts a corrupt region: the reader resynchronises on the next offset
+whose first four bytes hold that offset and whose frame checks out. A truncated or corrupt log returns the readable frames and gives one
 :class:`TruncatedDataWarning`; a file that is empty, random or not an SL2 / SL3 log raises a
 one-line :class:`FormatError` naming it.
 """
