@@ -130,3 +130,30 @@ def test_auto_takes_the_onset_of_a_return_metres_long_even_when_the_peaks_are_fo
     short = EchoTraces(np.clip(S2, 0, 255).astype(np.uint8), None, dr, None, np.arange(P) * 0.2, None, None, None)
     assert return_length(short, track(short, TrackParams(detector="onset")).range_m) < 0.7
     assert track(short).detector == "peak"
+
+
+def test_a_faint_line_at_half_the_beds_range_does_not_make_the_bed_its_double():
+    """A bright bed at 11 m, a faint line at 5.6 m (a calibration rig's, near half its range) and a
+    bright near field at 0.5-3 m, as in real 146 m-range SL3 logs: the bed is no double of the
+    faint line (a double is weaker than its first echo), so the path stays on it. (This scene the
+    old rule also tracks; the real logs' failure is in the README: the rule is checked directly.)"""
+    from sonarkit.echo.track import _multiples
+
+    P, dr, n = 120, 0.047, 3000
+    rng = np.random.default_rng(8)
+    r = (np.arange(n) + 0.5) * dr
+    bed = 11.0 + 0.05 * np.sin(np.arange(P) / 15)
+    S = np.empty((P, n))
+    for i in range(P):
+        v = 100 + 40 * ((r > 0.5) & (r < 3.0)) + 12 * (np.abs(r - 5.6) < 0.1)
+        v += 45 * ((r >= bed[i]) & (r < bed[i] + 3.0)) + 20 * ((r >= 2 * bed[i]) & (r < 2 * bed[i] + 2.0))
+        S[i] = v + rng.normal(0, 4, n)
+    tr = EchoTraces(np.clip(S, 0, 255).astype(np.uint8), None, dr, None, np.arange(P) * 0.2, None, None, None)
+    res = track(tr, TrackParams(detector="onset"))
+    ok = np.isfinite(res.range_m)
+    assert ok.mean() > 0.85 and np.median(np.abs(res.range_m[ok] - bed[ok])) < 0.1
+    # the rule itself: 11 m is no double of the faint 5.6 m line; 22 m stays 11 m's double
+    cr = np.array([[5.6, 11.0, 22.0]])
+    ca = np.array([[10.0, 40.0, 20.0]])
+    assert _multiples(cr, 0.12).tolist() == [[False, True, True]]
+    assert _multiples(cr, 0.12, ca, 0.5).tolist() == [[False, False, True]]      # 22 m: 11 m's double

@@ -77,6 +77,13 @@ class TrackParams:
         another of its ping at least ``skip_cost + multiple_penalty``), then a ``smooth_pings``
         running median; ``gate``: the running-median gate below (steps 2-4).
     max_gap, multiple_penalty, smooth_pings, skip_cost: 10 pings, 1, 9 pings, 1.
+    multiple_base_frac: a candidate is another's double (at about 2x or 3x its range, within
+        ``multiple_tol_frac``) only when that other is at least this share as strong, 0.5 (ours,
+        issue D's held-out check): a double is weaker than its first echo. Without it, on three
+        real 146 m-range SL3 logs the bed at 11 m, the strongest candidate, was taken for the
+        double of a faint line at 5.8 m (or 3.6 m) and the path ran on the near field at 0.6 m
+        (10.5 m from the unit's depth; 3.9-11.6 cm with it); the simulated profile runs keep their
+        median errors and miss 0.0-0.6 points fewer pings.
     clear_snr: a candidate's strength in the DP is also measured against its own ping's noise
         level (:func:`~sonarkit.echo.range.candidate_snr`; the peak chain's median + 3 MAD, the
         onset's 3 robust sigma of its step response): ``-log min(1, max(strength / typical bed,
@@ -110,6 +117,7 @@ class TrackParams:
     smooth_pings: int = 9
     skip_cost: float = 1.0
     clear_snr: float = 4.0
+    multiple_base_frac: float = 0.5
 
 
 DETECTORS = ("auto", "peak", "onset")
@@ -234,14 +242,18 @@ def _track(traces, params, expected_m, b, detector) -> TrackResult:
     return _track_gate(traces, params, expected_m, b, detector)
 
 
-def _multiples(cr, tol):
-    """(P, K) True where a candidate lies at about 2x or 3x another candidate of its ping."""
+def _multiples(cr, tol, ca=None, base_frac: float = 0.0):
+    """(P, K) True where a candidate lies at about 2x or 3x another candidate of its ping (with
+    ``ca``, one at least ``base_frac`` as strong as it: a double is weaker than its first echo, so
+    a faint candidate at half a strong one's range is no first echo of it)."""
     m = np.zeros(cr.shape, bool)
     if cr.size == 0:
         return m
     with np.errstate(invalid="ignore"):
         for k in (2.0, 3.0):
             d = np.abs(cr[:, :, None] - k * cr[:, None, :]) <= tol * k * cr[:, None, :]
+            if ca is not None and base_frac > 0:
+                d &= ca[:, None, :] >= base_frac * ca[:, :, None]
             m |= np.nan_to_num(d, nan=False).astype(bool).any(axis=2)
     return m
 
@@ -251,7 +263,7 @@ def _track_dp(traces, params, b, detector) -> TrackResult:
     cr = np.ascontiguousarray(b.cand_r, float)
     ca = np.ascontiguousarray(b.cand_a, float)
     fin = np.isfinite(cr)
-    mult = _multiples(cr, params.multiple_tol_frac)
+    mult = _multiples(cr, params.multiple_tol_frac, ca, params.multiple_base_frac)
     # the recording's typical bed strength: the median over pings of the strongest candidate that
     # is not a multiple of another (a rising multipath train must not set the scale)
     pmax = np.where(fin & ~mult, ca, -np.inf).max(axis=1) if P else np.zeros(0)
@@ -355,7 +367,8 @@ def _track_gate(traces, params, expected_m, b, detector) -> TrackResult:
 
 
 @njit(cache=True)
-def _dp_path(cand_r, cand_a, cand_snr, clear_snr, is_mult, a_ref, gate_m, gate_frac, max_gap, skip, restart, lock_factor, mult_pen, tol):
+def _dp_path(cand_r, cand_a, cand_snr, clear_snr, is_mult, a_ref, gate_m, gate_frac, max_gap, skip, restart, lock_factor,
+             mult_pen, tol):
     """The cheapest path through the candidates (Viterbi); -1 where a ping is skipped."""
     P, K = cand_r.shape
     INF = 1e300
