@@ -440,7 +440,7 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
     except sqlite3.Error as exc:
         raise FormatError(f"{path}: cannot open the ViewPoint SQLite log ({exc})") from None
     con.text_factory = lambda b: b.decode("utf-8", "replace")       # a damaged page's text is no error
-    short, page = _sqlite_cut_short(path)
+    short, lost_run = _sqlite_cut_short(path)
     if short:
         acc.damaged(short)
     try:
@@ -453,12 +453,10 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
                 raise FormatError(f"{path}: an SQLite file without a ViewPoint 'data' table "
                                   f"(timestamp, type, payload)")
             key = "entryId" if "entryId" in cols else "rowid"
-            has_len = "length" in cols
-            rows = con.execute(f"SELECT {key}, timestamp, type, payload{', length' if has_len else ''} "
-                               f"FROM data ORDER BY {key}")
+            rows = con.execute(f"SELECT {key}, timestamp, type, payload FROM data ORDER BY {key}")
             last = None
             for row in rows:
-                rid, ts, typ, payload = row[:4]
+                rid, ts, typ, payload = row
                 where = f"data row {rid}"
                 if not isinstance(typ, int) or isinstance(typ, bool) or not isinstance(rid, int) or \
                         (last is not None and rid <= last):
@@ -470,7 +468,7 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
                 if not isinstance(payload, bytes):
                     acc.damaged(where)
                     continue
-                if short and _zero_run(payload) >= page - 8:        # (page: the run a lost page leaves)
+                if short and _zero_run(payload) >= lost_run - 8:
                     # a page past the cut reads as zeros: the row's payload is not whole
                     acc.damaged(where + " (a payload cut short with the database)")
                     continue
