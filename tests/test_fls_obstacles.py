@@ -2,13 +2,14 @@
 local ground model, or by a weaker peak with a shadow behind it on the fitted ground."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from sonarkit.core.fls import FLSFrame
 from sonarkit.fls.background import BackgroundModel, smooth
-from sonarkit.fls.obstacles import ObstacleParams, local_level, obstacle_stage, significant_clusters
+from sonarkit.fls.obstacles import ObstacleParams, fan_area_m2, local_level, obstacle_stage, significant_clusters
 
 NB, NR = 256, 300
 
@@ -142,10 +143,22 @@ def test_a_near_wall_square_on_is_not_taken_for_a_ring():
 def test_min_cells_and_peak_rules_are_honoured():
     img = _ground(1)
     img[120:130, 150:158] *= 3.0
-    _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", k_peak=1e6, k_peak_min=1e6, k_peak_shadow=1e6))
+    no_peak = ObstacleParams(detector="evidence", k_peak=1e6, k_peak_min=1e6, k_peak_shadow=1e6)
+    _, olab, _ = _run(img, params=replace(no_peak, strong_evidence_fraction=0.0))
     assert not (olab > 0).any()
-    _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", min_cells=10_000))
+    # the strong-evidence path keeps what no peak rule passes, and only over its own floor
+    _, olab, _ = _run(img, params=replace(no_peak, strong_evidence_fraction=1e-6))
+    assert _hits(olab, slice(120, 130), slice(150, 158))
+    _, olab, _ = _run(img, params=replace(no_peak, strong_evidence_fraction=0.5))
     assert not (olab > 0).any()
+    for p in (ObstacleParams(detector="evidence", min_cells=10_000),
+              replace(no_peak, strong_evidence_fraction=1e-6, min_cells=10_000)):
+        _, olab, _ = _run(img, params=p)
+        assert not (olab > 0).any()
+    with pytest.raises(ValueError):
+        ObstacleParams(evidence="peak")
+    with pytest.raises(ValueError):
+        ObstacleParams(min_range_evidence_m2=-0.1)
 
 
 def _ring_scene(seed=0):
@@ -222,8 +235,6 @@ def test_coarse_level_sees_past_an_object_wider_than_the_window():
 
 
 def test_whole_objects_grows_a_wide_object_but_adds_no_new_one():
-    from dataclasses import replace
-
     no_ground = np.zeros((NB, NR), bool)
     p = ObstacleParams(detector="evidence", detect_coarse=0)     # the fine scale alone, then grown
     img = _water()
@@ -262,12 +273,10 @@ def test_min_evidence_weighs_area_by_contrast():
     m2): a blob goes when the floor passes its own evidence and stays just under it; a smaller blob
     twice as bright, of about the same evidence, stays at the same floor, where an area floor at
     the first blob's area drops it."""
-    from dataclasses import replace
-
     g = _ground()
     rows, cols = slice(128, 134), slice(180, 188)
     g[rows, cols] += 250
-    p = ObstacleParams(detector="evidence", min_evidence_m2=0.0)
+    p = ObstacleParams(detector="evidence", evidence="sigma", min_evidence_m2=0.0)
     obs, olab, _ = _run(g, params=p)
     assert _hits(olab, rows, cols)
     o = obs[int(olab[130, 183]) - 1]
@@ -291,13 +300,49 @@ def test_min_evidence_weighs_area_by_contrast():
         ObstacleParams(min_evidence_m2=-1.0)
 
 
+def test_range_evidence_weighs_the_echo_against_the_frames_dynamic_range():
+    """The default evidence (``evidence`` "range") is a cluster's summed excess over its
+    surroundings times the cells' areas, in units of the frame's dynamic range (99.9th percentile
+    less median): two blobs of the same size, each three times its surroundings, one on a ground
+    three times darker, have about the same evidence in sigmas but a third of it in range units, and
+    a floor between them keeps only the bright one (and the dark one too when its sigma evidence
+    reaches ``sigma_evidence_fraction`` of the fan). A gain or an offset on the whole frame leaves
+    the range evidence as it is."""
+    p = ObstacleParams(detector="evidence", min_range_evidence_m2=0.0, strong_evidence_fraction=0.0,
+                       sigma_evidence_fraction=0.0)
+    img = _ground(3)
+    img[:128] /= 3.0                                  # a darker half
+    dark, bright = (slice(60, 70), slice(150, 158)), (slice(190, 200), slice(150, 158))
+    img[dark] *= 3.0
+    img[bright] *= 3.0
+    obs, olab, _ = _run(img, params=p)
+    od, ob = (obs[int(olab[r.start + 5, c.start + 4]) - 1] for r, c in (dark, bright))
+    assert 0.7 < (od["area_m2"] * od["contrast_sigma"]) / (ob["area_m2"] * ob["contrast_sigma"]) < 1.4, (od, ob)
+    assert 2.0 < ob["evidence_m2"] / od["evidence_m2"] < 4.5, (od, ob)
+    floor = math.sqrt(ob["evidence_m2"] * od["evidence_m2"])
+    _, lab2, _ = _run(img, params=replace(p, min_range_evidence_m2=floor))
+    assert _hits(lab2, *bright) and not _hits(lab2, *dark)
+    # ... unless its sigma evidence reaches sigma_evidence_fraction of the fan (a rope in dark water)
+    sig_d = od["area_m2"] * od["contrast_sigma"]
+    fan = fan_area_m2(_frame(img))
+    for f, kept in ((0.95, True), (1.05, False)):
+        _, lab3, _ = _run(img, params=replace(p, min_range_evidence_m2=floor, sigma_evidence_fraction=f * sig_d / fan))
+        assert _hits(lab3, *bright) and _hits(lab3, *dark) == kept, f
+    # the floor against one obstacle's own evidence, on either side of it
+    _, lab_hi, _ = _run(img, params=replace(p, min_range_evidence_m2=1.02 * ob["evidence_m2"]))
+    _, lab_lo, _ = _run(img, params=replace(p, min_range_evidence_m2=0.98 * ob["evidence_m2"]))
+    assert not _hits(lab_hi, *bright) and _hits(lab_lo, *bright)
+    for g, off in ((8.0, 0.0), (1.0, 40.0)):
+        obs2, olab2, _ = _run(img * g + off, params=p)
+        o2 = obs2[int(olab2[bright[0].start + 5, bright[1].start + 4]) - 1]
+        assert o2["evidence_m2"] == pytest.approx(ob["evidence_m2"], rel=0.02), (g, off)
+
+
 def test_two_scale_detection_finds_a_wide_object_whole():
     """The default evidence detector measures each cell against the lower of the fine and the
     coarse surroundings (``detect_coarse`` 3): the wide object the fine scale finds only the rim of
     is found whole, with no more obstacles; on the fitted ground the fine level is kept, so a
     compact echo there is found as before."""
-    from dataclasses import replace
-
     no_ground = np.zeros((NB, NR), bool)
     img = _water()
     img[60:200, 80:200] *= 4.0
@@ -417,7 +462,8 @@ def test_a_light_tailed_frame_lowers_the_peak_threshold_and_keeps_an_echo_the_fi
     assert 4.5 <= k < 5.0, k                           # lowered, from the noise clusters' own tail
     found = {}
     for pf in (0.5, 0.0):
-        obs, olab, _ = _run(img, params=ObstacleParams(detector="evidence", peak_false=pf))
+        # (the peak rule alone: the strong-evidence path off)
+        obs, olab, _ = _run(img, params=ObstacleParams(detector="evidence", peak_false=pf, strong_evidence_fraction=0.0))
         found[pf] = (_hits(olab, slice(122, 134), slice(185, 195)), len(obs))
     assert found[0.5] == (True, 1) and found[0.0] == (False, 0), found
 
@@ -433,8 +479,12 @@ def test_too_few_noise_clusters_keep_the_fixed_threshold():
     assert peak_threshold(np.full(p.peak_tail_min, 3.8), np.full(p.peak_tail_min, 20), p) < p.k_peak
     img = 60.0 + 0.2 * np.random.default_rng(3).standard_normal((NB, NR))
     img[122:134, 185:195] = 60.0 + 5.2                  # the lone echo of 5.2 sigmas
-    _, olab, _ = _run(img)
+    # the peak rule alone (on a frame this flat the echo is many dynamic ranges over its
+    # surroundings: the strong-evidence path keeps it)
+    _, olab, _ = _run(img, params=ObstacleParams(detector="evidence", strong_evidence_fraction=0.0))
     assert not _hits(olab, slice(122, 134), slice(185, 195))
+    _, olab, _ = _run(img)
+    assert _hits(olab, slice(122, 134), slice(185, 195))
 
 
 def test_a_heavy_tailed_frame_keeps_the_fixed_threshold():

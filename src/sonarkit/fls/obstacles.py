@@ -22,6 +22,7 @@ Beyond the document, each obstacle gets:
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -30,7 +31,7 @@ import numpy as np
 from ..core.jit import njit
 
 __all__ = ["ObstacleParams", "LocalParams", "LocalLevel", "find_obstacles", "shadow_rescue", "local_level", "coarse_level",
-           "peak_threshold", "altitude_from_onset"]
+           "peak_threshold", "altitude_from_onset", "fan_area_m2", "min_area_m2"]
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,53 @@ class ObstacleParams:
     link_px: polar cells closer than this (along the range and across beams) join one obstacle
         (the proximity grouping; in cells, so that it holds for a 90 m BlueView and a 5 m ARIS alike).
     min_area_m2: smaller clusters are no hazard (0: the cell count and the fan's share decide).
-    min_evidence_m2: (ours, issue 9; 0: off) nor are clusters whose area times their mean
+    evidence: the unit of a cluster's evidence (ours, issue 9): ``"range"`` (the default since
+        the eleventh session of 2026-12-24) the summed excess of its cells over their
+        surroundings' level times the cells' areas, over the frame's dynamic range (its 99.9th
+        percentile less its median, :class:`LocalLevel` ``dynamic_range``), in m2: the area
+        the echo would cover at the frame's full range of echo levels. A gain or an offset on the
+        frame leaves it as it is. ``"sigma"`` (the rule before): the area times the mean contrast
+        in local sigmas (``min_evidence_m2``). Measured in sigmas, a faint speck where the
+        surroundings are quiet (their spread small) weighs as much as a bright object in a
+        textured part of the frame; on the ARIS water-tank frames the clusters outside every
+        annotated box were as many sigmas over their surroundings as those in a box (median 5.2
+        against 5.2) but dimmer (median level 129 against 155 on the frames' 8-bit scale), and
+        the range evidence ranks in-box clusters over the others better (area under the ROC
+        curve 0.77 against 0.71 for the sigma evidence, over the 7,304 clusters of the 1,868
+        frames that pass the peak rule with a sigma evidence of 0.05 or more; 0.76 against 0.71
+        over all 38,782 clusters of ``min_cells`` or more). Without a dynamic range (a ``level``
+        not from :func:`local_level`, or a frame flat to its 99.9th percentile) the sigma rule
+        applies.
+    min_range_evidence_m2: (``evidence`` "range"; 0: off) clusters of less range evidence are
+        dropped. 0.01, chosen on half the ARIS frames (the blocks of 100 frames 0-99, 200-299,
+        ...: 968 frames) as the floor midway in the band where at least 80 % of the boxes are
+        found at under one obstacle outside the boxes a frame, with ``strong_evidence_fraction``:
+        81.9 % of 2,021 boxes at 0.85 outside a box a frame there, 81.7 % of 1,861 at 0.91 on the
+        other 900 frames (the sigma floor: 78.7 / 77.8 % at 0.92 / 0.99). On the simulated
+        90 m BlueView frames (seeds 62 / 63) it keeps every cluster the fan's share keeps: the
+        figures are those of the sigma floor, detection for detection; on the second simulator's
+        100 frames 1,278 detections instead of 1,495 at the same recall.
+    sigma_evidence_fraction: (``evidence`` "range"; 0: off) a cluster under
+        ``min_range_evidence_m2`` stays when its sigma evidence (``min_evidence_m2``'s measure)
+        reaches this share of the fan's area (:func:`fan_area_m2`; e.g. 5 sigmas over 1 % of
+        the fan): a large echo far over quiet surroundings but faint against the frame's
+        brightest, as the ropes and poles in dark water beside a bright tank wall of the shipped
+        Gemini frame (0.35-1.16 sigma m2 against 0.21 on its 120 degree, 2 m fan; range evidence
+        0.002-0.009). 0.05: 0.27-0.31 sigma m2 on the ARIS frames, where any floor from 0.15 to
+        0.4 gives 81.8-81.9 % of the boxes at 0.88-0.89 outside a frame; on the 40-90 m fans of
+        the simulators (1,300-6,700 m2) no cluster reaches it, where a fixed 0.3 sigma m2 kept
+        back most of the false echoes the range floor drops on the second simulator (100
+        frames, seeds 1 / 2: 1,455 / 1,508 detections against 1,278 / 1,337).
+    strong_evidence_fraction: (``evidence`` "range"; 0: off) a cluster of at least
+        ``min_cells`` whose range evidence reaches this share of the fan's area is an obstacle
+        whatever its peak: an extended echo (a wall along the range, a tyre seen close, a chain)
+        that the local window follows stands only a few sigmas over it, but its summed echo is
+        large. 0.002 (0.009-0.012 m2 on the ARIS frames' 24-30 degree fans to 5 m, about 13 m2 on
+        a 95 degree, 90 m BlueView one, where it changes no detection of the simulated seeds 62 /
+        63). On the ARIS frames' chosen half,
+        with the floor at 0.009, from 81.6 to 84.5 % of the boxes at 0.93 -> 0.95 outside a
+        frame (other half 81.0 -> 83.6 % at 1.01 -> 1.04): walls most.
+    min_evidence_m2: (``evidence`` "sigma"; ours, issue 9; 0: off) nor are clusters whose area times their mean
         contrast (local sigmas) is under this, in sigma m2: the echo's evidence summed over its
         extent, so that a bright small object and a faint large one stay, and a faint speck goes.
         It needs a measured contrast (``find_obstacles`` given ``smoothed`` and a ``level``, as
@@ -138,6 +185,10 @@ class ObstacleParams:
     link_px: int = 3
     min_area_m2: float = 0.0
     min_evidence_m2: float = 0.09
+    evidence: str = "range"
+    min_range_evidence_m2: float = 0.01
+    sigma_evidence_fraction: float = 0.05
+    strong_evidence_fraction: float = 0.002
     min_area_fraction: float = 3.5e-5
     min_pixels: int = 30
     min_contrast_sigma: float = 0.0
@@ -176,6 +227,12 @@ class ObstacleParams:
             raise ValueError("ObstacleParams: link_px, min_area_m2, min_evidence_m2, open_px >= 0 and min_pixels >= 1")
         if not self.peak_false >= 0:
             raise ValueError("ObstacleParams: peak_false must be >= 0 (0: the fixed k_peak)")
+        if self.evidence not in ("range", "sigma"):
+            raise ValueError(f"ObstacleParams.evidence must be 'range' or 'sigma', not {self.evidence!r}")
+        if not (self.min_range_evidence_m2 >= 0 and self.sigma_evidence_fraction >= 0
+                and self.strong_evidence_fraction >= 0):
+            raise ValueError("ObstacleParams: min_range_evidence_m2, sigma_evidence_fraction and "
+                             "strong_evidence_fraction must be >= 0")
         if self.detect_coarse < 0 or self.grow_coarse < 0:
             raise ValueError("ObstacleParams: detect_coarse and grow_coarse must be >= 0 (0 or 1: off)")
 
@@ -244,14 +301,14 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     n1, n2 = d.shape
     flat = d.ravel()
     n = flat.size
-    ks = [int(0.005 * (n - 1)), int(0.995 * (n - 1))]
+    ks = [int(0.005 * (n - 1)), int(0.5 * (n - 1)), int(0.995 * (n - 1)), int(0.999 * (n - 1))]
     if n >= 2 and np.isfinite(flat).all():
-        # the two order statistics from one histogram pass (the same values as np.partition's)
+        # the order statistics from one histogram pass (the same values as np.partition's)
         from .background import order_stats
-        lo, hi = (float(x) for x in order_stats(flat, np.array(ks, np.int64)))
+        lo, med, hi, top = (float(x) for x in order_stats(flat, np.array(ks, np.int64)))
     else:
         part = np.partition(flat, ks)
-        lo, hi = float(part[ks[0]]), float(part[ks[1]])
+        lo, med, hi, top = (float(part[k]) for k in ks)
     hi = max(hi, lo + 1e-6)
     scale = 255.0 / (hi - float(lo))
     q = np.clip((d - np.float32(lo)) * np.float32(scale) + 0.5, 0, 255).astype(np.uint8)
@@ -265,8 +322,9 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     prof = None
     if params.range_profile and nb >= 3:
         prof = _column_quantile(np.ascontiguousarray(smoothed, dtype=np.float32), bb, float(params.profile_q))
+    dyn = top - med if np.isfinite(top - med) and top > med else math.nan
     return LocalLevel(lv, sv, bb, br, (nb, nr), prof, _quant=(q, lq, sq, float(lo), float(scale), k),
-                      floor=params.floor)
+                      floor=params.floor, dynamic_range=dyn)
 
 
 def _median_mad(q: np.ndarray, k: int):
@@ -334,13 +392,16 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
         lower &= ~np.asarray(keep, bool)[level.bb // 2::level.bb, level.br // 2::level.br][:n1, :n2]
     lv, sv = _level_spread(np.where(lower, lc, lq), np.where(lower, np.minimum(sc, sq), sq), lo, scale,
                            background, level.bb, level.br, level.shape[1], level.floor)
-    return LocalLevel(lv, sv, level.bb, level.br, level.shape, level.profile, floor=level.floor)
+    return LocalLevel(lv, sv, level.bb, level.br, level.shape, level.profile, floor=level.floor,
+                      dynamic_range=level.dynamic_range)
 
 
 @dataclass
 class LocalLevel:
     """:func:`local_level`'s answer on the decimated grid: ``level`` and ``spread`` of cell
-    ``(b, r)`` are those of ``(b // block[0], r // block[1])`` (clipped to the grid)."""
+    ``(b, r)`` are those of ``(b // block[0], r // block[1])`` (clipped to the grid).
+    ``dynamic_range``: the frame's 99.9th percentile less its median (on the same decimated cells;
+    NaN when unknown), the unit of the range evidence (:class:`ObstacleParams` ``evidence``)."""
 
     level: np.ndarray
     spread: np.ndarray
@@ -350,6 +411,7 @@ class LocalLevel:
     profile: Optional[np.ndarray] = None
     _quant: Optional[tuple] = field(default=None, repr=False, compare=False)
     floor: str = "profiled"
+    dynamic_range: float = math.nan
 
     def _prof(self):
         return _EMPTY1F if self.profile is None else self.profile
@@ -447,6 +509,7 @@ def _component_sums(m, lab, n, cell_area, mode, sm, lv, sv, bb, br, mu, sg):
     count = np.zeros(n, np.int64)
     area = np.zeros(n, np.float64)
     zsum = np.zeros(n, np.float64)
+    xsum = np.zeros(n, np.float64)
     if mode == 1:
         li, lj = lv.shape
     else:
@@ -461,9 +524,10 @@ def _component_sums(m, lab, n, cell_area, mode, sm, lv, sv, bb, br, mu, sg):
                 if mode == 1:
                     jj = min(j // br, lj - 1)
                     zsum[k] += (sm[i, j] - lv[ii, jj]) / sv[ii, jj]
+                    xsum[k] += (sm[i, j] - lv[ii, jj]) * cell_area[j]
                 elif mode == 2:
                     zsum[k] += (sm[i, j] - mu[i]) / sg[i]
-    return count, area, zsum
+    return count, area, zsum, xsum
 
 
 @njit(cache=True)
@@ -764,7 +828,6 @@ def shadow_rescue(obstacles, olab, faint, frame, smoothed, ground_mask, ground_o
     """Issue 9's shadow cue (see :class:`ObstacleParams` ``rescue_k``): the clusters of the
     ``faint`` mask touching no obstacle of ``olab`` whose ground behind is darker than the ground's
     ``probe_quantile``, appended to ``obstacles`` and ``olab`` (returned anew)."""
-    import dataclasses
 
     if level is None or smoothed is None or ground_mask is None or not ground_mask.any():
         return obstacles, olab
@@ -810,15 +873,19 @@ def altitude_from_onset(onset_range_m: float, params: ObstacleParams = ObstacleP
     return float(onset_range_m * math.sin(math.radians(params.tilt_deg + params.vertical_beam_deg / 2)))
 
 
-def min_area_m2(frame, params: "ObstacleParams" = None) -> float:
-    """The smallest obstacle area (m2) on ``frame``: ``params.min_area_m2``, or
-    ``params.min_area_fraction`` of the fan's area (``fov (r_max^2 - r_min^2) / 2``) when larger."""
-    params = params or ObstacleParams()
-    fan = 0.0
+def fan_area_m2(frame) -> float:
+    """The area (m2) of ``frame``'s fan, ``fov (r_max^2 - r_min^2) / 2`` (0 in pixel units)."""
     if frame.units == "m" and len(frame.ranges) and frame.n_beams > 1:
         r0, r1 = float(np.min(np.abs(frame.ranges))), float(np.max(np.abs(frame.ranges)))
-        fan = 0.5 * float(frame.fov) * max(r1 * r1 - r0 * r0, 0.0)
-    return max(float(params.min_area_m2), float(params.min_area_fraction) * fan)
+        return 0.5 * float(frame.fov) * max(r1 * r1 - r0 * r0, 0.0)
+    return 0.0
+
+
+def min_area_m2(frame, params: "ObstacleParams" = None) -> float:
+    """The smallest obstacle area (m2) on ``frame``: ``params.min_area_m2``, or
+    ``params.min_area_fraction`` of the fan's area (:func:`fan_area_m2`) when larger."""
+    params = params or ObstacleParams()
+    return max(float(params.min_area_m2), float(params.min_area_fraction) * fan_area_m2(frame))
 
 
 def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray] = None,
@@ -838,8 +905,10 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     gives them; no opening then).
 
     Returns ``(obstacles, label_image)``: a list of dicts (``range_m``, ``bearing_deg``, ``area_m2``,
-    ``size_m``, ``height_m``, ``n_pixels``, ``box`` (polar: beam0, beam1, bin0, bin1 inclusive),
-    ``px``: the input picture's bounding box ``{"col", "row", "w", "h"}``) and an int32 image, 0 off
+    ``size_m``, ``height_m``, ``n_pixels``, ``contrast_sigma``, ``evidence_m2`` (the range
+    evidence of :class:`ObstacleParams` ``evidence``; NaN without a ``level`` that knows the frame's
+    dynamic range), ``box`` (polar: beam0, beam1, bin0, bin1 inclusive), ``px``: the input
+    picture's bounding box ``{"col", "row", "w", "h"}``) and an int32 image, 0 off
     every obstacle and ``k + 1`` on obstacle ``k``.
     """
     import cv2
@@ -872,18 +941,26 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     sm = np.ascontiguousarray(smoothed, dtype=np.float32) if mode else _EMPTY2
     if _sums is not None and mode == 1:
         # (internal: the evidence detector's sums over the same cells, in the same order)
-        count, area, zsum = _sums
+        count, area, zsum, xsum = _sums
     else:
-        count, area, zsum = _component_sums(m, lab, n, np.ascontiguousarray(cell_area, dtype=np.float64), mode, sm,
+        count, area, zsum, xsum = _component_sums(m, lab, n, np.ascontiguousarray(cell_area, dtype=np.float64), mode, sm,
                                             np.ascontiguousarray(lv_a, dtype=np.float32),
                                             np.ascontiguousarray(sv_a, dtype=np.float32), bbi, bri, mu, sg)
     keep = (count >= params.min_pixels) & ((area >= min_area_m2(frame, params)) if frame.units == "m" else True)
     keep[0] = False
     contrast = np.full(n, math.nan)
+    dyn = float(getattr(level, "dynamic_range", math.nan)) if mode == 1 else math.nan
+    evidence = xsum / dyn if math.isfinite(dyn) and dyn > 0 else np.full(n, math.nan)
     if mode:
         contrast = zsum / np.maximum(count, 1)
         keep &= contrast >= params.min_contrast_sigma
-        if params.min_evidence_m2 > 0 and frame.units == "m":
+        if params.evidence == "range" and math.isfinite(dyn) and dyn > 0:
+            if params.min_range_evidence_m2 > 0 and frame.units == "m":
+                over = evidence >= params.min_range_evidence_m2
+                if params.sigma_evidence_fraction > 0:
+                    over |= area * contrast >= params.sigma_evidence_fraction * fan_area_m2(frame)
+                keep &= over
+        elif params.min_evidence_m2 > 0 and frame.units == "m":
             keep &= area * contrast >= params.min_evidence_m2
     out = []
     # the kept components' cells grouped by component (row-major within one) and the label image
@@ -932,6 +1009,7 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
         y0, y1 = int(math.floor(y0s[q])), int(math.ceil(y1s[q]))
         out.append({"range_m": r_near, "bearing_deg": math.degrees(bearing), "area_m2": float(area[k]),
                     "size_m": max(across, along), "height_m": height, "n_pixels": int(count[k]), "contrast_sigma": peak,
+                    "evidence_m2": float(evidence[k]),
                     "box": [b0, b1, c0, c1], "px": {"col": x0, "row": y0, "w": max(x1 - x0, 1),
                                                     "h": max(y1 - y0, 1)}})
     return out, final
@@ -1002,6 +1080,7 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
     count = np.zeros(n + 1, np.int64)
     area = np.zeros(n + 1, np.float64)
     zsum = np.zeros(n + 1, np.float64)
+    xsum = np.zeros(n + 1, np.float64)
     zmax = np.full(n + 1, -np.inf)
     dark = np.zeros(n + 1, np.int64)
     tot = np.zeros(n + 1, np.int64)
@@ -1022,6 +1101,7 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
                 count[k] += 1
                 area[k] += cell_area[j]
                 zsum[k] += (s[i, j] - lv[ii, jj]) / sv[ii, jj]
+                xsum[k] += (s[i, j] - lv[ii, jj]) * cell_area[j]
                 if z > zmax[k]:
                     zmax[k] = z
                 if stamp[k] != i:
@@ -1041,7 +1121,7 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
                 tot[k] += 1
                 if s[i, c] < lv[ii, jj] - dark_k * sv[ii, jj]:
                     dark[k] += 1
-    return count, zmax, dark, tot, area, zsum
+    return count, zmax, dark, tot, area, zsum, xsum
 
 
 def _linked_components(mask: np.ndarray, link_px: int):
@@ -1081,7 +1161,7 @@ def _evidence(candidates, frame, smoothed, level, ground_mask, params):
     gm = np.zeros((1, 1), np.bool_) if ground_mask is None else np.ascontiguousarray(ground_mask, dtype=np.bool_)
     if gm.shape != (nb, nr):
         gm = np.zeros((nb, nr), np.bool_)
-    count, zmax, dark, tot, area, zsum = _cluster_evidence(
+    count, zmax, dark, tot, area, zsum, xsum = _cluster_evidence(
         np.ascontiguousarray(smoothed, dtype=np.float32), m, lab, n - 1,
         np.ascontiguousarray(level.level, dtype=np.float32), np.ascontiguousarray(level.spread, dtype=np.float32),
         level._prof(), int(level.bb), int(level.br), gm, probe, int(params.shadow_gap), float(params.shadow_dark_k),
@@ -1090,8 +1170,12 @@ def _evidence(candidates, frame, smoothed, level, ground_mask, params):
     shadow = (tot >= params.shadow_min_probe) & (share >= params.shadow_share)
     k = peak_threshold(zmax[1:], count[1:], params)
     good = (count >= params.min_cells) & ((zmax >= k) | (shadow & (zmax >= params.k_peak_shadow)))
+    dyn = float(getattr(level, "dynamic_range", math.nan))
+    if params.evidence == "range" and params.strong_evidence_fraction > 0 and math.isfinite(dyn) and dyn > 0 \
+            and frame.units == "m":
+        good |= (count >= params.min_cells) & (xsum >= params.strong_evidence_fraction * fan_area_m2(frame) * dyn)
     good[0] = False
-    return m, n, lab, good, count, zmax, share, area, zsum
+    return m, n, lab, good, count, zmax, share, area, zsum, xsum
 
 
 def peak_threshold(zmax: np.ndarray, count: np.ndarray, params: "ObstacleParams" = None) -> float:
@@ -1134,7 +1218,7 @@ def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, le
     if ev is None:
         return np.zeros(np.shape(candidates), np.uint8), {"peak": np.zeros(0), "shadow": np.zeros(0),
                                                           "count": np.zeros(0, np.int64), "components": None}
-    m, n, lab, good, count, zmax, share, _, _ = ev
+    m, n, lab, good, count, zmax, share = ev[:7]
     keep = _select(lab, m, good)
     return keep, {"peak": zmax[good], "shadow": share[good], "count": count[good], "components": (n, lab)}
 
@@ -1216,7 +1300,6 @@ def _grow(obstacles, olab, frame, s, bg, observed, gmask, g_level, onset, level,
     ``ring_cols`` excepted) and are linked to them (``link_px``); a cluster of such cells that
     touches no obstacle adds none. The obstacles are then measured anew on the grown cells (their
     contrast against the coarse level)."""
-    import dataclasses
 
     if params.detect_coarse > 1 and params.grow_coarse <= params.detect_coarse:
         return obstacles, olab                  # detected at that scale already: nothing to grow
@@ -1245,7 +1328,6 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
                    local: LocalParams = LocalParams()):
     """The chain's obstacle stage (:func:`~sonarkit.fls.pipeline.classify_frame`): ``(obstacles,
     label_image, bright)``, ``bright`` the cells that stand out from their surroundings (no ground)."""
-    import dataclasses
 
     if params.detector != "evidence" and local.floor != "bearing":
         # the old detector and its shadow rescue keep the floor their figures were measured with
@@ -1268,9 +1350,10 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         # find_obstacles on significant_clusters' mask: the candidate cells of the good clusters,
         # whose count, area and contrast sums the evidence pass has already made (the other
         # clusters' zeroed: find_obstacles' own sums over that mask would be zero there)
-        m, n, lab, good, count, _, _, area, zsum = ev
+        m, n, lab, good, count, _, _, area, zsum, xsum = ev
         p2 = dataclasses.replace(params, open_px=0, min_pixels=1)
-        sums = (np.where(good, count, 0), np.where(good, area, 0.0), np.where(good, zsum, 0.0))
+        sums = (np.where(good, count, 0), np.where(good, area, 0.0), np.where(good, zsum, 0.0),
+                np.where(good, xsum, 0.0))
         obstacles, olab = find_obstacles(m, frame, s, gmask, onset, p2, g_level, bg, level=level,
                                          components=(n, lab), _sums=sums)
         if params.grow_coarse > 1 and obstacles:
