@@ -250,6 +250,11 @@ def test_shadow_rescue_keeps_a_faint_echo_with_a_shadow_and_not_one_without():
     assert (lab[10:20, 150:153] > 0).any()
     assert not (lab[60:70, 150:153] > 0).any()
     assert all(o["shadow_ratio"] < 0.9 for o in obs)
+    # the rescued are judged by their shadow, not by an evidence floor of either kind
+    from dataclasses import replace
+    for q in (replace(p, min_evidence_m2=1e3), replace(p, min_range_evidence_m2=1e3, sigma_evidence_fraction=0.0)):
+        obs_q, lab_q = shadow_rescue([], np.zeros((nb, nr), np.int32), faint, f, s, ground, 10.0, q, g_level, None, lv)
+        assert len(obs_q) == len(obs) and np.array_equal(lab_q > 0, lab > 0)
     # without a fitted ground the cue is off
     obs0, lab0 = shadow_rescue([], np.zeros((nb, nr), np.int32), faint, f, s, np.zeros((nb, nr), bool), 10.0, p,
                                g_level, None, lv)

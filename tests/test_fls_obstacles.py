@@ -1,5 +1,7 @@
 """The evidence obstacle detector (issue 9): a cluster is an obstacle by its peak contrast over the
-local ground model, or by a weaker peak with a shadow behind it on the fitted ground."""
+local ground model, by a weaker peak with a shadow behind it on the fitted ground, or by a large
+summed echo whatever its peak; then its evidence (the summed echo against the frame's dynamic
+range, or in local sigmas) must reach a floor."""
 
 import math
 from dataclasses import replace
@@ -316,6 +318,7 @@ def test_range_evidence_weighs_the_echo_against_the_frames_dynamic_range():
     img[dark] *= 3.0
     img[bright] *= 3.0
     obs, olab, _ = _run(img, params=p)
+    assert _hits(olab, *dark) and _hits(olab, *bright)
     od, ob = (obs[int(olab[r.start + 5, c.start + 4]) - 1] for r, c in (dark, bright))
     assert 0.7 < (od["area_m2"] * od["contrast_sigma"]) / (ob["area_m2"] * ob["contrast_sigma"]) < 1.4, (od, ob)
     assert 2.0 < ob["evidence_m2"] / od["evidence_m2"] < 4.5, (od, ob)
@@ -334,8 +337,66 @@ def test_range_evidence_weighs_the_echo_against_the_frames_dynamic_range():
     assert not _hits(lab_hi, *bright) and _hits(lab_lo, *bright)
     for g, off in ((8.0, 0.0), (1.0, 40.0)):
         obs2, olab2, _ = _run(img * g + off, params=p)
+        assert olab2[bright[0].start + 5, bright[1].start + 4] > 0
         o2 = obs2[int(olab2[bright[0].start + 5, bright[1].start + 4]) - 1]
         assert o2["evidence_m2"] == pytest.approx(ob["evidence_m2"], rel=0.02), (g, off)
+
+
+def test_range_evidence_is_the_same_from_the_evidence_pass_and_from_find_obstacles():
+    """The chain's obstacles carry the sums of the evidence pass; ``find_obstacles`` on the same
+    clusters sums them itself (as the old detector, the shadow rescue and growing do): the same
+    obstacles, range evidence and contrast either way."""
+    from sonarkit.fls.obstacles import coarse_level, find_obstacles
+
+    img = _ground(5)
+    img[120:130, 150:158] *= 3.0
+    img[40:60, 60:64] *= 2.0
+    f = _frame(img)
+    s = smooth(f.polar)
+    gm = np.ones(s.shape, bool)
+    p = ObstacleParams(detector="evidence", min_range_evidence_m2=0.0, sigma_evidence_fraction=0.0)
+    obs, olab, _ = obstacle_stage(f, s, _bg(), np.ones(s.shape, bool), gm, None, p)
+    assert len(obs) >= 1
+    level = coarse_level(local_level(s, _bg()), _bg(), p.detect_coarse, keep=gm)
+    keep = (olab > 0).astype(np.uint8)
+    obs2, olab2 = find_obstacles(keep, f, s, gm, float("nan"), replace(p, open_px=0, min_pixels=1), None, _bg(),
+                                 level=level, components=(int(olab.max()) + 1, olab))
+    assert np.array_equal(olab2, olab) and len(obs2) == len(obs)
+    for a, b in zip(obs, obs2):
+        assert b["evidence_m2"] == pytest.approx(a["evidence_m2"], rel=1e-9)
+        assert b["contrast_sigma"] == pytest.approx(a["contrast_sigma"], rel=1e-9)
+
+
+def test_without_a_dynamic_range_the_sigma_evidence_applies():
+    """A level that knows no dynamic range (built by hand; a frame flat to its 99.9th percentile)
+    gives NaN range evidence and the sigma floor; ``evidence`` "sigma" has no strong path."""
+    from sonarkit.fls.obstacles import LocalLevel, find_obstacles
+
+    img = _ground(6)
+    img[120:130, 150:158] *= 3.0
+    f = _frame(img)
+    s = smooth(f.polar)
+    lv = local_level(s, _bg())
+    bare = LocalLevel(lv.level, lv.spread, lv.bb, lv.br, lv.shape, lv.profile, floor=lv.floor)
+    assert math.isnan(bare.dynamic_range) and lv.dynamic_range > 0
+    cand = lv.exceeds(s, 3.0)
+    p = ObstacleParams(detector="evidence", min_evidence_m2=0.0)
+    obs, _ = find_obstacles(cand, f, s, None, float("nan"), p, None, _bg(), level=bare)
+    assert obs and all(math.isnan(o["evidence_m2"]) for o in obs)
+    big = max(o["area_m2"] * o["contrast_sigma"] for o in obs)
+    obs_hi, _ = find_obstacles(cand, f, s, None, float("nan"), replace(p, min_evidence_m2=1.01 * big), None, _bg(),
+                               level=bare)
+    assert obs_hi == []
+    # the strong path belongs to the range evidence: "sigma" with no peak rule finds nothing
+    no_peak = ObstacleParams(detector="evidence", k_peak=1e6, k_peak_min=1e6, k_peak_shadow=1e6,
+                             strong_evidence_fraction=1e-6)
+    _, olab, _ = _run(img, params=no_peak)
+    assert (olab > 0).any()
+    _, olab, _ = _run(img, params=replace(no_peak, evidence="sigma"))
+    assert not (olab > 0).any()
+    for bad in ({"sigma_evidence_fraction": -0.1}, {"strong_evidence_fraction": -1.0}):
+        with pytest.raises(ValueError):
+            ObstacleParams(**bad)
 
 
 def test_two_scale_detection_finds_a_wide_object_whole():

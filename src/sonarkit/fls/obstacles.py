@@ -73,22 +73,24 @@ class ObstacleParams:
         the fan): a large echo far over quiet surroundings but faint against the frame's
         brightest, as the ropes and poles in dark water beside a bright tank wall of the shipped
         Gemini frame (0.35-1.16 sigma m2 against 0.21 on its 120 degree, 2 m fan; range evidence
-        0.002-0.009). 0.05: 0.27-0.31 sigma m2 on the ARIS frames, where any floor from 0.15 to
+        0.002-0.009). 0.05: 0.22-0.31 sigma m2 on the ARIS frames, where any fixed floor from 0.15 to
         0.4 gives 81.8-81.9 % of the boxes at 0.88-0.89 outside a frame; on the 40-90 m fans of
         the simulators (1,300-6,700 m2) no cluster reaches it, where a fixed 0.3 sigma m2 kept
         back most of the false echoes the range floor drops on the second simulator (100
         frames, seeds 1 / 2: 1,455 / 1,508 detections against 1,278 / 1,337).
     strong_evidence_fraction: (``evidence`` "range"; 0: off) a cluster of at least
         ``min_cells`` whose range evidence reaches this share of the fan's area is an obstacle
-        whatever its peak: an extended echo (a wall along the range, a tyre seen close, a chain)
+        whatever its peak (the floors above still apply): an extended echo (a wall along the range, a tyre seen close, a chain)
         that the local window follows stands only a few sigmas over it, but its summed echo is
-        large. 0.002 (0.009-0.012 m2 on the ARIS frames' 24-30 degree fans to 5 m, about 13 m2 on
+        large. 0.002 (0.009-0.012 m2 on the ARIS frames' 24-30 degree fans to 5 m, 4.5-6.2 m2; so
+        on the narrower fans the 0.01 m2 floor binds first; about 13 m2 on
         a 95 degree, 90 m BlueView one, where it changes no detection of the simulated seeds 62 /
         63). On the ARIS frames' chosen half,
         with the floor at 0.009, from 81.6 to 84.5 % of the boxes at 0.93 -> 0.95 outside a
         frame (other half 81.0 -> 83.6 % at 1.01 -> 1.04): walls most.
-    min_evidence_m2: (``evidence`` "sigma"; ours, issue 9; 0: off) nor are clusters whose area times their mean
-        contrast (local sigmas) is under this, in sigma m2: the echo's evidence summed over its
+    min_evidence_m2: (``evidence`` "sigma", and "range" on a frame without a dynamic range; ours,
+        issue 9; 0: off) clusters whose area times their mean contrast (local sigmas) is under
+        this are dropped, in sigma m2: the echo's evidence summed over its
         extent, so that a bright small object and a faint large one stay, and a faint speck goes.
         It needs a measured contrast (``find_obstacles`` given ``smoothed`` and a ``level``, as
         the chain gives them; with a ``background`` only, the contrast is in that model's
@@ -139,7 +141,10 @@ class ObstacleParams:
         with a shadow behind it (of the cells from ``shadow_gap`` bins past its far edge over
         ``shadow_probe`` of the range, inside the fitted
         ground, at least ``shadow_share`` darker than the level less ``shadow_dark_k`` sigmas, and
-        at least ``shadow_min_probe`` such cells). On the simulated seeds it doubles the precision
+        at least ``shadow_min_probe`` such cells), or, with the range evidence, whatever its peak
+        when its summed echo is large (``strong_evidence_fraction``); then the evidence floors
+        (``evidence``). The ``"old"`` detector keeps the sigma evidence and the bearing's spread
+        floor its figures were measured with. On the simulated seeds it doubles the precision
         and cuts the ARIS frames' obstacles outside the boxes from 6.0 to 2.0 a frame, at about the
         same recall, at about 2 ms a frame more than ``"old"``; the default since the chain was
         made faster (issue 9: the same results, within the 25 ms budget with it).
@@ -400,8 +405,9 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
 class LocalLevel:
     """:func:`local_level`'s answer on the decimated grid: ``level`` and ``spread`` of cell
     ``(b, r)`` are those of ``(b // block[0], r // block[1])`` (clipped to the grid).
-    ``dynamic_range``: the frame's 99.9th percentile less its median (on the same decimated cells;
-    NaN when unknown), the unit of the range evidence (:class:`ObstacleParams` ``evidence``)."""
+    ``dynamic_range``: the frame's 99.9th percentile less its median (on the same decimated cells,
+    those outside the fan included; NaN when unknown), the unit of the range evidence
+    (:class:`ObstacleParams` ``evidence``)."""
 
     level: np.ndarray
     spread: np.ndarray
@@ -502,9 +508,10 @@ _EMPTY2 = np.zeros((0, 0), np.float32)
 @njit(cache=True)
 def _component_sums(m, lab, n, cell_area, mode, sm, lv, sv, bb, br, mu, sg):
     """Per component of ``lab`` (over the cells where ``m``): the cell count, the summed
-    ``cell_area`` of the cells' columns and the summed contrast ``z`` (mode 1: against the local
+    ``cell_area`` of the cells' columns, the summed contrast ``z`` (mode 1: against the local
     level ``lv``, ``sv`` on the grid decimated by ``bb`` x ``br``; mode 2: against the bearing's
-    ``mu``, ``sg``; 0: none), in row-major order."""
+    ``mu``, ``sg``; 0: none) and, in mode 1, the summed excess over ``lv`` times ``cell_area``
+    (the range evidence before its division by the frame's dynamic range), in row-major order."""
     nb, nr = m.shape
     count = np.zeros(n, np.int64)
     area = np.zeros(n, np.float64)
@@ -523,8 +530,9 @@ def _component_sums(m, lab, n, cell_area, mode, sm, lv, sv, bb, br, mu, sg):
                 area[k] += cell_area[j]
                 if mode == 1:
                     jj = min(j // br, lj - 1)
-                    zsum[k] += (sm[i, j] - lv[ii, jj]) / sv[ii, jj]
-                    xsum[k] += (sm[i, j] - lv[ii, jj]) * cell_area[j]
+                    d = sm[i, j] - lv[ii, jj]
+                    zsum[k] += d / sv[ii, jj]
+                    xsum[k] += d * cell_area[j]
                 elif mode == 2:
                     zsum[k] += (sm[i, j] - mu[i]) / sg[i]
     return count, area, zsum, xsum
@@ -850,7 +858,7 @@ def shadow_rescue(obstacles, olab, faint, frame, smoothed, ground_mask, ground_o
         return obstacles, olab
     sel = _select(lab, fm, good)
     p2 = dataclasses.replace(params, min_pixels=int(params.rescue_min_pixels), open_px=0, min_contrast_sigma=0.0,
-                             min_evidence_m2=0.0)
+                             evidence="sigma", min_evidence_m2=0.0)
     ob2, lab2 = find_obstacles(sel, frame, smoothed, ground_mask, ground_onset_m, p2, ground_level, background,
                                level=level)
     if not ob2:
@@ -871,6 +879,12 @@ def altitude_from_onset(onset_range_m: float, params: ObstacleParams = ObstacleP
     if not np.isfinite(onset_range_m) or onset_range_m <= 0:
         return math.nan
     return float(onset_range_m * math.sin(math.radians(params.tilt_deg + params.vertical_beam_deg / 2)))
+
+
+def _dynamic_range(level) -> float:
+    """``level``'s dynamic range when it knows one (a positive finite number), else NaN."""
+    d = float(getattr(level, "dynamic_range", math.nan)) if level is not None else math.nan
+    return d if 0 < d < math.inf else math.nan
 
 
 def fan_area_m2(frame) -> float:
@@ -907,7 +921,7 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     Returns ``(obstacles, label_image)``: a list of dicts (``range_m``, ``bearing_deg``, ``area_m2``,
     ``size_m``, ``height_m``, ``n_pixels``, ``contrast_sigma``, ``evidence_m2`` (the range
     evidence of :class:`ObstacleParams` ``evidence``; NaN without a ``level`` that knows the frame's
-    dynamic range), ``box`` (polar: beam0, beam1, bin0, bin1 inclusive), ``px``: the input
+    dynamic range; in cells on a frame in pixel units), ``box`` (polar: beam0, beam1, bin0, bin1 inclusive), ``px``: the input
     picture's bounding box ``{"col", "row", "w", "h"}``) and an int32 image, 0 off
     every obstacle and ``k + 1`` on obstacle ``k``.
     """
@@ -949,12 +963,12 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     keep = (count >= params.min_pixels) & ((area >= min_area_m2(frame, params)) if frame.units == "m" else True)
     keep[0] = False
     contrast = np.full(n, math.nan)
-    dyn = float(getattr(level, "dynamic_range", math.nan)) if mode == 1 else math.nan
-    evidence = xsum / dyn if math.isfinite(dyn) and dyn > 0 else np.full(n, math.nan)
+    dyn = _dynamic_range(level) if mode == 1 else math.nan
+    evidence = xsum / dyn if dyn > 0 else np.full(n, math.nan)
     if mode:
         contrast = zsum / np.maximum(count, 1)
         keep &= contrast >= params.min_contrast_sigma
-        if params.evidence == "range" and math.isfinite(dyn) and dyn > 0:
+        if params.evidence == "range" and dyn > 0:
             if params.min_range_evidence_m2 > 0 and frame.units == "m":
                 over = evidence >= params.min_range_evidence_m2
                 if params.sigma_evidence_fraction > 0:
@@ -1073,7 +1087,8 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
     ``gmask``) darker than ``L - dark_k S``, and the number of such probe cells. ``prof`` (per
     range bin, empty: none) floors ``L`` (:class:`LocalParams` ``range_profile``). Also, as
     :func:`_component_sums` (mode 1) sums them over the same cells in the same order, the summed
-    ``cell_area`` of the cells' columns and their summed contrast against ``lv`` alone."""
+    ``cell_area`` of the cells' columns, their summed contrast against ``lv`` alone and their summed
+    excess over ``lv`` times ``cell_area``."""
     nb, nr = lab.shape
     has_p = len(prof) == nr
     li, lj = lv.shape
@@ -1100,8 +1115,9 @@ def _cluster_evidence(s, m, lab, n, lv, sv, prof, bb, br, gmask, probe, gap, dar
                 z = (s[i, j] - base) / sv[ii, jj]
                 count[k] += 1
                 area[k] += cell_area[j]
-                zsum[k] += (s[i, j] - lv[ii, jj]) / sv[ii, jj]
-                xsum[k] += (s[i, j] - lv[ii, jj]) * cell_area[j]
+                d = s[i, j] - lv[ii, jj]
+                zsum[k] += d / sv[ii, jj]
+                xsum[k] += d * cell_area[j]
                 if z > zmax[k]:
                     zmax[k] = z
                 if stamp[k] != i:
@@ -1145,9 +1161,10 @@ def _cell_area(frame, nr: int) -> np.ndarray:
 
 def _evidence(candidates, frame, smoothed, level, ground_mask, params):
     """:func:`significant_clusters`' clusters and their evidence: ``None`` (no cluster) or ``(m,
-    n, lab, good, count, zmax, share, area, zsum)`` (``m`` the candidates as uint8, ``n`` and
-    ``lab`` the linked components, per label whether it is an obstacle, its cell count, peak, shadow
-    share, summed cell area and contrast; label 0 the rest)."""
+    n, lab, good, count, zmax, share, area, zsum, xsum)`` (``m`` the candidates as uint8, ``n``
+    and ``lab`` the linked components, per label whether it passes the peak, shadow or strong rule,
+    its cell count, peak, shadow share, summed cell area, contrast and excess times cell area;
+    label 0 the rest)."""
     m = np.ascontiguousarray(candidates, dtype=np.uint8)
     nb, nr = m.shape
     n, lab = _linked_components(m, params.link_px)
@@ -1169,11 +1186,11 @@ def _evidence(candidates, frame, smoothed, level, ground_mask, params):
     share = dark / np.maximum(tot, 1)
     shadow = (tot >= params.shadow_min_probe) & (share >= params.shadow_share)
     k = peak_threshold(zmax[1:], count[1:], params)
-    good = (count >= params.min_cells) & ((zmax >= k) | (shadow & (zmax >= params.k_peak_shadow)))
-    dyn = float(getattr(level, "dynamic_range", math.nan))
-    if params.evidence == "range" and params.strong_evidence_fraction > 0 and math.isfinite(dyn) and dyn > 0 \
-            and frame.units == "m":
-        good |= (count >= params.min_cells) & (xsum >= params.strong_evidence_fraction * fan_area_m2(frame) * dyn)
+    ok = (zmax >= k) | (shadow & (zmax >= params.k_peak_shadow))
+    dyn = _dynamic_range(level)
+    if params.evidence == "range" and params.strong_evidence_fraction > 0 and dyn > 0 and frame.units == "m":
+        ok |= xsum >= params.strong_evidence_fraction * fan_area_m2(frame) * dyn
+    good = (count >= params.min_cells) & ok
     good[0] = False
     return m, n, lab, good, count, zmax, share, area, zsum, xsum
 
@@ -1211,7 +1228,9 @@ def significant_clusters(candidates: np.ndarray, frame, smoothed: np.ndarray, le
     cluster rather than of single cells (see :class:`ObstacleParams`): at least ``min_cells`` cells
     and a peak of the frame's threshold (:func:`peak_threshold`: ``k_peak`` sigmas or, where the
     frame's speckle is well behaved, down to ``k_peak_min``) above the surroundings, or
-    ``k_peak_shadow`` with a shadow behind it on the fitted ground. Returns ``(mask uint8, info)``,
+    ``k_peak_shadow`` with a shadow behind it on the fitted ground, or (``evidence`` "range") a
+    summed echo of ``strong_evidence_fraction`` of the fan whatever its peak; the evidence floors
+    are :func:`find_obstacles`'. Returns ``(mask uint8, info)``,
     ``info`` per kept cluster its peak and shadow share (for tests and diagnostics)."""
     params = params or ObstacleParams()
     ev = _evidence(candidates, frame, smoothed, level, ground_mask, params)
@@ -1329,9 +1348,11 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
     """The chain's obstacle stage (:func:`~sonarkit.fls.pipeline.classify_frame`): ``(obstacles,
     label_image, bright)``, ``bright`` the cells that stand out from their surroundings (no ground)."""
 
-    if params.detector != "evidence" and local.floor != "bearing":
-        # the old detector and its shadow rescue keep the floor their figures were measured with
+    if params.detector != "evidence":
+        # the old detector and its shadow rescue keep the floor and the evidence their figures were
+        # measured with
         local = dataclasses.replace(local, floor="bearing")
+        params = dataclasses.replace(params, evidence="sigma")
     level = fine = local_level(s, bg, local)
     if params.detector == "evidence" and params.detect_coarse > 1:
         level = coarse_level(fine, bg, params.detect_coarse, keep=gmask if gmask.any() else None)
@@ -1352,8 +1373,7 @@ def obstacle_stage(frame, s, bg, observed, gmask, g_level, params: ObstacleParam
         # clusters' zeroed: find_obstacles' own sums over that mask would be zero there)
         m, n, lab, good, count, _, _, area, zsum, xsum = ev
         p2 = dataclasses.replace(params, open_px=0, min_pixels=1)
-        sums = (np.where(good, count, 0), np.where(good, area, 0.0), np.where(good, zsum, 0.0),
-                np.where(good, xsum, 0.0))
+        sums = tuple(np.where(good, a, 0) for a in (count, area, zsum, xsum))
         obstacles, olab = find_obstacles(m, frame, s, gmask, onset, p2, g_level, bg, level=level,
                                          components=(n, lab), _sums=sums)
         if params.grow_coarse > 1 and obstacles:
