@@ -367,6 +367,24 @@ def test_range_evidence_is_the_same_from_the_evidence_pass_and_from_find_obstacl
         assert b["contrast_sigma"] == pytest.approx(a["contrast_sigma"], rel=1e-9)
 
 
+def test_the_dynamic_range_is_measured_over_the_cells_with_data():
+    """Cells of 0 (no data: outside a fan's picture) do not count: a frame with a third of its
+    cells empty has the dynamic range of its other cells, not the lower median's larger one."""
+    s = smooth(_ground(7))
+    cut = s.copy()
+    cut[:, :100] = 0.0
+    lv = local_level(cut, _bg())
+    bb, br = lv.bb, lv.br
+    d = cut[bb // 2::bb, br // 2::br].ravel()            # the decimated cells it measures on
+    seen = np.sort(d[d > 0])
+    want = seen[int(0.999 * (len(seen) - 1))] - seen[int(0.5 * (len(seen) - 1))]
+    srt = np.sort(d)
+    with_empty = srt[int(0.999 * (len(d) - 1))] - srt[int(0.5 * (len(d) - 1))]
+    assert lv.dynamic_range == pytest.approx(want, rel=1e-3)
+    assert with_empty > 1.1 * want                       # the empty cells would have pulled the median down
+    assert math.isnan(local_level(np.zeros_like(s), _bg()).dynamic_range)
+
+
 def test_without_a_dynamic_range_the_sigma_evidence_applies():
     """A level that knows no dynamic range (built by hand; a frame flat to its 99.9th percentile)
     gives NaN range evidence and the sigma floor; ``evidence`` "sigma" has no strong path."""

@@ -62,7 +62,7 @@ class ObstacleParams:
         dropped. 0.01, chosen on half the ARIS frames (the blocks of 100 frames 0-99, 200-299,
         ...: 968 frames) as the floor midway in the band where at least 80 % of the boxes are
         found at under one obstacle outside the boxes a frame, with ``strong_evidence_fraction``:
-        81.9 % of 2,021 boxes at 0.85 outside a box a frame there, 81.7 % of 1,861 at 0.91 on the
+        81.9 % of 2,021 boxes at 0.85 outside a box a frame there, 81.7 % of 1,861 at 0.92 on the
         other 900 frames (the sigma floor: 78.7 / 77.8 % at 0.92 / 0.99). On the simulated
         90 m BlueView frames (seeds 62 / 63) it keeps every cluster the fan's share keeps: the
         figures are those of the sigma floor, detection for detection; on the second simulator's
@@ -306,14 +306,12 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     n1, n2 = d.shape
     flat = d.ravel()
     n = flat.size
-    ks = [int(0.005 * (n - 1)), int(0.5 * (n - 1)), int(0.995 * (n - 1)), int(0.999 * (n - 1))]
-    if n >= 2 and np.isfinite(flat).all():
-        # the order statistics from one histogram pass (the same values as np.partition's)
-        from .background import order_stats
-        lo, med, hi, top = (float(x) for x in order_stats(flat, np.array(ks, np.int64)))
-    else:
-        part = np.partition(flat, ks)
-        lo, med, hi, top = (float(part[k]) for k in ks)
+    ks = [int(0.005 * (n - 1)), int(0.995 * (n - 1))]
+    lo, hi = _order_stats(flat, ks)
+    # the dynamic range over the cells with data (0 is "no data": outside a fan's picture)
+    seen = flat[flat > 0]
+    med, top = _order_stats(seen, [int(0.5 * (len(seen) - 1)), int(0.999 * (len(seen) - 1))]) \
+        if len(seen) >= 2 else (math.nan, math.nan)
     hi = max(hi, lo + 1e-6)
     scale = 255.0 / (hi - float(lo))
     q = np.clip((d - np.float32(lo)) * np.float32(scale) + 0.5, 0, 255).astype(np.uint8)
@@ -330,6 +328,16 @@ def local_level(smoothed: np.ndarray, background=None, params: LocalParams = Loc
     dyn = top - med if np.isfinite(top - med) and top > med else math.nan
     return LocalLevel(lv, sv, bb, br, (nb, nr), prof, _quant=(q, lq, sq, float(lo), float(scale), k),
                       floor=params.floor, dynamic_range=dyn)
+
+
+def _order_stats(flat: np.ndarray, ks: list) -> tuple:
+    """The ``ks``-th smallest values of ``flat`` (float32), as floats: one histogram pass when
+    they are all finite (the same values as ``np.partition``'s), else ``np.partition``."""
+    if len(flat) >= 2 and np.isfinite(flat).all():
+        from .background import order_stats
+        return tuple(float(x) for x in order_stats(flat, np.array(ks, np.int64)))
+    part = np.partition(flat, ks)
+    return tuple(float(part[k]) for k in ks)
 
 
 def _median_mad(q: np.ndarray, k: int):
@@ -405,8 +413,8 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
 class LocalLevel:
     """:func:`local_level`'s answer on the decimated grid: ``level`` and ``spread`` of cell
     ``(b, r)`` are those of ``(b // block[0], r // block[1])`` (clipped to the grid).
-    ``dynamic_range``: the frame's 99.9th percentile less its median (on the same decimated cells,
-    those outside the fan included; NaN when unknown), the unit of the range evidence
+    ``dynamic_range``: the frame's 99.9th percentile less its median (on the same decimated cells
+    that hold data, over 0; NaN when unknown), the unit of the range evidence
     (:class:`ObstacleParams` ``evidence``)."""
 
     level: np.ndarray
