@@ -214,9 +214,14 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     assert "standing out" in (tmp_path / "ev" / "summary.md").read_text()
 
 
-def test_cli_evaluate_without_interference_writes_strict_json(tmp_path, capsys):
+def test_cli_evaluate_without_interference_writes_strict_json(tmp_path, capsys, monkeypatch):
     """A set with no modem and no pulse frame: their detection shares are null (no frames to
-    share), not NaN, so the summary parses with a strict reader."""
+    share), not NaN, so the summary parses with a strict reader. (The training-frames experiment,
+    12 of this test's 13 s, is left out: it shares nothing.)"""
+    import sonarkit.eval.fls as evf
+
+    monkeypatch.setattr(evf, "background_experiment", lambda bs, **kw: {
+        "by_training_frames": {}, "histogram_fit_rms": None, "n_test_per_site": 0, "sites": []})
     code, _, err = run(["sim", "fls", "--out", str(tmp_path / "s"), "--frames", "4", "--seed", "3",
                         "--modem-rate", "0", "--pulse-rate", "0"], capsys)
     assert code == 0, err
