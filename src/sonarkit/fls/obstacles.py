@@ -60,8 +60,9 @@ class ObstacleParams:
         applies.
     min_range_evidence_m2: (``evidence`` "range"; 0: off) clusters of less range evidence are
         dropped. 0.01, chosen on half the ARIS frames (the blocks of 100 frames 0-99, 200-299,
-        ...: 968 frames) as the floor midway in the band where at least 80 % of the boxes are
-        found at under one obstacle outside the boxes a frame, with ``strong_evidence_fraction``:
+        ...: 968 frames): with ``strong_evidence_fraction``, every floor from 0.009 to 0.0105
+        finds at least 80 % of the boxes there at under one obstacle outside the boxes a frame,
+        and 0.01 leaves the larger margin to the outside count (it varies more between halves):
         81.9 % of 2,021 boxes at 0.85 outside a box a frame there, 81.7 % of 1,861 at 0.92 on the
         other 900 frames (the sigma floor: 78.7 / 77.8 % at 0.92 / 0.99). On the simulated
         90 m BlueView frames (seeds 62 / 63) it keeps every cluster the fan's share keeps: the
