@@ -74,21 +74,21 @@ class ObstacleParams:
         the fan): a large echo far over quiet surroundings but faint against the frame's
         brightest, as the ropes and poles in dark water beside a bright tank wall of the shipped
         Gemini frame (0.35-1.16 sigma m2 against 0.21 on its 120 degree, 2 m fan; range evidence
-        0.002-0.009). 0.05: 0.22-0.31 sigma m2 on the ARIS frames, where any fixed floor from 0.15 to
-        0.4 gives 81.8-81.9 % of the boxes at 0.88-0.89 outside a frame; on the 40-90 m fans of
-        the simulators (1,300-6,700 m2) no cluster reaches it, where a fixed 0.3 sigma m2 kept
+        0.002-0.009). 0.05: 0.22-0.31 sigma m2 on the ARIS frames, where any fixed floor from
+        0.15 to 0.4 gives 81.8-81.9 % of the boxes at 0.88-0.89 outside a frame; on the 40-90 m
+        fans of the simulators (1,300-6,700 m2) no cluster reaches it, where a fixed 0.3 sigma m2 kept
         back most of the false echoes the range floor drops on the second simulator (100
         frames, seeds 1 / 2: 1,455 / 1,508 detections against 1,278 / 1,337).
     strong_evidence_fraction: (``evidence`` "range"; 0: off) a cluster of at least
         ``min_cells`` whose range evidence reaches this share of the fan's area is an obstacle
-        whatever its peak (the floors above still apply): an extended echo (a wall along the range, a tyre seen close, a chain)
-        that the local window follows stands only a few sigmas over it, but its summed echo is
-        large. 0.002 (0.009-0.012 m2 on the ARIS frames' 24-30 degree fans to 5 m, 4.5-6.2 m2; so
-        on the narrower fans the 0.01 m2 floor binds first; about 13 m2 on
-        a 95 degree, 90 m BlueView one, where it changes no detection of the simulated seeds 62 /
-        63). On the ARIS frames' chosen half,
-        with the floor at 0.009, from 81.6 to 84.5 % of the boxes at 0.93 -> 0.95 outside a
-        frame (other half 81.0 -> 83.6 % at 1.01 -> 1.04): walls most.
+        whatever its peak (the floors above still apply): an extended echo (a wall along the
+        range, a tyre seen close, a chain) that the local window follows stands only a few
+        sigmas over it, but its summed echo is large. 0.002: 0.009-0.012 m2 on the ARIS frames'
+        24-30 degree fans to 5 m (4.5-6.2 m2; so on the narrower fans the 0.01 m2 floor binds
+        first), about 13 m2 on a 95 degree, 90 m BlueView one, where it changes no detection of
+        the simulated seeds 62 / 63. On the ARIS frames' chosen half, with the floor at 0.009,
+        from 81.6 to 84.5 % of the boxes at 0.93 -> 0.95 outside a frame (other half 81.0 ->
+        83.6 % at 1.01 -> 1.04): walls most.
     min_evidence_m2: (``evidence`` "sigma", and "range" on a frame without a dynamic range; ours,
         issue 9; 0: off) clusters whose area times their mean contrast (local sigmas) is under
         this are dropped, in sigma m2: the echo's evidence summed over its
@@ -930,8 +930,9 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
     Returns ``(obstacles, label_image)``: a list of dicts (``range_m``, ``bearing_deg``, ``area_m2``,
     ``size_m``, ``height_m``, ``n_pixels``, ``contrast_sigma``, ``evidence_m2`` (the range
     evidence of :class:`ObstacleParams` ``evidence``; NaN without a ``level`` that knows the frame's
-    dynamic range; in cells on a frame in pixel units), ``box`` (polar: beam0, beam1, bin0, bin1 inclusive), ``px``: the input
-    picture's bounding box ``{"col", "row", "w", "h"}``) and an int32 image, 0 off
+    dynamic range; in cells on a frame in pixel units), ``box`` (polar: beam0, beam1, bin0, bin1
+    inclusive), ``px``: the input picture's bounding box ``{"col", "row", "w", "h"}``) and an
+    int32 image, 0 off
     every obstacle and ``k + 1`` on obstacle ``k``.
     """
     import cv2
@@ -966,9 +967,9 @@ def find_obstacles(unexplained: np.ndarray, frame, smoothed: Optional[np.ndarray
         # (internal: the evidence detector's sums over the same cells, in the same order)
         count, area, zsum, xsum = _sums
     else:
-        count, area, zsum, xsum = _component_sums(m, lab, n, np.ascontiguousarray(cell_area, dtype=np.float64), mode, sm,
-                                            np.ascontiguousarray(lv_a, dtype=np.float32),
-                                            np.ascontiguousarray(sv_a, dtype=np.float32), bbi, bri, mu, sg)
+        count, area, zsum, xsum = _component_sums(m, lab, n, np.ascontiguousarray(cell_area, dtype=np.float64),
+                                                  mode, sm, np.ascontiguousarray(lv_a, dtype=np.float32),
+                                                  np.ascontiguousarray(sv_a, dtype=np.float32), bbi, bri, mu, sg)
     keep = (count >= params.min_pixels) & ((area >= min_area_m2(frame, params)) if frame.units == "m" else True)
     keep[0] = False
     contrast = np.full(n, math.nan)
