@@ -82,12 +82,31 @@ def test_random_seabeds_vary():
     assert any(len(s.obstacles) == 0 for s in scenes) and any(len(s.obstacles) >= 3 for s in scenes)
 
 
+def test_an_obstacle_as_clipped_as_its_bed_stands_out_by_nothing():
+    """The truth's contrast is measured on the display the chain sees: a box 20 dB over a bright
+    bed on a linear 8-bit display is clipped with the bed around it and stands out by under 3
+    sigmas, the same scene on a log display by far more; the contrast's own speckle draws leave
+    the frame as it was."""
+    kw = dict(altitude_m=5.0, tilt=math.radians(8.0), range_max_m=60.0, texture_db=0.5, bed_db=25.0,
+              background_counts=45.0, obstacles=((40.0, 0.0, 3.0, 1.0, 20.0),))
+    f_lin, _, ids, t_lin = render_seabed(SeabedScene(display="linear", **kw), np.random.default_rng(1))
+    _, _, _, t_log = render_seabed(SeabedScene(display="log", **kw), np.random.default_rng(1))
+    box = ids == 1
+    assert (f_lin.polar[box] >= 255).mean() > 0.9                    # the box clipped ...
+    c_lin, c_log = t_lin["obstacles"][0]["contrast_sigma"], t_log["obstacles"][0]["contrast_sigma"]
+    assert c_lin < 3.0 < c_log, (c_lin, c_log)
+    f2, _, _, _ = render_seabed(SeabedScene(display="linear", **kw), np.random.default_rng(1))
+    assert np.array_equal(f2.polar, f_lin.polar)
+
+
 def test_cli_eval_fls_seabed(capsys, tmp_path):
     code, out, err = run(["eval", "fls-seabed", "--frames", "3", "--seed", "2", "--json", "--out", str(tmp_path / "o")],
                          capsys)
     assert code in (0, None)
     doc = json.loads(out)
     assert doc["variants"]["default"]["ground_frames"] == 3
+    d = doc["variants"]["default"]
+    assert d["obstacles_detectable"] <= d["obstacles_true"] and d["obstacles_found_detectable"] <= d["obstacles_found"]
     assert json.loads((tmp_path / "o" / "eval_fls_seabed.json").read_text())["seed"] == 2
     code, out, err = run(["eval", "fls-seabed", "--frames", "0"], capsys)
     assert one_line_error(code, err)

@@ -60,6 +60,9 @@ def evaluate_seabed(n_frames: int = 100, seed: int = 1, progress: Optional[Calla
             "ground_frames": s["details"]["ground_frames"], "ground_classes": g.get("classes"),
             "ground_good_or_excellent_strict": s["details"].get("ground_good_or_excellent_strict"),
             "obstacle_recall": s["obstacle_recall"], "obstacles_true": o["true_1m_labelled"], "obstacles_found": o["found"],
+            "obstacles_detectable": o["detectable"]["n"], "obstacles_found_detectable": o["detectable"]["found"],
+            "obstacle_recall_detectable": o["detectable"]["recall"],
+            "detectable_min_contrast_sigma": o["detectable"]["min_contrast_sigma"],
             "obstacle_precision": s["obstacle_precision"], "obstacles_detected": o["detected"],
             "background_explained": s["background_explained"],
             "modem_false_positive": s["modem"]["false_positive"], "pulse_false_positive": s["pulse"]["false_positive"],
@@ -70,11 +73,18 @@ def evaluate_seabed(n_frames: int = 100, seed: int = 1, progress: Optional[Calla
 def seabed_table(res: dict) -> str:
     lines = [f"FLS frames of the second simulator ({res['n_frames']} frames, seed {res['seed']}); shipped model, "
              "each frame's own background:", "",
-             "| variant | what | ground good or excellent | obstacles >= 1 m found | precision | background within 3 sigma "
-             "| modem / pulse false positives |", "|---|---|---|---|---|---|---|"]
+             "| variant | what | ground good or excellent | obstacles >= 1 m found | of those standing out | precision "
+             "| background within 3 sigma | modem / pulse false positives |", "|---|---|---|---|---|---|---|---|"]
     for name, v in res["variants"].items():
         lines.append(f"| `{name}` | {v['what']} | {_pct(v['ground_good_or_excellent'])} of {v['ground_frames']} | "
-                     f"{_pct(v['obstacle_recall'])} of {v['obstacles_true']} | {_pct(v['obstacle_precision'])} of "
+                     f"{_pct(v['obstacle_recall'])} of {v['obstacles_true']} | "
+                     f"{_pct(v['obstacle_recall_detectable'])} of {v['obstacles_detectable']} | "
+                     f"{_pct(v['obstacle_precision'])} of "
                      f"{v['obstacles_detected']} | {_pct(v['background_explained'])} | "
                      f"{_pct(v['modem_false_positive'])} / {_pct(v['pulse_false_positive'])} |")
+    v = next(iter(res["variants"].values()), None)
+    if v is not None:
+        lines += ["", f"Standing out: the obstacles whose echo stands {v['detectable_min_contrast_sigma']:g} sigmas or more "
+                  "over its surroundings on the smoothed display, the display's clipping included "
+                  "(`sonarkit.sim.seabed.obstacle_contrast`); the column before counts every obstacle of 1 m or more."]
     return "\n".join(lines)

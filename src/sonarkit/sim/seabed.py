@@ -20,7 +20,9 @@ its own physics so that the chain's ground and obstacle figures can be checked b
 Truth per cell: ``ground`` where the bed's noise-free amplitude stands 3 standard deviations of
 the *smoothed* frame's speckle over the background's (5 x 5 Gaussian, as the chain and an
 annotator's eye integrate; the speckle measured on a noise-only frame of the same receiver),
-``obstacle`` (with the obstacle's id) where the box's echo is, ``background`` elsewhere in the fan. The frames are BlueView-like (95 degrees, 1024 beams x 461 bins) so that
+``obstacle`` (with the obstacle's id) where the box's echo is, ``background`` elsewhere in the fan;
+per obstacle its ``contrast_sigma``, how far it stands out on the smoothed display, the 8-bit
+clipping included (:func:`obstacle_contrast`). The frames are BlueView-like (95 degrees, 1024 beams x 461 bins) so that
 the shipped model applies; the range is drawn from 40 to 90 m.
 """
 
@@ -33,7 +35,7 @@ import numpy as np
 
 from ..core.fls import LABELS, FLSFrame
 
-__all__ = ["SeabedScene", "random_seabed", "render_seabed"]
+__all__ = ["SeabedScene", "random_seabed", "render_seabed", "obstacle_contrast"]
 
 
 @dataclass(frozen=True)
@@ -139,11 +141,11 @@ def render_seabed(sc: SeabedScene, rng: np.random.Generator, index: int = 0):
     gain = np.polynomial.polynomial.polyval(b / (sc.fov / 2), np.asarray(sc.bearing_gain_db))
     mean_power = (1.0 + bed + obj) * (10 ** (gain / 10))[:, None]
 
-    def amplitude(mp):
+    def amplitude(mp, g=rng):
         if sc.speckle == "k":
-            p = mp * rng.gamma(sc.k_shape, 1.0 / sc.k_shape, (nb, nr)) * rng.exponential(1.0, (nb, nr))
+            p = mp * g.gamma(sc.k_shape, 1.0 / sc.k_shape, (nb, nr)) * g.exponential(1.0, (nb, nr))
         else:
-            p = mp * rng.exponential(1.0, (nb, nr))
+            p = mp * g.exponential(1.0, (nb, nr))
         a = np.sqrt(p).astype(np.float32)
         if sc.psf_px > 0:
             a = cv2.GaussianBlur(a, (0, 0), sigmaX=sc.psf_px, sigmaY=sc.psf_px, borderType=cv2.BORDER_REFLECT)
@@ -154,18 +156,62 @@ def render_seabed(sc: SeabedScene, rng: np.random.Generator, index: int = 0):
     # measured on a noise-only frame of the same receiver: what an annotator sees as ground
     quiet = cv2.GaussianBlur(amplitude(np.ones((nb, nr))), (5, 5), 0)
     cv_s = float(quiet.std() / max(float(quiet.mean()), 1e-9))
-    if sc.display == "log":
-        counts = sc.background_counts + 6.0 * 10 * np.log10(np.maximum(a, 1e-6) ** 2)
-    else:
-        counts = sc.background_counts * a / 0.886
-    counts = np.clip(np.rint(counts), 1, 255).astype(np.float32)       # 0 is "no data"
+
+    def display(a):
+        if sc.display == "log":
+            c = sc.background_counts + 6.0 * 10 * np.log10(np.maximum(a, 1e-6) ** 2)
+        else:
+            c = sc.background_counts * a / 0.886
+        return np.clip(np.rint(c), 1, 255).astype(np.float32)          # 0 is "no data"
+
+    counts = display(a)
     labels = np.full((nb, nr), LABELS["background"], np.uint8)
     labels[np.sqrt(1.0 + bed) >= 1.0 + 3.0 * cv_s] = LABELS["ground"]   # 3 sigmas of the smoothed speckle
     labels[ids > 0] = LABELS["obstacle"]
     frame = FLSFrame(polar=counts, bearings=b, ranges=r, index=index, source="seabed")
     present = {int(v) for v in np.unique(ids) if v}
+    contrast = obstacle_contrast(lambda g: cv2.GaussianBlur(display(amplitude(mean_power, g)), (5, 5), 0), ids,
+                                 np.random.default_rng([index, 404, 17]))
     truth = {"index": index, "site": "seabed", "modem": False, "pulse": False,
              "altitude_m": sc.altitude_m, "tilt_deg": math.degrees(sc.tilt), "roll_deg": math.degrees(sc.roll),
              "display": sc.display, "speckle": sc.speckle, "cv_smoothed": cv_s,
-             "obstacles": [dict(o, contrast_sigma=None, visible=o["id"] in present) for o in truth_obs]}
+             "obstacles": [dict(o, contrast_sigma=contrast.get(o["id"]), visible=o["id"] in present)
+                           for o in truth_obs]}
     return frame, labels, ids, truth
+
+
+def obstacle_contrast(draw, ids: np.ndarray, rng: np.random.Generator, n_draws: int = 6,
+                      margin: tuple = (6, 12), peak_q: float = 90.0) -> dict:
+    """Per obstacle id on ``ids``, how far its echo stands out from its surroundings on the frame
+    as the chain sees it: ``draw(g)`` renders the scene's smoothed display (counts, clipped to
+    8 bits) with the speckle drawn from ``g``; over ``n_draws`` renders (from ``rng``, apart from
+    the frame's own draws), ``E`` the mean and ``S`` the spread per cell. The contrast is
+    ``(a - L) / sqrt(S_s^2 + T^2)``: ``a`` the ``peak_q`` percentile of ``E`` over the obstacle's
+    cells, ``L`` and ``T`` the median and robust sigma (1.4826 MAD) of ``E`` over the cells within
+    ``margin`` (beams, bins) of its bounding box on no obstacle (its surroundings and their
+    texture), ``S_s`` the median of ``S`` there (the speckle). The display's clipping is in it:
+    a box as saturated as the bed around it stands out by nothing. An evaluation can filter on it
+    (``sonarkit.eval.fls``: 3 sigmas), and report the unfiltered figure beside it."""
+    out = {}
+    if ids is None or not ids.any():
+        return out
+    stack = np.stack([draw(rng) for _ in range(max(2, int(n_draws)))])
+    E = stack.mean(axis=0)
+    S = stack.std(axis=0, ddof=1)
+    nb, nr = ids.shape
+    mb, mr = int(margin[0]), int(margin[1])
+    for k in (int(v) for v in np.unique(ids) if v):
+        rr, cc = np.nonzero(ids == k)
+        i0, i1 = max(0, int(rr.min()) - mb), min(nb, int(rr.max()) + 1 + mb)
+        j0, j1 = max(0, int(cc.min()) - mr), min(nr, int(cc.max()) + 1 + mr)
+        sur = ids[i0:i1, j0:j1] == 0
+        if not sur.any():
+            continue
+        v = E[i0:i1, j0:j1][sur]
+        L = float(np.median(v))
+        T = 1.4826 * float(np.median(np.abs(v - L)))
+        Ss = float(np.median(S[i0:i1, j0:j1][sur]))
+        den = math.sqrt(Ss * Ss + T * T)
+        a = float(np.percentile(E[rr, cc], peak_q))
+        out[k] = round((a - L) / den, 2) if den > 0 else (0.0 if a <= L else math.inf)
+    return out
