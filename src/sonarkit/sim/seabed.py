@@ -213,5 +213,5 @@ def obstacle_contrast(draw, ids: np.ndarray, rng: np.random.Generator, n_draws: 
         Ss = float(np.median(S[i0:i1, j0:j1][sur]))
         den = math.sqrt(Ss * Ss + T * T)
         a = float(np.percentile(E[rr, cc], peak_q))
-        out[k] = round((a - L) / den, 2) if den > 0 else (0.0 if a <= L else math.inf)
+        out[k] = round(min((a - L) / max(den, 1e-6), 1e3), 2)        # (flat surroundings: at most 1000)
     return out
