@@ -105,6 +105,15 @@ def pytest_report_header(config):
     return f"sonarkit real samples: {DATA} ({state}); {mode}"
 
 
+def read_all_quietly(read, path) -> list:
+    """Everything ``read(path)`` yields, with any warning an error (an intact file warns of nothing)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return list(read(path))
+
+
 def fuzz_case(blob: bytes, rng: np.random.Generator, header_bytes: int = 0) -> bytes:
     """One mutated copy of ``blob``: the campaign's :func:`mutate`, a zeroed region, a region of
     garbage, bit flips, (with ``header_bytes``) random bytes in the file's first ``header_bytes``,

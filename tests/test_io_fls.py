@@ -11,7 +11,7 @@ import warnings
 import numpy as np
 import pytest
 
-from conftest import real_file
+from conftest import read_all_quietly, real_file
 from sonarkit.core.errors import FormatError, InputError, TruncatedDataWarning
 from sonarkit.core.fls import FLSFrame, InputGeometry
 from sonarkit.io.fls import FRAME_EXTENSIONS, detect, read_frames
@@ -110,9 +110,7 @@ def test_oculus_viewpoint_logs(tmp_path, container, compress):
     write_oculus(p, frames, version=2, data_bits=16, container=container, compress=compress)
     head = p.read_bytes()[:16]
     assert head == b"SQLite format 3\x00" if container == "sqlite" else head[:4] == b"\x44\x33\x22\x11"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        got = list(read_frames(p))
+    got = read_all_quietly(read_frames, p)
     assert len(got) == 12
     for a, b in zip(frames, got):
         np.testing.assert_array_equal(a.polar, b.polar)
