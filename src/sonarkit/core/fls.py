@@ -209,9 +209,28 @@ def fan_to_cartesian(frame: FLSFrame, polar: Optional[np.ndarray] = None, height
         flat[:-1] = s.ravel()
         flat[-1] = 0
         out = flat[idx]
+    elif interp == cv2.INTER_LINEAR:
+        # the tables in cv2's fixed-point form, converted once (cv2.remap converts float tables to
+        # it block by block on every call: the same output)
+        m1, m2 = _fixed_tables(np.ascontiguousarray(frame.bearings, dtype=float).tobytes(), frame.range_min,
+                               frame.bin_length, frame.n_bins, int(height_px))
+        out = cv2.remap(s, m1, m2, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     else:
         out = cv2.remap(s, map_col, map_row, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return CartesianImage(image=out, resolution=res, x_max=x_max, y_min=y_min)
+
+
+@lru_cache(maxsize=16)
+def _fixed_tables(bearing_key: bytes, r0: float, dr: float, n_bins: int, height_px: int):
+    """:func:`cartesian_tables`' maps as ``cv2.convertMaps`` gives them for a bilinear remap
+    (CV_16SC2 cells and their interpolation-table indices), read-only."""
+    import cv2
+
+    map_col, map_row, _ = cartesian_tables(bearing_key, r0, dr, n_bins, height_px)
+    m1, m2 = cv2.convertMaps(map_col, map_row, cv2.CV_16SC2)
+    m1.setflags(write=False)
+    m2.setflags(write=False)
+    return m1, m2
 
 
 @lru_cache(maxsize=16)

@@ -397,8 +397,10 @@ def coarse_level(level: "LocalLevel", background=None, coarse: int = 3, keep=Non
     lc, sc = _median_mad(qc, kc)
 
     def up(a):
-        a = np.repeat(np.repeat(a, c, 0), c, 1)
-        return np.pad(a, ((0, max(0, n1 - a.shape[0])), (0, max(0, n2 - a.shape[1]))), mode="edge")[:n1, :n2]
+        # each coarse cell repeated c x c times, the last row and column carried to the grid's edge
+        ri = np.minimum(np.arange(n1) // c, a.shape[0] - 1)
+        ci = np.minimum(np.arange(n2) // c, a.shape[1] - 1)
+        return a[ri][:, ci]
 
     lc, sc = up(lc), up(sc)
     lower = lc < lq
@@ -1269,9 +1271,11 @@ def ring_columns(cand: np.ndarray, frame, params: "ObstacleParams" = None) -> np
     out = np.zeros(nr, bool)
     if params.ring_share <= 0 or frame.units != "m" or math.degrees(frame.fov) < params.ring_min_fov_deg:
         return out
-    valid = np.asarray(frame.polar) > 0
-    nv = valid.sum(axis=0)
-    frac = np.where(nv > 0, c.sum(axis=0) / np.maximum(nv, 1), 0.0)
+    from .ground import _col_counts_nb
+
+    # per range bin the candidate and the valid (picture) cells, in one compiled pass
+    nc, nv = _col_counts_nb(np.ascontiguousarray(c), np.ascontiguousarray(np.asarray(frame.polar) > 0))
+    frac = np.where(nv > 0, nc / np.maximum(nv, 1), 0.0)
     on = frac >= params.ring_share
     dr = abs(float(frame.bin_length)) if frame.bin_length else 1.0
     max_bins = max(1, int(round(params.ring_max_m / max(dr, 1e-9))))
