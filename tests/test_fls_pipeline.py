@@ -147,6 +147,13 @@ def test_model_file_errors(tmp_path):
     p.write_text(json.dumps({"format": "sonarkit-fls-model"}))         # nothing learned
     with pytest.raises(InputError, match="holds no background, interference or ground"):
         load_model(p)
+    p.write_text(json.dumps({"format": "sonarkit-fls-model", "version": 99}))
+    with pytest.raises(InputError, match="version 99, made by a newer sonarkit"):
+        load_model(p)
+    for v in ("1", 0, True):
+        p.write_text(json.dumps({"format": "sonarkit-fls-model", "version": v}))
+        with pytest.raises(InputError, match="must be a positive integer"):
+            load_model(p)
 
 
 # ------------------------------------------------------------------------------------------ CLI
@@ -860,3 +867,90 @@ def test_cli_topic_on_no_bag_says_it_changes_nothing(tmp_path, capsys):
     code, _, err = run(["fls", "classify", str(raw), "--topic", "/x", "--out", str(tmp_path / "o"), "--no-images"],
                        capsys)
     assert code == 0 and "--topic /x: no input is a ROS bag; it changes nothing" in err, err
+
+
+def test_cli_classify_refuses_an_output_inside_an_input_folder_or_beside_an_input_picture(tmp_path, capsys):
+    import cv2
+
+    d = tmp_path / "frames"
+    d.mkdir()
+    cv2.imwrite(str(d / "f0.png"), (np.random.default_rng(2).random((160, 100)) * 200 + 20).astype(np.uint8))
+    for args, why in (([str(d), "--out", str(d / "out")], "lies inside the input folder"),
+                      ([str(d / "f0.png"), "--out", str(d)], "is the folder holding the input")):
+        code, _, err = run(["fls", "classify", *args], capsys)
+        assert one_line_error(code, err) and why in err, err
+        assert sorted(p.name for p in d.iterdir()) == ["f0.png"]           # nothing written there
+    code, _, err = run(["fls", "classify", str(d / "f0.png"), "--out", str(tmp_path / "elsewhere"), "--no-images"],
+                       capsys)
+    assert code == 0, err
+
+
+def test_cli_classify_tells_recordings_of_the_same_name_apart(tmp_path, capsys):
+    """Two sets' frames.npz: each its own source name in frames.json and its own background (the
+    second set's frames 40 counts brighter give other obstacles only if they share one)."""
+    import dataclasses
+
+    from sonarkit.io.fls_npz import write_fls_npz
+    from sonarkit.sim.fls_params import SensorParams
+
+    frames, _ = simulate_set(2, seed=7, sensor=SensorParams(n_beams=256, n_bins=160))
+    bright = [dataclasses.replace(f, polar=np.clip(f.polar + 40, 0, 255).astype(f.polar.dtype)) for f in frames]
+    for name, fs in (("a", frames), ("b", bright)):
+        (tmp_path / name).mkdir()
+        write_fls_npz(tmp_path / name / "frames.npz", fs)
+    code, _, err = run(["fls", "classify", str(tmp_path / "a" / "frames.npz"), str(tmp_path / "b" / "frames.npz"),
+                        "--out", str(tmp_path / "o"), "--no-images"], capsys)
+    assert code == 0, err
+    rows = json.loads((tmp_path / "o" / "frames.json").read_text())["frames"]
+    assert [r["source"] for r in rows] == ["a/frames.npz"] * 2 + ["b/frames.npz"] * 2
+    for name, fs in (("a", frames), ("b", bright)):       # as each set classified alone
+        code, _, err = run(["fls", "classify", str(tmp_path / name / "frames.npz"), "--out", str(tmp_path / ("o" + name)),
+                            "--no-images"], capsys)
+        assert code == 0, err
+        alone = json.loads((tmp_path / ("o" + name) / "frames.json").read_text())["frames"]
+        assert [r["source"] for r in alone] == ["frames.npz"] * 2
+        both = [r for r in rows if r["source"] == f"{name}/frames.npz"]
+        assert [r["obstacles"] for r in both] == [r["obstacles"] for r in alone]
+
+
+def test_cli_sim_rerun_without_object_free_frames_leaves_none_behind(tmp_path, capsys):
+    """A set simulated again into its folder with --background-frames 0 keeps no earlier
+    background/ (fls evaluate would score the new set's background on the old frames), and the
+    evaluation then says its background figure is the scenes' own."""
+    out = tmp_path / "s"
+    common = ["sim", "fls", "--out", str(out), "--frames", "2", "--beams", "256", "--bins", "160", "--previews", "0"]
+    code, _, err = run(common + ["--background-frames", "1", "--site", "FF"], capsys)
+    assert code == 0, err
+    assert (out / "background" / "frames.npz").is_file()
+    code, _, err = run(common + ["--background-frames", "0", "--seed", "3"], capsys)
+    assert code == 0, err
+    assert not (out / "background").exists()
+    code, _, err = run(["fls", "evaluate", str(out), "--out", str(tmp_path / "ev")], capsys)
+    assert code == 0, err
+    s = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert s["details"]["background_explained_on"].startswith("the scenes' background pixels")
+    assert "no object-free frames in the set" in (tmp_path / "ev" / "summary.md").read_text()
+
+
+def test_cli_evaluate_says_its_background_figure_is_on_object_free_frames(simdir, tmp_path, capsys):
+    code, _, err = run(["fls", "evaluate", str(simdir / "test"), "--out", str(tmp_path / "ev")], capsys)
+    assert code == 0, err
+    s = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert s["details"]["background_explained_on"] == "object-free test frames"
+
+
+def test_cli_convert_names_a_forward_looking_recording_as_such(tmp_path, capsys):
+    from sonarkit.io.fls_npz import write_fls_npz
+    from sonarkit.sim.fls_params import SensorParams
+
+    frames, _ = simulate_set(1, seed=2, sensor=SensorParams(n_beams=64, n_bins=80))
+    write_fls_npz(tmp_path / "f.npz", frames)
+    code, _, err = run(["convert", str(tmp_path / "f.npz"), str(tmp_path / "o.npz")], capsys)
+    assert one_line_error(code, err) and "forward-looking sonar recording" in err and "fls classify" in err
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_cli_convert_names_a_real_oculus_capture_as_such(tmp_path, capsys):
+    oculus = real_file("oculus", "three_pings_8bit.raw")
+    code, _, err = run(["convert", str(oculus), str(tmp_path / "o.npz")], capsys)
+    assert one_line_error(code, err) and "(oculus)" in err

@@ -147,3 +147,35 @@ def test_cli_scores_the_aris_frames_from_their_xml_annotations(tmp_path, capsys)
     code, _, err = run(["fls", "classify", str(aris), "--out", str(tmp_path / "e"), "--boxes", str(tmp_path / "e0")],
                        capsys)
     assert one_line_error(code, err)
+
+
+def test_boxes_beyond_any_picture_are_refused_and_boxes_off_their_picture_named(tmp_path, capsys):
+    from sonarkit.io.boxes import MAX_BOX_PX
+
+    p = tmp_path / "b.json"
+    for field in ("x", "y", "w", "h"):
+        box = {"x": 1.0, "y": 2.0, "w": 3.0, "h": 4.0, field: 1e300}
+        p.write_text(json.dumps({"frames": {"f.png": [box]}}))
+        with pytest.raises(InputError, match=f"'{field}' 1e\\+300, beyond any picture"):
+            read_boxes(p)
+    p.write_text(json.dumps({"frames": {"f.png": [{"x": -2 * MAX_BOX_PX, "y": 0, "w": 1, "h": 1}]}}))
+    with pytest.raises(InputError, match="beyond any picture"):
+        read_boxes(p)
+    x = tmp_path / "xml"
+    x.mkdir()
+    (x / "f.xml").write_text(VOC.format(name="f.png").replace("<xmax>50</xmax>", "<xmax>5e9</xmax>"))
+    with pytest.warns(UserWarning, match="object 0 lies beyond any picture"), \
+            pytest.raises(InputError, match="none of its 1 XML files is a readable annotation"):
+        read_boxes(x)
+    # a box wholly outside its picture counts as missed, and one warning names it
+    import cv2
+
+    d = tmp_path / "pics"
+    d.mkdir()
+    cv2.imwrite(str(d / "f.png"), (np.random.default_rng(3).random((160, 100)) * 200 + 20).astype(np.uint8))
+    p.write_text(json.dumps({"frames": {"f.png": [{"x": 5000, "y": 5000, "w": 10, "h": 10}, {"x": 10, "y": 10, "w": 20, "h": 20}]}}))
+    code, _, err = run(["fls", "classify", str(d), "--boxes", str(p), "--out", str(tmp_path / "o"), "--no-images"],
+                       capsys)
+    assert code == 0, err
+    off = [ln for ln in err.splitlines() if "wholly outside their picture" in ln]
+    assert len(off) == 1 and "1 box(es)" in off[0] and "box 0 of f.png" in off[0]

@@ -55,6 +55,10 @@ def check_out_dir(out: Path) -> Path:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
+    if out.is_dir():
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise InputError(f"{out}: the output folder is not writable")
+        return out
     for parent in out.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -115,11 +119,20 @@ class Staged:
             raise Interrupted(pending_interrupt())
         try:
             if exc_type is None:
-                fresh = {f.name for f in self.dir.iterdir()}
+                # (paths relative to the folder: a pattern may reach into a sub-folder)
+                fresh = {f.relative_to(self.dir) for f in self.dir.rglob("*")}
+                emptied = set()
                 for pattern in self.replace:
                     for old in self.out.glob(pattern):
-                        if old.name not in fresh and old.is_file():
+                        if old.is_file() and old.relative_to(self.out) not in fresh:
                             old.unlink()
+                            if old.parent != self.out:
+                                emptied.add(old.parent)
+                for d in emptied:               # a sub-folder the earlier run made, now empty
+                    try:
+                        d.rmdir()
+                    except OSError:
+                        pass
                 for f in sorted(self.dir.rglob("*")):
                     rel = f.relative_to(self.dir)
                     if f.is_dir():

@@ -58,6 +58,10 @@ def input_format(input: Path, format: Optional[str]) -> str:
 
     if format is not None:
         return check_choice("--format", format, sorted(formats()))
+    fls = _fls_kind(input)
+    if fls is not None:
+        raise InputError(f"{input}: a forward-looking sonar recording ({fls}); convert copies scanning-sonar beam "
+                         f"recordings ({' | '.join(sorted(formats()))}); sonarkit fls classify reads it")
     try:
         return detect_format(input)
     except FormatError as exc:
@@ -65,6 +69,22 @@ def input_format(input: Path, format: Optional[str]) -> str:
             raise
         raise InputError(f"{input}: not a recording sonarkit recognises: give --format "
                          f"({' | '.join(sorted(formats()))}) if it is one") from None
+
+
+def _fls_kind(path: Path) -> Optional[str]:
+    """The forward-looking sonar format of ``path`` when it is one of those recordings (an Oculus
+    capture or log, an ARIS recording, a sonarkit-fls .npz), else None."""
+    from ..io.fls import detect
+
+    try:
+        kind = detect(Path(path))
+    except Exception:               # unreadable or of no FLS format: the beam readers say what it is
+        return None
+    if kind == "npz":
+        from ..io.fls_npz import is_fls_npz
+
+        return "sonarkit-fls .npz" if is_fls_npz(Path(path)) else None
+    return kind if kind in ("oculus", "aris") else None
 
 
 def run_convert(input: Path, output: Path, format: Optional[str] = None, to: Optional[str] = None, say=echo) -> int:

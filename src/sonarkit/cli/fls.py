@@ -202,6 +202,47 @@ def _overwrites_input(out: Path, inputs: list) -> bool:
     return False
 
 
+def _source_names(paths: list) -> dict:
+    """Each input file's name for ``frames.json``'s ``source``: its file name, or, when files of
+    the same name come from different folders, the shortest end of its path that no other one
+    shares (``a/frames.npz``, ``b/frames.npz``)."""
+    uniq = list(dict.fromkeys(paths))
+    parts = {p: Path(p).resolve().parts for p in uniq}
+    out = {}
+    for p in uniq:
+        k = 1
+        while k < len(parts[p]) and any(parts[q][-k:] == parts[p][-k:] for q in uniq if q != p):
+            k += 1
+        out[p] = "/".join(parts[p][-k:])
+    return out
+
+
+def _out_among_inputs(out: Path, inputs: list) -> Optional[str]:
+    """Why ``out`` may not take ``fls classify``'s label PNGs (None: it may): it is an input
+    folder or lies inside one (a folder of pictures, a ROS 2 bag's, a simulated set's), or it is
+    the folder holding an input file (a picture beside which the PNGs would be read as frames)."""
+    o = Path(out).resolve()
+    for p in inputs:
+        q = Path(p).resolve()
+        if q.is_dir():
+            if o == q:
+                return "is also an input folder"
+            if q in o.parents:
+                return f"lies inside the input folder {p}"
+        elif o == q.parent:
+            return f"is the folder holding the input {p}"
+    return None
+
+
+def _off_picture(box: dict, frame) -> bool:
+    """Whether an annotated box lies wholly outside its frame's input picture (unknown size: no)."""
+    rows, cols = (tuple(frame.geometry.shape) + (0, 0))[:2] if frame.geometry is not None else (0, 0)
+    if not (rows > 0 and cols > 0):
+        return False
+    x, y, w, h = (float(box[k]) for k in ("x", "y", "w", "h"))
+    return x >= cols or y >= rows or x + w <= 0 or y + h <= 0
+
+
 def _score_boxes(frame, result, boxes: list) -> dict:
     """Which annotated boxes the frame's obstacles hit (an obstacle's pixels, in the input picture,
     inside a box) and how many obstacles fall outside every box."""
@@ -252,10 +293,10 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     if not inputs:
         raise InputError("give at least one recording, image or folder")
     check_out_dir(out)                  # before any input is read: a bad --out fails at once
-    for p in inputs:
-        if Path(p).is_dir() and Path(out).exists() and Path(p).resolve() == Path(out).resolve():
-            raise InputError(f"{out}: is also an input folder; its label PNGs would be read as frames by the next "
-                             "run: give --out another folder")
+    clash = _out_among_inputs(out, inputs)
+    if clash is not None:
+        raise InputError(f"{out}: {clash}; its label PNGs would be read as frames by the next run there: give "
+                         "--out another folder")
     model = load_model(model_path) if model_path is not None else default_model()
     box_frames = None
     if boxes is not None:
@@ -275,11 +316,15 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     # without a model background, or for frames of another sonar than the model's (its background
     # is that sonar's): one per recording and geometry, from its own frames (robust)
     applies = [bool(model_applies(model, f, cparams)) for f in frames]
+    # a recording is its file: two of the same name in different folders are two recordings,
+    # named in frames.json by as much of their paths as tells them apart
+    paths = [str(f.extra.get("path", f.source)) for f in frames]
+    names = _source_names(paths)
     bgs = {}
     groups = {}
-    for f, ok in zip(frames, applies):
+    for f, path, ok in zip(frames, paths, applies):
         if model.background is None or not ok:
-            groups.setdefault((f.source, f.polar.shape), []).append(f)
+            groups.setdefault((path, f.polar.shape), []).append(f)
     for key, fs in groups.items():
         step = max(1, len(fs) // 20)
         bp = background_params_for(model, fs[0], cparams)
@@ -289,17 +334,17 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             try:                                    # the sampled frames were blank: all of them
                 bgs[key] = frame_background(fs, bp)
             except ValueError:
-                raise InputError(f"{key[0]}: no echo in any frame (every pixel 0 or invalid): "
+                raise InputError(f"{names[key[0]]}: no echo in any frame (every pixel 0 or invalid): "
                                  "nothing to classify") from None
     # the learned templates and detectors belong to the sonar they were learned on: say so, once a
     # recording and geometry, when a frame is outside it (only the background and obstacles run)
     outside = {}
     trained = model.trained_on or {}
-    for f, ok in zip(frames, applies):
+    for f, path, ok in zip(frames, paths, applies):
         if not ok and f.units == "m":            # a pixel-unit frame has had its own warning
             g = outside.setdefault((round(math.degrees(f.fov)), round(f.range_max, 2), f.units), [])
-            if f.source not in g:
-                g.append(f.source)
+            if names[path] not in g:
+                g.append(names[path])
     for (fov, rmax, units), sources in outside.items():
         more = f" and {len(sources) - 1} other input(s)" if len(sources) > 1 else ""
         warnings.warn(f"{sources[0]}{more}: frames of {fov} degrees to {rmax:g} {units} are outside the model's sonar "
@@ -309,13 +354,14 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     rows = []
     t_all = []
     box_rows = []
+    off_picture = []                # (frame, box) wholly outside its picture: a wrong file or size
     with Staged(out, replace=("frame_*.png",)) as stage, progress_bar() as bar:
         task = bar.add_task("classifying", total=len(frames))
         for n, f in enumerate(frames):
             t0 = time.perf_counter()
-            res = classify_frame(f, model, cparams, background=bgs.get((f.source, f.polar.shape)))
+            res = classify_frame(f, model, cparams, background=bgs.get((paths[n], f.polar.shape)))
             t_all.append(time.perf_counter() - t0)
-            row = {"index": int(f.index), "source": f.source, "modem": bool(res.modem), "pulse": bool(res.pulse),
+            row = {"index": int(f.index), "source": names[paths[n]], "modem": bool(res.modem), "pulse": bool(res.pulse),
                    "ground_fit_score": None if math.isnan(res.ground_fit_score) else round(res.ground_fit_score, 1),
                    "ground_class": res.ground_class, "ground": res.ground,
                    "obstacles": [{"range_m": round(o["range_m"], 3), "bearing_deg": round(o["bearing_deg"], 2),
@@ -330,6 +376,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
                 if bx is not None:
                     row["boxes"] = _score_boxes(f, res, bx)
                     box_rows.append(row["boxes"])
+                    off_picture += [(f.source, j) for j, b in enumerate(bx) if _off_picture(b, f)]
             rows.append(row)
             if images:
                 stem = Path(f.source).stem.replace(".", "_") or "frame"
@@ -337,6 +384,9 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
             bar.update(task, completed=n + 1)
         doc = {"frames": rows, "model": str(model_path) if model_path else "shipped",
                "background": "model" if model.background is not None else "estimated from the input frames"}
+        if off_picture:
+            warnings.warn(f"{boxes}: {len(off_picture)} box(es) lie wholly outside their picture and count as "
+                          f"missed (the first: box {off_picture[0][1]} of {off_picture[0][0]})")
         if box_frames is not None and not box_rows:
             warnings.warn(f"{boxes}: none of its {len(box_frames)} frame name(s) is an input frame's "
                           f"(the first input: {rows[0]['source'] if rows else inputs[0]}); no box was scored")

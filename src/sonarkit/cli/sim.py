@@ -13,6 +13,8 @@ sim_app = typer.Typer(no_args_is_help=True, help="Simulators with ground truth."
 
 #: the file name ending of each format's simulated recording
 EXTENSIONS = {"npz": ".npz", "seanet": ".V4LOG", "ping360": ".ping360.bin", "pingviewer": ".bin"}
+#: the most scans one `sim msis` run simulates (the recording is built in memory before it is written)
+MAX_SIM_SCANS = 2000
 
 
 def parse_sector(sector: Optional[str]) -> Optional[tuple[float, float]]:
@@ -40,6 +42,10 @@ def run_sim(out: Path, seed: int = 0, format: str = "npz", scans: int = 2, drift
     check_choice("--format", format, EXTENSIONS)
     if scans < 1:
         raise InputError("--scans must be at least 1")
+    if scans > MAX_SIM_SCANS:
+        # the recording and its truth are built in memory (about 0.75 MB a scan) before written
+        raise InputError(f"--scans {scans}: at most {MAX_SIM_SCANS} a run (about {MAX_SIM_SCANS * 0.75 / 1000:.1f} GB "
+                         "in memory); simulate more in several runs with other --seed values")
     if seed < 0:
         raise InputError("--seed must not be negative")
     check_choice("--echo", echo_model, ("rough", "smooth", "mixed"))
@@ -302,7 +308,10 @@ def run_sim_fls(out: Path, frames: int = 100, seed: int = 0, site: Optional[str]
             raise InputError(f"--site {site!r}: one of {', '.join(SITE_NAMES)} or FF, LC, PC, SD") from None
     # this run's previews replace an earlier run's (and the top-level ones sonarkit wrote before
     # they had a folder, which classify would read as frames)
-    with Staged(out, replace=("previews/preview_*.png", "preview_*.png")) as stage, progress_bar() as bar:
+    # and an earlier run's object-free frames go when this run writes none (fls evaluate would
+    # take them for this set's)
+    with Staged(out, replace=("previews/preview_*.png", "preview_*.png", "background/*")) as stage, \
+            progress_bar() as bar:
         task = bar.add_task("simulating", total=frames)
         info = write_sim_fls(stage, n_frames=frames, seed=seed, site=site, vary=vary, modem_rate=modem_rate,
                              pulse_rate=pulse_rate, kind=kind, exact_rates=exact, write_ids=True, sensor=sensor,

@@ -378,6 +378,9 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         ks, fpr, tpr = background_roc(bg_smoothed[:1], bg_truth[:1], bg_models[0])
         bg_roc = {"n_sigma": ks.tolist(), "fpr": fpr.tolist(), "tpr": tpr.tolist()}
     bexp = background_experiment(ss.background) if ss.background is not None else None
+    # the headline's background figure: on object-free test frames when the set holds them,
+    # else on the scenes' background pixels (each frame's own model)
+    from_free = bool(bexp and bexp["by_training_frames"])
     gf = sum(s["ground_frames"] for s in by_site.values())
     ge = sum(s["good_or_excellent"] for s in by_site.values())
     for s in by_site.values():
@@ -392,12 +395,14 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         "modem": det("modem"),
         "pulse": det("pulse"),
         "background_explained": (bexp["by_training_frames"][max(bexp["by_training_frames"], key=int)]["explained"]
-                                 if bexp and bexp["by_training_frames"] else _rate(fit_n, tot_n)),
+                                 if from_free else _rate(fit_n, tot_n)),
         "ground_good_or_excellent": _rate(ge, gf),
         "obstacle_recall": _rate(found_kept, obs_kept),
         "obstacle_precision": _rate(n_pred_ok, n_pred),
         "details": {
             "ground_frames": gf, "ground_by_site": by_site, "frames_outside_model": n_outside,
+            "background_explained_on": "object-free test frames" if from_free else
+            "the scenes' background pixels (the set holds no object-free frames)",
             "pulse_by_contrast": pulse_by_contrast(rows, min_pulse_contrast_sigma),
             "ground_good_or_excellent_strict": _rate(ge_strict, gf),
             "ground_good_or_excellent_visible": _rate(ge_vis, gf) if ss.ground_visible is not None else None,
@@ -465,6 +470,13 @@ def _plot_roc(path: Path, curves: dict, title: str, budget: Optional[float] = No
     plt.close(fig)
 
 
+def _bg_on(details: dict) -> str:
+    """What the headline's background figure was measured on (its row in the Markdown table)."""
+    on = details.get("background_explained_on", "object-free test frames")
+    return "object-free test frames; range-profiled model" if on == "object-free test frames" else \
+        "no object-free frames in the set: the scenes' background pixels, each frame's own model"
+
+
 def _doc_bg(details: dict):
     """The object-free frames' share within 3 sigma of the document's per-bearing model (the
     background experiment's largest training set), or None."""
@@ -529,7 +541,7 @@ def write_outputs(result: dict, out: Path) -> None:
         *([f"| pulse standing out (>= {pc['detectable']['min_contrast_sigma']:g} speckle sigmas) detected | "
            f"{_pct(pc['detectable']['detection'])} of {pc['detectable']['n']} | - | - |"]
           if (pc := d.get("pulse_by_contrast")) and pc["detectable"]["n"] else []),
-        f"| background pixels explained (object-free test frames; range-profiled model) | "
+        f"| background pixels explained ({_bg_on(d)}) | "
         f"{_pct(s['background_explained'])} | >= 97 % | {DOCUMENT['background_explained']} |",
         f"| background pixels explained, the document's per-bearing model | {_pct(_doc_bg(d))} | - | - |",
         f"| background pixels of the scenes within 3 sigma (each frame's own model) | "

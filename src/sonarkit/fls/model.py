@@ -30,6 +30,8 @@ from ..core.errors import InputError
 __all__ = ["FLSModel", "load_model", "save_model", "default_model", "MODEL_FORMAT"]
 
 MODEL_FORMAT = "sonarkit-fls-model"
+#: the model file layout this sonarkit writes and reads (a newer file is refused)
+MODEL_VERSION = 1
 
 
 @dataclass
@@ -41,7 +43,7 @@ class FLSModel:
     trained_on: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"format": MODEL_FORMAT, "version": 1,
+        return {"format": MODEL_FORMAT, "version": MODEL_VERSION,
                 "background": self.background.to_dict() if self.background is not None else None,
                 "interference": self.interference.to_dict() if self.interference is not None else None,
                 "ground": self.ground.to_dict() if self.ground is not None else None,
@@ -55,6 +57,12 @@ class FLSModel:
 
         if not isinstance(d, dict) or d.get("format") != MODEL_FORMAT:
             raise InputError(f"{where}: not a sonarkit FLS model (no \"format\": \"{MODEL_FORMAT}\")")
+        v = d.get("version", MODEL_VERSION)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise InputError(f"{where}: \"version\" must be a positive integer, not {str(v)[:40]}")
+        if v > MODEL_VERSION:
+            raise InputError(f"{where}: a model of version {v}, made by a newer sonarkit (this one reads version "
+                             f"{MODEL_VERSION}): upgrade sonarkit or train the model again")
         try:
             bg = BackgroundModel.from_dict(d["background"]) if d.get("background") else None
             it = InterferenceModel.from_dict(d["interference"]) if d.get("interference") else None

@@ -28,6 +28,8 @@ from ..core.errors import InputError
 __all__ = ["read_boxes", "read_xml_boxes", "check_boxes"]
 
 MAX_XML_BYTES = 1 << 20
+#: no box coordinate or size beyond this many pixels (no picture is that large: a mistake)
+MAX_BOX_PX = 1e6
 
 
 def _number(el, key):
@@ -93,6 +95,8 @@ def read_xml_boxes(path: Path) -> tuple:
             raise ValueError(f"object {j}: {exc}") from None
         if not (math.isfinite(w) and math.isfinite(h)) or w <= 0 or h <= 0:
             raise ValueError(f"object {j} has a width or height of {w:g} x {h:g}")
+        if max(abs(x), abs(y), w, h) > MAX_BOX_PX:
+            raise ValueError(f"object {j} lies beyond any picture ({MAX_BOX_PX:g} pixels)")
         boxes.append({"name": (obj.findtext("name") or str(j)).strip(), "x": x, "y": y, "w": w, "h": h})
     return name, boxes
 
@@ -116,6 +120,10 @@ def check_boxes(path, frames: dict) -> None:
                     raise InputError(f"{path}: box {j} of {name} needs a number '{key}', not {str(v)[:40]}")
             if b["w"] <= 0 or b["h"] <= 0:
                 raise InputError(f"{path}: box {j} of {name} has a width or height of {b['w']} x {b['h']}")
+            big = next((k for k in ("x", "y", "w", "h") if abs(b[k]) > MAX_BOX_PX), None)
+            if big is not None:
+                raise InputError(f"{path}: box {j} of {name} has '{big}' {b[big]:g}, beyond any picture "
+                                 f"({MAX_BOX_PX:g} pixels)")
 
 
 def read_boxes(path) -> Dict[str, List[dict]]:

@@ -102,6 +102,14 @@ def _check_options(kind: str, options: dict, path: Path) -> dict:
 
 
 def _read_one(path: Path, kind: str, options: dict) -> Iterator[FLSFrame]:
+    """The frames of one file of format ``kind``, each with its file in ``extra["path"]`` (two
+    recordings of the same name in different folders are told apart by it)."""
+    for fr in _read_kind(path, kind, options):
+        fr.extra.setdefault("path", str(path))
+        yield fr
+
+
+def _read_kind(path: Path, kind: str, options: dict) -> Iterator[FLSFrame]:
     opts = _check_options(kind, options, path)
     if kind == "oculus":
         from .oculus import read_oculus
