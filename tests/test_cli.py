@@ -2,6 +2,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -225,6 +226,42 @@ def test_poses_that_cover_only_part_of_the_recording_warn(tmp_path, capsys):
     pose.write_text("t,x,y,yaw\n0,0,0,0\n30,0,0,0\n")
     code, out, err = run(["msis", "corners", str(p), "--out", str(tmp_path / "o"), "--pose", str(pose)], capsys)
     assert code == 0 and "do not cover" in err and len([x for x in err.splitlines() if "warning" in x]) == 1
+
+
+def test_poses_that_overlap_no_scan_are_one_line_error_and_no_output(tmp_path, capsys):
+    """A pose file on another clock (or of another recording): not one beam within it is an error,
+    not a warning and corners placed by the nearest end pose."""
+    p = tmp_path / "tank.npz"
+    write_beams(p, tank_beams(2))                       # 80 s of beams from t = 0
+    pose = tmp_path / "p.csv"
+    pose.write_text("t,x,y,yaw\n5000,0,0,0\n5100,0,0,0\n")
+    code, out, err = run(["msis", "corners", str(p), "--out", str(tmp_path / "o"), "--pose", str(pose)], capsys)
+    assert code == 2 and err.strip().splitlines() == [err.strip()] and "do not overlap the scans" in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_sim_msis_refuses_more_scans_than_memory_holds(tmp_path, capsys):
+    from sonarkit.cli.sim import MAX_SIM_SCANS
+
+    code, out, err = run(["sim", "msis", "--out", str(tmp_path / "o"), "--scans", str(MAX_SIM_SCANS + 1)], capsys)
+    assert code == 2 and f"at most {MAX_SIM_SCANS} a run" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_unwritable_output_folder_is_named_as_such(tmp_path, monkeypatch):
+    import os as _os
+
+    from sonarkit.cli.common import check_out_dir
+    from sonarkit.core.errors import InputError
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real = _os.access
+    monkeypatch.setattr(_os, "access", lambda p, mode: False if Path(p) == ro else real(p, mode))
+    with pytest.raises(InputError, match="ro: the output folder is not writable"):
+        check_out_dir(ro)
+    with pytest.raises(InputError, match="cannot make this folder, .*ro is not writable"):
+        check_out_dir(ro / "sub" / "new")        # under it: its nearest existing ancestor decides
 
 
 def test_convert_between_formats(tmp_path, capsys):

@@ -52,9 +52,9 @@ def test_stdin_that_decodes_to_nothing_is_an_error(tmp_path):
     for data, extra in ((junk, None), (v4.read_bytes(), "V4LOG")):
         code, out, err = live_stdin(data, tmp_path)
         assert code == 2, err                                # bad input: as `msis corners` of no beams
-        # the reader may warn of the bytes it skipped too; the command says, once, nothing came of them
-        errs = [x for x in err.splitlines() if x.startswith("sonarkit: error: -: ")]
-        assert len(errs) == 1 and "Traceback" not in err, err
+        # one line: the reader's warning of the bytes it skipped is not printed before the error
+        errs = err.strip().splitlines()
+        assert len(errs) == 1 and errs[0].startswith("sonarkit: error: -: ") and "Traceback" not in err, err
         assert f"{len(data)} bytes read" in errs[0] and "no seanet beam" in errs[0]
         if extra:
             assert extra in errs[0]
@@ -195,7 +195,7 @@ def test_ping360_stdin_that_decodes_to_nothing_is_an_error(tmp_path):
     code, out, err = live_stdin(junk, tmp_path, fmt="ping360")
     assert code == 2, err
     assert "Traceback" not in err and "not a Ping360 recording" not in err
-    lines = [x for x in err.splitlines() if x.startswith("sonarkit: error: ")]   # (the reader's skip warning too)
+    lines = err.strip().splitlines()                     # the error alone, no skip warning before it
     assert len(lines) == 1 and lines[0].startswith("sonarkit: error: -: ")
     assert f"{len(junk)} bytes read" in lines[0] and "no ping360 beam" in lines[0], err
     assert not (tmp_path / "o").exists()
@@ -272,3 +272,27 @@ def test_corners_jsonl_is_written_once_a_scan_completes(tmp_path, capsys):
     assert code == 0, err
     lines = (out / "corners.jsonl").read_text().splitlines()
     assert len(lines) >= 1 and f"{len(lines)} scans" in stdout
+
+
+def test_stdin_left_open_ends_after_the_idle_timeout_and_a_rerun_replaces_the_file(tmp_path):
+    """A producer that stops sending but keeps the pipe open: the run ends after --idle-timeout
+    of silence (it had waited for the pipe to close), with its scans; a second run into the same
+    folder replaces the first run's corners.jsonl instead of appending to it."""
+    rec = tmp_path / "t.ping360.bin"
+    write_beams(rec, tank_beams(2), format="ping360")
+    for _ in range(2):
+        p = subprocess.Popen([sys.executable, "-m", "sonarkit.cli", "msis", "live", "-", "--format", "ping360",
+                              "--out", str(tmp_path / "o"), "--plots", "0", "--idle-timeout", "2"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        p.stdin.write(rec.read_bytes())
+        p.stdin.flush()
+        try:
+            p.wait(timeout=60)                      # the pipe stays open all the while
+        finally:
+            p.stdin.close()
+            if p.poll() is None:
+                p.kill()
+        assert p.returncode == 0, p.stderr.read().decode()
+        assert "2 scans" in p.stdout.read().decode()
+        lines = (tmp_path / "o" / "corners.jsonl").read_text().splitlines()
+        assert len(lines) == 2

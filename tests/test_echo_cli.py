@@ -127,6 +127,7 @@ def test_ringdown_end_finds_a_synthetic_ring_down():
     (["echo", "depth", "/nonexistent.sl2", "--out", "OUT"], "no such file"),
     (["echo", "depth", "TEXT", "--out", "OUT"], "format"),
     (["echo", "depth", "SIM", "--out", "OUT", "--filters", "nn,zz"], "--filters"),
+    (["echo", "depth", "SIM", "--out", "OUT", "--filters", " , "], "give at least one"),
     (["echo", "map", "SIM", "--out", "OUT", "--cell", "0"], "--cell"),
     (["sim", "echo", "--out", "OUT", "--mode", "sideways"], "--mode"),
 ])
@@ -159,3 +160,36 @@ def test_depth_on_the_humminbird_sample_stays_on_the_first_echo(tmp_path, capsys
     sc = (np.abs(u - um) < 0.3) & (np.arange(len(u)) < 1150) & np.isfinite(d)
     assert sc.sum() > 800
     assert np.median(np.abs(d[sc] - u[sc])) <= 0.10
+
+
+def test_er_on_a_tracked_recording_says_it_changes_nothing(tmp_path, capsys):
+    """The tracker's own gate is the expected-range test: --filters nn,mr,er gives nn,mr's depths
+    on a tracked recording (a simulated ping series), and one warning says so."""
+    code, _, err = run(["sim", "echo", "--out", str(tmp_path / "p"), "--mode", "profile", "--seed", "2"], capsys)
+    assert code == 0, err
+    depths = {}
+    for fs in ("nn,mr", "nn,mr,er", "nn,nn,mr"):
+        code, out, err = run(["echo", "depth", str(tmp_path / "p" / "transect.npz"), "--out", str(tmp_path / fs),
+                              "--filters", fs], capsys)
+        assert code == 0, err
+        assert ("changes nothing" in err) == ("er" in fs.split(",")), err
+        depths[fs] = (tmp_path / fs / "depth.csv").read_text()
+    assert depths["nn,mr"] == depths["nn,mr,er"] == depths["nn,nn,mr"]
+
+
+def test_map_of_a_tiny_cell_keeps_its_sparse_map_and_draws_a_bounded_grid(transect, tmp_path, capsys):
+    """A 0.1 mm cell: the sparse map holds every bed point in its own cell, the depth grid PNG is
+    drawn at a coarser resolution (it had asked for hundreds of GB), no traceback."""
+    from sonarkit.mapping.occupancy import MAX_GRID_CELLS, OccupancyParams, SparseOccupancy
+
+    code, out, err = run(["echo", "map", str(transect / "transect.npz"), "--out", str(tmp_path / "m"),
+                          "--cell", "0.0001"], capsys)
+    assert code == 0, err
+    assert (tmp_path / "m" / "depth_grid.png").stat().st_size > 1000
+    occ = SparseOccupancy(OccupancyParams(cell_m=0.0001))
+    occ.insert(np.array([[0.0, 0.0, 1.0], [30.0, 20.0, 2.0]]))
+    with pytest.raises(ValueError, match="coarser resolution"):
+        occ.depth_grid()
+    res = occ.grid_resolution_for()
+    g, _, _ = occ.depth_grid(res)
+    assert g.size <= MAX_GRID_CELLS and res < 2 * (30.0 * 20.0 / MAX_GRID_CELLS) ** 0.5 * 1.25

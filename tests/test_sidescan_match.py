@@ -292,6 +292,29 @@ def test_cli_no_transform_is_a_warning_and_exit_0(pair_files, tmp_path, capsys):
     assert (out / "matches.png").exists()
 
 
+
+def test_a_model_of_too_few_inliers_is_named_as_rejected():
+    """Four matches that agree (a shift) and four that do not: the best model's inliers are named as
+    too few and none kept, so the reported inlier count (0) and the message agree."""
+    from sonarkit.sidescan.match import MatchParams, estimate
+
+    rng = np.random.default_rng(5)
+    pa = rng.uniform(0, 200, (8, 2))
+    pb = pa + [5.0, -3.0]
+    pb[4:] = rng.uniform(0, 200, (4, 2))
+    T, inl, why = estimate(pa, pb, MatchParams(model="similarity", min_inliers=6))
+    assert T is None and not inl.any()
+    assert why.startswith("the best model has ") and "fewer than the 6 needed, so none is kept" in why
+
+
+def test_cli_ratio_with_cross_check_says_it_is_not_used(pair_files, tmp_path, capsys):
+    d, _ = pair_files
+    code, so, se = run(["sidescan", "match", str(d / "a.png"), str(d / "b.tif"), "--cross-check", "--ratio", "0.8",
+                        "--out", str(tmp_path / "x")], capsys)
+    assert code == 0 and "--ratio 0.8: not used with --cross-check" in se
+    assert json.loads((tmp_path / "x" / "match.json").read_text())["settings"]["ratio"] is None
+
+
 @pytest.mark.parametrize("case", ["missing", "text", "method", "model", "ratio", "folder", "mask-size"])
 def test_cli_bad_input_is_one_line_and_exit_2(pair_files, tmp_path, capsys, case):
     d, _ = pair_files

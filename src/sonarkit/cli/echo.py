@@ -57,10 +57,12 @@ def read_echo_input(path: Path, channel: Optional[str] = None, format: str = "au
 def _filters(text: str) -> tuple:
     from ..echo.range import FILTERS
 
-    fs = tuple(f.strip().lower() for f in text.split(",") if f.strip())
+    fs = tuple(dict.fromkeys(f.strip().lower() for f in text.split(",") if f.strip()))   # each once, in order
     bad = [f for f in fs if f not in FILTERS]
     if bad:
         raise InputError(f"--filters: {', '.join(bad)} not among {', '.join(FILTERS)}")
+    if not fs:
+        raise InputError(f"--filters: give at least one of {', '.join(FILTERS)} (e.g. nn,mr)")
     return fs
 
 
@@ -83,13 +85,17 @@ def run_depth(input: Path, out: Path, channel: Optional[str] = None, filters: st
         # (the SL3 logs of an HDS unit carry a DownScan channel of zeros: nothing to find in it)
         warnings.warn(f"{input}: channel {tr.channel} holds almost no echo ({100 * lit:.2f} % of its samples "
                       f"are not 0); try another --channel")
-    # the tracker gates with the ER idea itself; "er" in --filters adds the one-trace ER gate too
     from ..echo.track import recording_params
 
     check_choice("--detector", detector, DETECTORS)
     # the blanking set where this recording's ring-down ends (a bed just beyond it, DownScan's
     # 0.7 m in the Lowrance sample, keeps its leading edge)
     tp = recording_params(tr, TrackParams(filters=tuple(f for f in fs if f != "er") or ("nn",), detector=detector))
+    if "er" in fs and tr.n_pings >= SPARSE_PINGS:
+        # the tracker gates every ping by the range it expects from the pings before (the ER idea
+        # across the recording), which the one-trace ER gate would only repeat
+        warnings.warn(f"{input}: --filters er changes nothing on a recording of {tr.n_pings} pings: the bottom "
+                      "tracker's own gate is the expected-range test (er applies to sparse stations only)")
     res = track(tr, tp)
     depth = res.depth_m
     if tr.n_pings < SPARSE_PINGS:
@@ -192,7 +198,10 @@ def run_map(input: Path, out: Path, channel: Optional[str] = None, format: str =
     cls, names = classify_sediment(R[ok])
     with Staged(out, replace=()) as stage:
         occ.to_ply(stage / "map.ply")
-        occ.plot_depth_grid(stage / "depth_grid.png", title=f"{Path(input).name}: depth grid ({cell_m:g} m cells)")
+        # the PNG's grid no finer than a few million cells (a tiny --cell stays in the sparse map)
+        g_res = occ.grid_resolution_for()
+        occ.plot_depth_grid(stage / "depth_grid.png", resolution=g_res,
+                            title=f"{Path(input).name}: depth grid ({g_res:.3g} m cells)")
         plot_sediment_map(stage / "sediment.png", along, across if np.ptp(across) > 0 else pts[:, 2], cls, R=R[ok],
                           title=f"{Path(input).name}: sediment from R ({kind.split(':')[0]})")
     c, _p = occ.occupied()

@@ -142,6 +142,9 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
             yield from asm.push(b)
         yield from asm.flush()
 
+    n_overlap = 0                       # scans with at least one beam within the poses
+    span = None                         # the scans' times, first to last
+    uncovered = None                    # the first scan wholly outside the poses
     with Staged(out, replace=("scan_*.png", OVERVIEW_PNG)) as stage, progress() as bar:
         task = bar.add_task(f"scans of {Path(input).name}", total=None)
         for scan in scans():
@@ -149,7 +152,16 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
                 raise InputError(f"{input}: the recording has no time stamps, so the poses of {pose} cannot be "
                                  f"matched to its beams (record a V4LOG or PingViewer log, or through "
                                  f"'sonarkit msis live', which stamps beams with the host clock; or run without --pose)")
-            if track is not None and not warned_track and (scan.times[0] < track.t[0] or scan.times[-1] > track.t[-1]):
+            overlaps = True
+            if track is not None:
+                overlaps = not (scan.times[-1] < track.t[0] or scan.times[0] > track.t[-1])
+                n_overlap += overlaps
+                span = span or [float(scan.times[0]), float(scan.times[-1])]
+                span[1] = float(scan.times[-1])
+                if not overlaps and uncovered is None:
+                    uncovered = (scan.metadata["index"], float(scan.times[0]), float(scan.times[-1]))
+            # (a scan the poses miss entirely is named at the end: an error when no scan overlaps)
+            if track is not None and overlaps and not warned_track and (scan.times[0] < track.t[0] or scan.times[-1] > track.t[-1]):
                 warnings.warn(f"{pose}: the poses ({track.t[0]:.1f}..{track.t[-1]:.1f} s) do not cover scan "
                               f"{scan.metadata['index']} ({scan.times[0]:.1f}..{scan.times[-1]:.1f} s): "
                               "beams outside them take the nearest end pose")
@@ -165,6 +177,14 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
                           title=f"{Path(input).name}: scan {f.index} ({scan.metadata.get('kind')}, {scan.n_beams} beams)")
                 n_plots += 1
             bar.update(task, advance=1, description=f"scans of {Path(input).name} ({n_beams} beams)")
+        if track is not None and records and n_overlap == 0:
+            # not one beam of any scan within the poses: another recording's file, or another clock
+            raise InputError(f"{pose}: the poses ({track.t[0]:.1f}..{track.t[-1]:.1f} s) do not overlap the scans "
+                             f"of {input} ({span[0]:.1f}..{span[1]:.1f} s) at all: the poses of another recording, "
+                             "or times on another clock?")
+        if uncovered is not None and not warned_track:
+            warnings.warn(f"{pose}: the poses ({track.t[0]:.1f}..{track.t[-1]:.1f} s) do not cover scan {uncovered[0]} "
+                          f"({uncovered[1]:.1f}..{uncovered[2]:.1f} s): beams outside them take the nearest end pose")
         if not records:
             warnings.warn(f"{input}: {n_beams} beams read but no complete scan in them"
                           + (f" with --scan-mode {scan_mode}" if scan_mode != "auto" else "")
@@ -219,6 +239,11 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
             yield b
 
     fh = None
+    # the readers' warnings are held until the end: bytes of which no beam decodes are one error
+    # line, not a warning about the skipped bytes and then the error
+    held = warnings.catch_warnings(record=True)
+    caught = held.__enter__()
+    warnings.simplefilter("always")
     try:
         with beams:
             for scan in assemble_scans(counted(beams), scan_params):
@@ -226,8 +251,12 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
                 rec = scan_record(scan, f)
                 if fh is None:                # the folder and file are made when a scan completes
                     out = make_out_dir(out)
+                    # this run's file and plots replace an earlier run's (as msis corners' do)
+                    for old in [*out.glob("scan_*.png"), out / OVERVIEW_PNG]:
+                        if old.is_file():
+                            old.unlink()
                     try:
-                        fh = open(out / "corners.jsonl", "a", buffering=1)
+                        fh = open(out / "corners.jsonl", "w", buffering=1)
                     except OSError as exc:
                         raise InputError(f"{out / 'corners.jsonl'}: cannot write ({exc.strerror or exc})") from None
                 fh.write(_json.dumps(rec) + "\n")
@@ -242,6 +271,11 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
     finally:
         if fh is not None:
             fh.close()
+        held.__exit__(None, None, None)
+    no_beam = n == 0 and src.n_bytes and n_beams == 0
+    if not no_beam:
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if n == 0:
         nbytes = src.n_bytes
         if nbytes and n_beams == 0:

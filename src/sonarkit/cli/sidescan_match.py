@@ -28,6 +28,7 @@ from .sidescan import sidescan_app
 METHOD_CHOICES = ("surf", "harris", "fast", "brisk", "freak", "suha", "suhasu", "orb", "sift", "akaze")
 MODEL_CHOICES = ("similarity", "affine", "homography")
 DEFAULT_METHOD = "suhasu"
+DEFAULT_RATIO = 0.9
 
 #: names a waterfall folder's image and nadir mask may have (tolerant: the waterfall command's
 #: layout is its own)
@@ -149,7 +150,7 @@ def _warm_up(method: str) -> None:
 
 
 def run_match(a: Path, b: Path, out: Path, method: str = DEFAULT_METHOD, model: str = "similarity",
-              ratio: float = 0.9, cross_check: bool = False, threshold: float = 3.0, prep: bool = True,
+              ratio: float = DEFAULT_RATIO, cross_check: bool = False, threshold: float = 3.0, prep: bool = True,
               max_keypoints: int = 1000, mask_a: Optional[Path] = None, mask_b: Optional[Path] = None,
               say=echo) -> dict:
     """Match ``a`` against ``b`` into ``out`` (staged): match.json and matches.png."""
@@ -161,6 +162,9 @@ def run_match(a: Path, b: Path, out: Path, method: str = DEFAULT_METHOD, model: 
         raise InputError(f"--threshold must be a positive number of pixels, not {threshold}")
     if max_keypoints < 1:
         raise InputError(f"--max-keypoints must be at least 1, not {max_keypoints}")
+    if cross_check and ratio != DEFAULT_RATIO:
+        warnings.warn(f"--ratio {ratio:g}: not used with --cross-check (mutual nearest neighbours instead of the "
+                      "ratio test)")
     check_out_dir(out)
     img_a, ma, da = read_input(a, mask_a, "A")
     img_b, mb, db = read_input(b, mask_b, "B")
@@ -201,7 +205,7 @@ def sidescan_match(
     out: Path = typer.Option(..., "--out", help="output folder"),
     method: str = typer.Option(DEFAULT_METHOD, "--method", help="detector/descriptor: " + ", ".join(METHOD_CHOICES)),
     model: str = typer.Option("similarity", "--model", help="transform of the geometric check: similarity, affine or homography"),
-    ratio: float = typer.Option(0.9, "--ratio", help="the ratio test: nearest < RATIO x second nearest (Lowe: 0.8)"),
+    ratio: float = typer.Option(DEFAULT_RATIO, "--ratio", help="the ratio test: nearest < RATIO x second nearest (Lowe: 0.8)"),
     cross_check: bool = typer.Option(False, "--cross-check", help="mutual nearest neighbours instead of the ratio test"),
     threshold: float = typer.Option(3.0, "--threshold", help="MSAC inlier threshold, pixels"),
     no_prep: bool = typer.Option(False, "--no-prep", help="skip document C's preparation (resize, Wiener, stretch, morphology)"),

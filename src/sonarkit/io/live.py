@@ -194,6 +194,24 @@ def _host_port(spec: str, u) -> tuple[str, int]:
     return u.hostname, int(port)
 
 
+def _fd_reader(fd: int, idle_timeout_s: Optional[float]):
+    """``read(n)`` of a file descriptor that waits at most ``idle_timeout_s`` for a byte (then
+    ``TimeoutError``: the stream has been idle too long), as the sockets' timeouts do."""
+    import select
+
+    def read(n: int) -> bytes:
+        if idle_timeout_s is not None:
+            try:
+                ready, _, _ = select.select([fd], [], [], idle_timeout_s)
+            except (OSError, ValueError):        # a descriptor select cannot wait on: block
+                ready = [fd]
+            if not ready:
+                raise TimeoutError
+        return os.read(fd, n)
+
+    return read
+
+
 def open_source(spec: str, idle_timeout_s: Optional[float] = 10.0) -> ByteSource:
     """Open a live byte source now (see the module docstring for the forms of ``spec``): a bad
     form, an unknown host, a refused connection or a port that cannot be bound raise
@@ -206,7 +224,7 @@ def open_source(spec: str, idle_timeout_s: Optional[float] = 10.0) -> ByteSource
             fd = sys.stdin.fileno()
         except (AttributeError, OSError, ValueError):
             raise InputError("-: standard input is not readable here") from None
-        return ByteSource("stdin", lambda n: os.read(fd, n), lambda: None, idle_timeout_s)
+        return ByteSource("stdin", _fd_reader(fd, idle_timeout_s), lambda: None, idle_timeout_s)
     u = urlparse(spec)
     if u.scheme not in SCHEMES:
         raise InputError(f"{spec}: not a live source (tcp://HOST:PORT, udp://HOST:PORT, serial:///dev/..., or -)")

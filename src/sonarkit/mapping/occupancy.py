@@ -28,6 +28,10 @@ import numpy as np
 
 __all__ = ["OccupancyParams", "SparseOccupancy", "transect_points", "pose_points", "pack_keys", "unpack_keys"]
 
+#: the most cells a dense depth grid (:meth:`SparseOccupancy.depth_grid`) may hold (two float64
+#: grids of it: 64 MB)
+MAX_GRID_CELLS = 4_000_000
+
 _BITS = 21
 _OFF = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
@@ -252,6 +256,9 @@ class SparseOccupancy:
         iy = np.floor(c[:, 1] / res).astype(np.int64)
         x0, y0 = ix.min(), iy.min()
         nx, ny = int(ix.max() - x0 + 1), int(iy.max() - y0 + 1)
+        if nx * ny > MAX_GRID_CELLS:            # checked before the dense grid is allocated
+            raise ValueError(f"a depth grid of {nx} x {ny} cells at {res:g} m is over {MAX_GRID_CELLS:,} cells: "
+                             f"give a coarser resolution (at least {self.grid_resolution_for(MAX_GRID_CELLS):.3g} m)")
         w = np.zeros((ny, nx))
         s = np.zeros((ny, nx))
         np.add.at(w, (iy - y0, ix - x0), p)
@@ -259,6 +266,19 @@ class SparseOccupancy:
         with np.errstate(invalid="ignore", divide="ignore"):
             g = np.where(w > 0, s / w, np.nan)
         return g, (x0 + np.arange(nx + 1)) * res, (y0 + np.arange(ny + 1)) * res
+
+    def grid_resolution_for(self, max_cells: int = None) -> float:
+        """The finest resolution (at least the cell size) whose :meth:`depth_grid` holds at most
+        ``max_cells`` (default :data:`MAX_GRID_CELLS`) cells over the occupied cells' extent."""
+        max_cells = MAX_GRID_CELLS if max_cells is None else int(max_cells)
+        c, _ = self.occupied()
+        res = float(self.params.cell_m)
+        if len(c) == 0:
+            return res
+        ex, ey = float(np.ptp(c[:, 0])), float(np.ptp(c[:, 1]))
+        while (math.floor(ex / res) + 2) * (math.floor(ey / res) + 2) > max_cells:
+            res *= 1.25
+        return res
 
     def plot_depth_grid(self, path, resolution: Optional[float] = None, title: str = "depth grid") -> None:
         """PNG of :meth:`depth_grid` with a colour bar (matplotlib, Agg)."""

@@ -348,7 +348,7 @@ def estimate(pa: np.ndarray, pb: np.ndarray, params: MatchParams = MatchParams()
         return None, none, why
     inl = _residuals(T, pa, pb) <= p.threshold_px
     if inl.sum() < need:
-        return None, none, f"{int(inl.sum())} inliers, fewer than the {need} needed"
+        return None, none, f"the best model has {int(inl.sum())} inliers, fewer than the {need} needed, so none is kept"
     return T, inl, ""
 
 
