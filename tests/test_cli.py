@@ -426,3 +426,20 @@ def test_corners_keep_partial_keeps_the_cut_sweep(tmp_path, capsys):
     doc = json.loads((tmp_path / "b" / "corners.json").read_text())
     assert [s["complete"] for s in doc["scans"]] == [True, False]
     assert doc["n_partial_scans_dropped"] == 0 and doc["scans"][-1]["n_beams"] == 24
+
+
+def test_staged_replace_patterns_reach_sub_folders_but_never_through_a_link(tmp_path):
+    from sonarkit.cli.common import Staged
+
+    out = tmp_path / "o"
+    (out / "sub").mkdir(parents=True)
+    (out / "sub" / "old.txt").write_text("earlier run")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("not ours")
+    (out / "linked").symlink_to(elsewhere, target_is_directory=True)
+    with Staged(out, replace=("sub/*", "linked/*")) as stage:
+        (stage / "new.txt").write_text("this run")
+    assert not (out / "sub").exists()                       # emptied, so removed
+    assert (elsewhere / "keep.txt").read_text() == "not ours"
+    assert (out / "new.txt").read_text() == "this run"

@@ -122,3 +122,51 @@ def test_real_ping360_sweeps_converted_to_seanet_keep_their_sweeps(tmp_path, cap
     assert [s.n_beams for s in so] == [51, 49] and [s.n_beams for s in sb] == [50, 49]
     import numpy as np
     assert np.allclose(np.cos(so[1].bearings), np.cos(sb[1].bearings), atol=2e-3)
+
+
+def _features(path):
+    from sonarkit.msis.pipeline import MsisParams, process_scan
+    from sonarkit.msis.scans import assemble_scans
+
+    out = []
+    for scan in assemble_scans(read_beams(path)):
+        f = process_scan(scan, MsisParams())
+        out.append(([(round(w.x0, 6), round(w.y0, 6), w.n_points) for w in f.walls],
+                    [(round(c.x, 6), round(c.y, 6)) for c in f.corners]))
+    return out
+
+
+def test_a_converted_recording_gives_the_same_walls_and_corners(tmp_path, capsys):
+    """The .npz stores each beam's bins as a start and a length, so a converted recording's
+    ranges differ from the original's by a float rounding: the chain's results must not (a wall's
+    end points fell in and out of its own segment by it, and the tolerances scaled by it)."""
+    from conftest import real_file
+
+    src = real_file("tritech", "90degree_scan_target_moving_in.V4LOG")
+    out = tmp_path / "c.npz"
+    code, _, err = run(["convert", str(src), str(out)], capsys)
+    assert code == 0, err
+    a, b = _features(src), _features(out)
+    assert a == b and sum(len(w) for w, _ in a) >= 5
+
+
+@pytest.mark.parametrize("n_bins, range_m, tank", [(600, 10.0, (8.0, 6.0, 3.0, 2.5)), (1200, 2.0, (2.6, 2.2, 1.1, 1.0)),
+                                                  (397, 7.3, (8.0, 6.0, 3.0, 2.5))])
+def test_a_converted_simulated_recording_gives_the_same_walls_and_corners(tmp_path, capsys, n_bins, range_m, tank):
+    W, H, sx, sy = tank
+    src = tmp_path / "t.V4LOG"
+    write_beams(src, tank_beams(1, n_bins=n_bins, range_m=range_m, W=W, H=H, sx=sx, sy=sy), format="seanet")
+    out = tmp_path / "c.npz"
+    code, _, err = run(["convert", str(src), str(out)], capsys)
+    assert code == 0, err
+    a, b = _features(src), _features(out)
+    assert a == b and sum(len(w) for w, _ in a) >= 1
+
+
+def test_a_beam_recording_named_like_an_fls_capture_is_still_converted(tmp_path, capsys):
+    """The FLS check looks at the content, never the name: Ping360 bytes in a .raw file convert."""
+    src = tmp_path / "p.raw"
+    write_beams(src, tank_beams(1), format="ping360")
+    code, out, err = run(["convert", str(src), str(tmp_path / "o.npz")], capsys)
+    assert code == 0, err
+    assert len(list(read_beams(tmp_path / "o.npz"))) == len(tank_beams(1))

@@ -193,3 +193,14 @@ def test_map_of_a_tiny_cell_keeps_its_sparse_map_and_draws_a_bounded_grid(transe
     res = occ.grid_resolution_for()
     g, _, _ = occ.depth_grid(res)
     assert g.size <= MAX_GRID_CELLS and res < 2 * (30.0 * 20.0 / MAX_GRID_CELLS) ** 0.5 * 1.25
+
+
+def test_grid_resolution_ends_for_any_cell_budget():
+    from sonarkit.mapping.occupancy import OccupancyParams, SparseOccupancy
+
+    occ = SparseOccupancy(OccupancyParams(cell_m=0.01))
+    occ.insert(np.array([[0.0, 0.0, 1.0], [5.0, 3.0, 2.0]]))
+    for cells in (0, 1, 3, 100):
+        res = occ.grid_resolution_for(cells)
+        g, _, _ = occ.depth_grid(res)
+        assert res >= 0.01 and g.size <= max(cells, 16)

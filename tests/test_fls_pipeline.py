@@ -954,3 +954,25 @@ def test_cli_convert_names_a_real_oculus_capture_as_such(tmp_path, capsys):
     oculus = real_file("oculus", "three_pings_8bit.raw")
     code, _, err = run(["convert", str(oculus), str(tmp_path / "o.npz")], capsys)
     assert one_line_error(code, err) and "(oculus)" in err
+
+
+def test_the_path_a_frame_was_read_from_is_not_written_into_an_npz(tmp_path, capsys):
+    """Frames read from one file and written to another: the new file's frames carry their own
+    path, and one file given twice (two spellings) is one recording with one name."""
+    from sonarkit.io.fls import read_frames
+    from sonarkit.io.fls_npz import write_fls_npz
+    from sonarkit.sim.fls_params import SensorParams
+
+    frames, _ = simulate_set(2, seed=4, sensor=SensorParams(n_beams=128, n_bins=96))
+    (tmp_path / "x").mkdir()
+    write_fls_npz(tmp_path / "x" / "a.npz", frames)
+    again = list(read_frames(tmp_path / "x" / "a.npz"))
+    assert {f.extra["path"] for f in again} == {str(tmp_path / "x" / "a.npz")}
+    (tmp_path / "y").mkdir()
+    write_fls_npz(tmp_path / "y" / "a.npz", again)
+    assert {f.extra["path"] for f in read_frames(tmp_path / "y" / "a.npz")} == {str(tmp_path / "y" / "a.npz")}
+    code, _, err = run(["fls", "classify", str(tmp_path / "x" / "a.npz"), str(tmp_path / "x" / ".." / "x" / "a.npz"),
+                        "--out", str(tmp_path / "o"), "--no-images"], capsys)
+    assert code == 0, err
+    rows = json.loads((tmp_path / "o" / "frames.json").read_text())["frames"]
+    assert {r["source"] for r in rows} == {"a.npz"}

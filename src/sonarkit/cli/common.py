@@ -122,8 +122,12 @@ class Staged:
                 # (paths relative to the folder: a pattern may reach into a sub-folder)
                 fresh = {f.relative_to(self.dir) for f in self.dir.rglob("*")}
                 emptied = set()
+                root = self.out.resolve()
                 for pattern in self.replace:
                     for old in self.out.glob(pattern):
+                        # never through a linked sub-folder into files outside the output folder
+                        if old.parent != self.out and (old.parent.is_symlink() or root not in old.resolve().parents):
+                            continue
                         if old.is_file() and old.relative_to(self.out) not in fresh:
                             old.unlink()
                             if old.parent != self.out:

@@ -58,33 +58,43 @@ def input_format(input: Path, format: Optional[str]) -> str:
 
     if format is not None:
         return check_choice("--format", format, sorted(formats()))
-    fls = _fls_kind(input)
-    if fls is not None:
-        raise InputError(f"{input}: a forward-looking sonar recording ({fls}); convert copies scanning-sonar beam "
+    def refuse(kind):
+        raise InputError(f"{input}: a forward-looking sonar recording ({kind}); convert copies scanning-sonar beam "
                          f"recordings ({' | '.join(sorted(formats()))}); sonarkit fls classify reads it")
+
     try:
-        return detect_format(input)
+        fmt = detect_format(input)
     except FormatError as exc:
         if "empty" in str(exc):
             raise
+        kind = _fls_kind(input)
+        if kind is not None:
+            refuse(kind)
         raise InputError(f"{input}: not a recording sonarkit recognises: give --format "
                          f"({' | '.join(sorted(formats()))}) if it is one") from None
+    if fmt == "npz" and _fls_kind(input) is not None:     # a sonarkit-fls .npz is a zip as ours is
+        refuse("sonarkit-fls .npz")
+    return fmt
 
 
 def _fls_kind(path: Path) -> Optional[str]:
-    """The forward-looking sonar format of ``path`` when it is one of those recordings (an Oculus
-    capture or log, an ARIS recording, a sonarkit-fls .npz), else None."""
-    from ..io.fls import detect
+    """The forward-looking sonar format of ``path`` by its content (never its name: a beam
+    recording may be called anything): an Oculus capture or log, an ARIS recording, a
+    sonarkit-fls .npz; else None."""
+    from ..io.aris import sniff_aris
+    from ..io.base import read_head
+    from ..io.fls_npz import is_fls_npz
+    from ..io.oculus import sniff_oculus
 
     try:
-        kind = detect(Path(path))
-    except Exception:               # unreadable or of no FLS format: the beam readers say what it is
+        head = read_head(path)
+        if is_fls_npz(Path(path)):
+            return "sonarkit-fls .npz"
+    except Exception:               # unreadable: the beam readers say what it is
         return None
-    if kind == "npz":
-        from ..io.fls_npz import is_fls_npz
-
-        return "sonarkit-fls .npz" if is_fls_npz(Path(path)) else None
-    return kind if kind in ("oculus", "aris") else None
+    if sniff_oculus(head) or (head.startswith(b"SQLite format 3") and Path(path).suffix.lower() == ".oculus"):
+        return "oculus"
+    return "aris" if sniff_aris(head) else None
 
 
 def run_convert(input: Path, output: Path, format: Optional[str] = None, to: Optional[str] = None, say=echo) -> int:

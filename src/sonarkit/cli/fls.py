@@ -206,14 +206,18 @@ def _source_names(paths: list) -> dict:
     """Each input file's name for ``frames.json``'s ``source``: its file name, or, when files of
     the same name come from different folders, the shortest end of its path that no other one
     shares (``a/frames.npz``, ``b/frames.npz``)."""
-    uniq = list(dict.fromkeys(paths))
-    parts = {p: Path(p).resolve().parts for p in uniq}
-    out = {}
+    uniq = list(dict.fromkeys(paths))                      # (resolved paths: one file, one name)
+    parts = {p: Path(p).parts for p in uniq}
+    by_name = {}
     for p in uniq:
-        k = 1
-        while k < len(parts[p]) and any(parts[q][-k:] == parts[p][-k:] for q in uniq if q != p):
-            k += 1
-        out[p] = "/".join(parts[p][-k:])
+        by_name.setdefault(parts[p][-1], []).append(p)
+    out = {}
+    for name, same in by_name.items():
+        for p in same:
+            k = 1
+            while k < len(parts[p]) and any(parts[q][-k:] == parts[p][-k:] for q in same if q != p):
+                k += 1
+            out[p] = Path(*parts[p][-k:]).as_posix()
     return out
 
 
@@ -318,7 +322,7 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     applies = [bool(model_applies(model, f, cparams)) for f in frames]
     # a recording is its file: two of the same name in different folders are two recordings,
     # named in frames.json by as much of their paths as tells them apart
-    paths = [str(f.extra.get("path", f.source)) for f in frames]
+    paths = [str(Path(f.extra.get("path", f.source)).resolve()) for f in frames]
     names = _source_names(paths)
     bgs = {}
     groups = {}

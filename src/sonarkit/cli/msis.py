@@ -3,6 +3,7 @@ live stream (options checked here, the chain in :mod:`sonarkit.msis`)."""
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -210,7 +211,8 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
              queue_chunks: Optional[int] = None, level: Optional[str] = None,
              object_db: Optional[float] = None) -> int:
     """Corners of a live stream, scan by scan: one JSON line per completed scan appended to
-    ``out/corners.jsonl`` (each line written whole and flushed), the first ``plots`` scans' PNGs
+    ``out/corners.jsonl`` (each line written whole and flushed; the first scan's replaces an
+    earlier run's file), the first ``plots`` scans' PNGs
     as they complete and an overview PNG when the stream ends. The source is opened before any
     output is made. Warns when bytes arrived but no beam or no complete scan came of them, and
     when the receive queue dropped data. Returns the number of scans."""
@@ -236,14 +238,29 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
         nonlocal n_beams
         for b in it:
             n_beams += 1
+            if n_beams == 1:
+                release()             # a beam decoded: the warnings go out as they come from now on
             yield b
 
-    fh = None
-    # the readers' warnings are held until the end: bytes of which no beam decodes are one error
-    # line, not a warning about the skipped bytes and then the error
+    # the readers' warnings are held until the first beam decodes: bytes of which none decodes
+    # are one error line, not a warning about the skipped bytes and then the error
     held = warnings.catch_warnings(record=True)
     caught = held.__enter__()
-    warnings.simplefilter("always")
+    holding = [True]
+
+    def release(drop: bool = False):
+        if holding[0]:
+            holding[0] = False
+            held.__exit__(None, None, None)
+            if not drop:
+                seen = set()
+                for w in caught:       # once each, as the default filter shows them
+                    key = (w.category, str(w.message))
+                    if key not in seen:
+                        seen.add(key)
+                        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+    fh = None
     try:
         with beams:
             for scan in assemble_scans(counted(beams), scan_params):
@@ -271,11 +288,8 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
     finally:
         if fh is not None:
             fh.close()
-        held.__exit__(None, None, None)
-    no_beam = n == 0 and src.n_bytes and n_beams == 0
-    if not no_beam:
-        for w in caught:
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        # (an interrupt or an error too: what was held is said; bytes of no beam: the error below)
+        release(drop=n_beams == 0 and bool(src.n_bytes) and sys.exc_info()[0] is None)
     if n == 0:
         nbytes = src.n_bytes
         if nbytes and n_beams == 0:

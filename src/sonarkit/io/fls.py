@@ -102,10 +102,11 @@ def _check_options(kind: str, options: dict, path: Path) -> dict:
 
 
 def _read_one(path: Path, kind: str, options: dict) -> Iterator[FLSFrame]:
-    """The frames of one file of format ``kind``, each with its file in ``extra["path"]`` (two
-    recordings of the same name in different folders are told apart by it)."""
+    """The frames of one file of format ``kind``, each with the file it was read from in
+    ``extra["path"]`` (two recordings of the same name in different folders are told apart by it;
+    the .npz writer leaves it out)."""
     for fr in _read_kind(path, kind, options):
-        fr.extra.setdefault("path", str(path))
+        fr.extra["path"] = str(path)
         yield fr
 
 

@@ -49,7 +49,9 @@ def write_fls_npz(path, frames: Sequence[FLSFrame], extras: dict | None = None, 
     for f in frames:
         if f.polar.shape != f0.polar.shape:
             raise InputError(f"{path}: frames of different shapes cannot share one file")
-    m = {"units": f0.units, "source": f0.source, "frame_extra": [jsonable_extras(f.extra) for f in frames],
+    # (a frame's "path" is where this session read it from, not a property of the frame)
+    m = {"units": f0.units, "source": f0.source,
+         "frame_extra": [jsonable_extras({k: v for k, v in f.extra.items() if k != "path"}) for f in frames],
          **(meta or {})}
     # the small members first, then the frames, then the extras: a truncated file keeps its
     # geometry and its whole frames (read back from the members' local headers)

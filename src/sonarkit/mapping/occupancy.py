@@ -270,7 +270,7 @@ class SparseOccupancy:
     def grid_resolution_for(self, max_cells: int = None) -> float:
         """The finest resolution (at least the cell size) whose :meth:`depth_grid` holds at most
         ``max_cells`` (default :data:`MAX_GRID_CELLS`) cells over the occupied cells' extent."""
-        max_cells = MAX_GRID_CELLS if max_cells is None else int(max_cells)
+        max_cells = MAX_GRID_CELLS if max_cells is None else max(int(max_cells), 16)   # (a few: it ends)
         c, _ = self.occupied()
         res = float(self.params.cell_m)
         if len(c) == 0:

@@ -132,6 +132,10 @@ def adapt_walls(wp: WallParams, ranges: np.ndarray, bearings: np.ndarray,
     """
     if not wp.adaptive or len(ranges) < 2 or len(bearings) < 2:
         return wp
+    # to a nanometre: a range window that differs by a float rounding (a recording converted to
+    # another format, whose bins are stored as a start and a length) scales nothing differently
+    range_max_m = None if range_max_m is None else round(float(range_max_m), 9)
+    bin_m = None if bin_m is None else round(float(bin_m), 12)
     ch: dict = {}                     # the changes, applied in one replace (it costs ~40 us a call)
 
     def get(name):

@@ -501,7 +501,9 @@ def _segment_rms(x, y, x0, y0, ux, uy, L, inlier):
         dy = y[i] - y0
         t = dx * ux + dy * uy
         d = dx * -uy + dy * ux
-        if abs(d) <= inlier and t >= 0 and t <= L:
+        # (the segment's ends are its extreme points' projections, which a rounding put on either
+        # side of them: 1 nm of slack keeps those points, part of the wall, on it whatever the rounding)
+        if abs(d) <= inlier and t >= -1e-9 and t <= L + 1e-9:
             off[n] = d
             rng[n] = math.hypot(x[i], y[i])
             n += 1
