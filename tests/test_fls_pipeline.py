@@ -180,6 +180,7 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
                           str(tmp_path / "ev")], capsys)
     assert code == 0, err
     s = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert s["details"]["background_explained_on"] == "object-free test frames"
     assert s["n_frames"] == 12
     for k in ("modem", "pulse"):
         assert 0 <= s[k]["detection"] <= 1 and 0 <= s[k]["false_positive"] <= 1
@@ -930,13 +931,6 @@ def test_cli_sim_rerun_without_object_free_frames_leaves_none_behind(tmp_path, c
     s = json.loads((tmp_path / "ev" / "summary.json").read_text())
     assert s["details"]["background_explained_on"].startswith("the scenes' background pixels")
     assert "no object-free frames in the set" in (tmp_path / "ev" / "summary.md").read_text()
-
-
-def test_cli_evaluate_says_its_background_figure_is_on_object_free_frames(simdir, tmp_path, capsys):
-    code, _, err = run(["fls", "evaluate", str(simdir / "test"), "--out", str(tmp_path / "ev")], capsys)
-    assert code == 0, err
-    s = json.loads((tmp_path / "ev" / "summary.json").read_text())
-    assert s["details"]["background_explained_on"] == "object-free test frames"
 
 
 def test_cli_convert_names_a_forward_looking_recording_as_such(tmp_path, capsys):

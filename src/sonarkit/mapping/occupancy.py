@@ -29,8 +29,8 @@ import numpy as np
 __all__ = ["OccupancyParams", "SparseOccupancy", "transect_points", "pose_points", "pack_keys", "unpack_keys"]
 
 #: the most cells a dense depth grid (:meth:`SparseOccupancy.depth_grid`) may hold (two float64
-#: grids of it: 64 MB)
-MAX_GRID_CELLS = 4_000_000
+#: grids of it: 16 MB; a PNG shows far fewer)
+MAX_GRID_CELLS = 1_000_000
 
 _BITS = 21
 _OFF = 1 << (_BITS - 1)
@@ -290,7 +290,9 @@ class SparseOccupancy:
         g, xe, ye = self.depth_grid(resolution)
         fig, ax = plt.subplots(figsize=(8, 4))
         if g.size:
-            im = ax.pcolormesh(xe, ye, g, cmap="viridis_r", shading="flat")
+            # (a regular grid: an image, far faster than a mesh of a million cells)
+            im = ax.imshow(g, cmap="viridis_r", origin="lower", aspect="auto", interpolation="nearest",
+                           extent=(float(xe[0]), float(xe[-1]), float(ye[0]), float(ye[-1])))
             fig.colorbar(im, ax=ax, label="depth z (m, down)")
         ax.set_xlabel("x along transect (m)")
         ax.set_ylabel("y across (m)")
