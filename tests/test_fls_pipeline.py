@@ -905,8 +905,8 @@ def test_cli_classify_tells_recordings_of_the_same_name_apart(tmp_path, capsys):
     rows = json.loads((tmp_path / "o" / "frames.json").read_text())["frames"]
     assert [r["source"] for r in rows] == ["a/frames.npz"] * 2 + ["b/frames.npz"] * 2
     for name, fs in (("a", frames), ("b", bright)):       # as each set classified alone
-        code, _, err = run(["fls", "classify", str(tmp_path / name / "frames.npz"), "--out", str(tmp_path / ("o" + name)),
-                            "--no-images"], capsys)
+        code, _, err = run(["fls", "classify", str(tmp_path / name / "frames.npz"),
+                            "--out", str(tmp_path / ("o" + name)), "--no-images"], capsys)
         assert code == 0, err
         alone = json.loads((tmp_path / ("o" + name) / "frames.json").read_text())["frames"]
         assert [r["source"] for r in alone] == ["frames.npz"] * 2

@@ -173,7 +173,8 @@ def test_boxes_beyond_any_picture_are_refused_and_boxes_off_their_picture_named(
     d = tmp_path / "pics"
     d.mkdir()
     cv2.imwrite(str(d / "f.png"), (np.random.default_rng(3).random((160, 100)) * 200 + 20).astype(np.uint8))
-    p.write_text(json.dumps({"frames": {"f.png": [{"x": 5000, "y": 5000, "w": 10, "h": 10}, {"x": 10, "y": 10, "w": 20, "h": 20}]}}))
+    boxes = [{"x": 5000, "y": 5000, "w": 10, "h": 10}, {"x": 10, "y": 10, "w": 20, "h": 20}]
+    p.write_text(json.dumps({"frames": {"f.png": boxes}}))
     code, _, err = run(["fls", "classify", str(d), "--boxes", str(p), "--out", str(tmp_path / "o"), "--no-images"],
                        capsys)
     assert code == 0, err

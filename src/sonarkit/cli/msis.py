@@ -162,7 +162,8 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
                 if not overlaps and uncovered is None:
                     uncovered = (scan.metadata["index"], float(scan.times[0]), float(scan.times[-1]))
             # (a scan the poses miss entirely is named at the end: an error when no scan overlaps)
-            if track is not None and overlaps and not warned_track and (scan.times[0] < track.t[0] or scan.times[-1] > track.t[-1]):
+            if (track is not None and overlaps and not warned_track
+                    and (scan.times[0] < track.t[0] or scan.times[-1] > track.t[-1])):
                 warnings.warn(f"{pose}: the poses ({track.t[0]:.1f}..{track.t[-1]:.1f} s) do not cover scan "
                               f"{scan.metadata['index']} ({scan.times[0]:.1f}..{scan.times[-1]:.1f} s): "
                               "beams outside them take the nearest end pose")
