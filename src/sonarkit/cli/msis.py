@@ -144,7 +144,6 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
         yield from asm.flush()
 
     n_overlap = 0                       # scans with at least one beam within the poses
-    span = None                         # the scans' times, first to last
     uncovered = None                    # the first scan wholly outside the poses
     with Staged(out, replace=("scan_*.png", OVERVIEW_PNG)) as stage, progress() as bar:
         task = bar.add_task(f"scans of {Path(input).name}", total=None)
@@ -157,8 +156,6 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
             if track is not None:
                 overlaps = not (scan.times[-1] < track.t[0] or scan.times[0] > track.t[-1])
                 n_overlap += overlaps
-                span = span or [float(scan.times[0]), float(scan.times[-1])]
-                span[1] = float(scan.times[-1])
                 if not overlaps and uncovered is None:
                     uncovered = (scan.metadata["index"], float(scan.times[0]), float(scan.times[-1]))
             # (a scan the poses miss entirely is named at the end: an error when no scan overlaps)
@@ -182,8 +179,8 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
         if track is not None and records and n_overlap == 0:
             # not one beam of any scan within the poses: another recording's file, or another clock
             raise InputError(f"{pose}: the poses ({track.t[0]:.1f}..{track.t[-1]:.1f} s) do not overlap the scans "
-                             f"of {input} ({span[0]:.1f}..{span[1]:.1f} s) at all: the poses of another recording, "
-                             "or times on another clock?")
+                             f"of {input} ({records[0]['t_start']:.1f}..{records[-1]['t_end']:.1f} s) at all: the "
+                             "poses of another recording, or times on another clock?")
         if uncovered is not None and not warned_track:
             warnings.warn(f"{pose}: the poses ({track.t[0]:.1f}..{track.t[-1]:.1f} s) do not cover scan {uncovered[0]} "
                           f"({uncovered[1]:.1f}..{uncovered[2]:.1f} s): beams outside them take the nearest end pose")
@@ -247,11 +244,12 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
     # are one error line, not a warning about the skipped bytes and then the error
     held = warnings.catch_warnings(record=True)
     caught = held.__enter__()
-    holding = [True]
+    holding = True
 
     def release(drop: bool = False):
-        if holding[0]:
-            holding[0] = False
+        nonlocal holding
+        if holding:
+            holding = False
             held.__exit__(None, None, None)
             if not drop:
                 seen = set()

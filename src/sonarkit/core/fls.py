@@ -193,9 +193,9 @@ def fan_to_cartesian(frame: FLSFrame, polar: Optional[np.ndarray] = None, height
     import cv2
 
     src = frame.polar if polar is None else polar
-    map_col, map_row, (res, x_max, y_min) = cartesian_tables(
-        np.ascontiguousarray(frame.bearings, dtype=float).tobytes(), frame.range_min, frame.bin_length,
-        frame.n_bins, int(height_px))
+    geom = (np.ascontiguousarray(frame.bearings, dtype=float).tobytes(), frame.range_min, frame.bin_length,
+            frame.n_bins, int(height_px))                  # the tables' cache key
+    map_col, map_row, (res, x_max, y_min) = cartesian_tables(*geom)
     interp = {"linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST}[interpolation]
     s = np.ascontiguousarray(src)
     if s.dtype not in (np.float32, np.uint8, np.uint16, np.int16):
@@ -203,8 +203,7 @@ def fan_to_cartesian(frame: FLSFrame, polar: Optional[np.ndarray] = None, height
     if interp == cv2.INTER_NEAREST and s.ndim == 2 and s.shape == frame.polar.shape and s.size < 1 << 24:
         # nearest: a gather through the cached table of each pixel's polar cell (cv2.remap's own
         # choice, found once by remapping the cells' indices), no per-frame remap
-        idx = _nearest_index(np.ascontiguousarray(frame.bearings, dtype=float).tobytes(), frame.range_min,
-                             frame.bin_length, frame.n_bins, int(height_px))
+        idx = _nearest_index(*geom)
         flat = np.empty(s.size + 1, s.dtype)
         flat[:-1] = s.ravel()
         flat[-1] = 0
@@ -212,8 +211,7 @@ def fan_to_cartesian(frame: FLSFrame, polar: Optional[np.ndarray] = None, height
     elif interp == cv2.INTER_LINEAR:
         # the tables in cv2's fixed-point form, converted once (cv2.remap converts float tables to
         # it block by block on every call: the same output)
-        m1, m2 = _fixed_tables(np.ascontiguousarray(frame.bearings, dtype=float).tobytes(), frame.range_min,
-                               frame.bin_length, frame.n_bins, int(height_px))
+        m1, m2 = _fixed_tables(*geom)
         out = cv2.remap(s, m1, m2, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     else:
         out = cv2.remap(s, map_col, map_row, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

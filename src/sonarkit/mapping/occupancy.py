@@ -281,13 +281,14 @@ class SparseOccupancy:
         return res
 
     def plot_depth_grid(self, path, resolution: Optional[float] = None, title: str = "depth grid") -> None:
-        """PNG of :meth:`depth_grid` with a colour bar (matplotlib, Agg)."""
+        """PNG of :meth:`depth_grid` with a colour bar (matplotlib, Agg); ``resolution`` None: the
+        cell size, or :meth:`grid_resolution_for` where that grid would be too large."""
         import matplotlib
 
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
-        g, xe, ye = self.depth_grid(resolution)
+        g, xe, ye = self.depth_grid(self.grid_resolution_for() if resolution is None else resolution)
         fig, ax = plt.subplots(figsize=(8, 4))
         if g.size:
             # (a regular grid: an image, far faster than a mesh of a million cells)
