@@ -95,7 +95,11 @@ def test_fuzz_oculus_viewpoint_logs(tmp_path):
         write_oculus(p, _frames(40 + k, n=3, nb=48, nr=120), version=1 + k % 2, data_bits=8 * (1 + k % 2),
                      container=container, compress=compress)
         blobs.append(p.read_bytes())
-    outcomes, frames = _campaign(tmp_path, blobs, "m.oculus", 160, 9150, header_bytes=400)
+    # a log cut short, read from its leaf pages (its pings span overflow pages)
+    p = tmp_path / "seed_cut.oculus"
+    write_oculus(p, _frames(50, n=8, nb=64, nr=400), container="sqlite")
+    blobs.append(p.read_bytes()[:int(0.8 * p.stat().st_size)])
+    outcomes, frames = _campaign(tmp_path, blobs, "m.oculus", 200, 9150, header_bytes=400)
     assert frames > 0 and outcomes.get("warned", 0) > 0 and outcomes.get("our_error", 0) > 0, outcomes
 
 
@@ -152,6 +156,22 @@ def test_fuzz_rosbag(tmp_path):
     write_sonar_bag(seed, n=4, ros1=True)
     outcomes, frames = _campaign(tmp_path, [seed.read_bytes()], "m.bag", 60, 9600, header_bytes=400)
     assert frames > 0 and sum(outcomes.values()) == 60, outcomes
+
+
+def test_fuzz_ros1_bag_read_by_its_records(tmp_path):
+    """Bags whose index is gone (cut short at 85 %), uncompressed, bz2 and lz4, then mutated: the
+    record scanner, not rosbags, reads them."""
+    pytest.importorskip("rosbags")
+    from test_io_fls import write_sonar_bag
+
+    blobs = []
+    for comp in (None, "bz2", "lz4"):
+        p = tmp_path / f"seed_{comp}.bag"
+        write_sonar_bag(p, n=6, ros1=True, image_topic=True, compression=comp, chunk_bytes=2500)
+        data = p.read_bytes()
+        blobs.append(data[:int(0.85 * len(data))])
+    outcomes, frames = _campaign(tmp_path, blobs, "m.bag", 100, 9700, header_bytes=400)
+    assert frames > 0 and outcomes.get("warned", 0) > 0 and sum(outcomes.values()) == 100, outcomes
 
 
 def test_fuzz_open_npz(tmp_path):

@@ -228,6 +228,25 @@ def test_oculus_viewpoint_logs_cut_short_or_damaged_keep_what_is_readable(tmp_pa
     assert [round(g.time_s - 1.7e9, 3) for g in got] == [0.0, 1.0, 2.0, 3.0]
 
 
+@pytest.mark.parametrize("compress", [False, True])
+def test_oculus_sqlite_log_cut_short_reads_the_rows_its_leaf_pages_hold(tmp_path, compress):
+    """SQLite refuses a database cut short, or reads only the rows its surviving b-tree pages
+    reach (6 pings cut at 99 % gave 4); the rows are read from the leaf pages instead: every ping
+    whose message lies before the cut, but for the last leaf's (here 20 pings of 57 KB)."""
+    frames = [_frame(nb=64, nr=900, seed=i) for i in range(20)]
+    p = tmp_path / "twenty.oculus"
+    write_oculus(p, frames, container="sqlite", compress=compress)
+    blob = p.read_bytes()
+    for cut in (0.5, 0.7, 0.9, 0.98):
+        q = tmp_path / "cut.oculus"
+        q.write_bytes(blob[:int(cut * len(blob))])
+        with pytest.warns(TruncatedDataWarning, match=r"cut\.oculus.*cut short"):
+            got = list(read_oculus(q))
+        assert int(cut * 20) - 1 <= len(got) <= int(cut * 20), (cut, len(got))
+        for a, b in zip(frames, got):
+            np.testing.assert_array_equal(a.polar, b.polar)
+
+
 def test_oculus_truncated_and_not_oculus(tmp_path):
     p = tmp_path / "t.raw"
     write_oculus(p, [_frame(seed=i) for i in range(3)])
@@ -604,7 +623,9 @@ def _sonar_msg(ts, nb=16, nr=40, seed=0, descending=False):
     return msg, img
 
 
-def write_sonar_bag(path, n=3, ros1=False, image_topic=False):
+def write_sonar_bag(path, n=3, ros1=False, image_topic=False, compression=None, chunk_bytes=None):
+    """A bag of ``n`` ProjectedSonarImage messages (and an Image topic); ROS 1 only:
+    ``compression`` "bz2" / "lz4" and ``chunk_bytes`` (a chunk closed past that size)."""
     from sonarkit.io.fls_rosbag import sonar_typestore
 
     ts = sonar_typestore()
@@ -613,6 +634,10 @@ def write_sonar_bag(path, n=3, ros1=False, image_topic=False):
     if ros1:
         from rosbags.rosbag1 import Writer
         w = Writer(path)
+        if compression:
+            w.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
+        if chunk_bytes:
+            w.chunk_threshold = chunk_bytes
     else:
         from rosbags.rosbag2 import Writer
         w = Writer(path, version=9)
@@ -652,6 +677,56 @@ def test_rosbag_projected_sonar_image(tmp_path, ros1):
     assert len(im) == 3 and im[0].units == "px" and im[0].polar.shape == (8, 12)
     im = list(read_frames(path, topic="/camera", sidecar={"layout": "polar", "fov_deg": 30, "range_max_m": 2}))
     assert im[2].units == "m" and im[2].polar.max() == 2
+
+
+def _expected(imgs):
+    return [img.T if i != 1 else img.T[::-1] for i, img in enumerate(imgs)]
+
+
+@pytest.mark.parametrize("compression", [None, "bz2", "lz4"])
+def test_ros1_bag_cut_short_gives_its_readable_messages_and_one_warning(tmp_path, compression):
+    """A ROS 1 bag's index is written last: cut anywhere, the messages of the whole chunks before
+    the cut (and of an uncompressed chunk's whole records) come back, in order, with one warning."""
+    pytest.importorskip("rosbags")
+    path = tmp_path / "s.bag"
+    want = _expected(write_sonar_bag(path, n=8, ros1=True, image_topic=True, compression=compression,
+                                     chunk_bytes=2500))
+    data = path.read_bytes()
+    counts = []
+    for cut in np.linspace(0.3, 0.97, 12):
+        p = tmp_path / "cut.bag"
+        p.write_bytes(data[:int(cut * len(data))])
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            try:
+                frames = list(read_frames(p))
+            except FormatError:                 # nothing readable yet: the first connection cut
+                frames = None
+        if frames is None:
+            assert not counts, f"a cut at {cut:.2f} refused after earlier cuts read frames"
+            continue
+        trunc = [x for x in w if issubclass(x.category, TruncatedDataWarning)]
+        assert len(trunc) == 1 and "without its index" in str(trunc[0].message) and "cut.bag" in str(trunc[0].message)
+        assert len(frames) <= 8 and [f.index for f in frames] == list(range(len(frames)))
+        for f, img in zip(frames, want):
+            np.testing.assert_array_equal(f.polar, img)
+        counts.append(len(frames))
+    assert counts == sorted(counts) and counts[-1] >= 6 and len(set(counts)) >= 3
+    # rosbag record's unclosed file: its header says "no index" and the index is not there
+    import struct
+    hl = struct.unpack_from("<I", data, 13)[0]
+    head = data[17:17 + hl]
+    k = head.index(b"index_pos=") + len(b"index_pos=")
+    index_pos = struct.unpack_from("<Q", head, k)[0]
+    active = bytearray(data[:index_pos])
+    struct.pack_into("<Q", active, 17 + k, 0)
+    p = tmp_path / "run_2026-12-25.bag.active"
+    p.write_bytes(bytes(active))
+    assert detect(p) == "rosbag"
+    with pytest.warns(TruncatedDataWarning, match="8 message"):
+        frames = list(read_frames(p))
+    assert len(frames) == 8 and frames[3].time_s == 13
+    np.testing.assert_array_equal(frames[7].polar, want[7])
 
 
 def test_rosbag_not_a_bag_and_missing_package(tmp_path, monkeypatch):

@@ -32,7 +32,10 @@ With several candidate topics, pass ``topic=`` (``--topic`` on the command line)
 preferred over image topics.
 A message that cannot be decoded ends the reading with one
 :class:`~sonarkit.core.TruncatedDataWarning` naming the file and the message; a file that is not
-a bag is a :class:`~sonarkit.core.FormatError`.
+a bag is a :class:`~sonarkit.core.FormatError`. A ROS 1 bag without a readable index (cut short:
+the index is written last; or the ``.bag.active`` file of a recording that was killed) is read
+record by record (:mod:`sonarkit.io.rosbag1_scan`), its messages in the file's order, with one
+warning saying how many were read and where the reading stopped.
 """
 
 from __future__ import annotations
@@ -118,12 +121,21 @@ def sonar_typestore():
 
 
 def is_rosbag(path) -> bool:
-    """A ``.bag`` file, a ROS 2 bag folder (``metadata.yaml``) or a ``.db3``/``.mcap`` in one."""
+    """A ``.bag`` file, a file starting with the ROS 1 bag line (``rosbag record``'s
+    ``.bag.active`` too), a ROS 2 bag folder (``metadata.yaml``) or a ``.db3``/``.mcap`` in one."""
+    from .rosbag1_scan import sniff_ros1
+
     p = Path(path)
     if p.is_dir():
         return (p / "metadata.yaml").is_file()
     if p.suffix.lower() == ".bag":
         return True
+    try:
+        with p.open("rb") as fh:
+            if sniff_ros1(fh.read(16)):
+                return True
+    except OSError:
+        pass
     return p.suffix.lower() in (".db3", ".mcap") and (p.parent / "metadata.yaml").is_file()
 
 
@@ -153,8 +165,10 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
         reader = AnyReader([bag], default_typestore=ts)
         reader.open()
     except Exception as exc:                            # rosbags' errors share no base class
-        raise FormatError(f"{path}: not a readable ROS bag ({exc.__class__.__name__}: "
-                          f"{str(exc).splitlines()[0][:120] if str(exc) else ''})") from None
+        reader = _scanned_ros1(bag, ts)
+        if reader is None:
+            raise FormatError(f"{path}: not a readable ROS bag ({exc.__class__.__name__}: "
+                              f"{str(exc).splitlines()[0][:120] if str(exc) else ''})") from None
     try:
         conns = [c for c in reader.connections if c.msgtype in SONAR_TYPES + (IMAGE_TYPE,)]
         if topic is not None:
@@ -182,6 +196,69 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
             reader.close()
         except Exception:
             pass
+
+
+class _ScannedReader:
+    """A ROS 1 bag without a readable index (cut short, or ``rosbag record``'s ``.bag.active``),
+    read by its records (:mod:`sonarkit.io.rosbag1_scan`) behind the few calls of ``AnyReader``
+    used here; its messages come in the file's order. When the reading ends, one
+    :class:`~sonarkit.core.TruncatedDataWarning` says what was read and where it stopped."""
+
+    def __init__(self, scan, typestore):
+        self.scan = scan
+        self.connections = scan.scan_connections()
+        self.typestore = typestore
+
+    def messages(self, connections):
+        ids = {c.id for c in connections}
+        n = 0
+        for conn, t_ns, raw in self.scan.messages():
+            if conn.id in ids:
+                n += 1
+                yield conn, t_ns, raw
+        stop = f"; reading stopped at {self.scan.stopped}" if self.scan.stopped else ""
+        warnings.warn(TruncatedDataWarning(
+            f"{self.scan.path}: a ROS 1 bag without its index (cut short, or left by a recording that "
+            f"was not closed): {n} message(s) on {', '.join(sorted({c.topic for c in connections}))} "
+            f"read from its records{stop}"))
+
+    def deserialize(self, raw: bytes, msgtype: str):
+        return self.typestore.deserialize_ros1(raw, msgtype)
+
+    def close(self):
+        pass
+
+
+def _scanned_ros1(bag: Path, default_ts) -> Optional[_ScannedReader]:
+    """A :class:`_ScannedReader` for a ROS 1 bag file whose records hold at least one connection,
+    else None. The message types come from the bag's own definitions of the types read here, or
+    all from the published ones when one of those is missing or does not parse."""
+    from .rosbag1_scan import ScannedBag, sniff_ros1
+
+    try:
+        with bag.open("rb") as fh:
+            if not sniff_ros1(fh.read(16)):
+                return None
+        scan = ScannedBag(bag)
+        conns = scan.scan_connections()
+    except (OSError, ValueError):
+        return None
+    if not conns:
+        return None
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    try:
+        types = {}
+        for c in conns:
+            if c.msgtype in SONAR_TYPES + (IMAGE_TYPE,):
+                if not c.msgdef.strip():
+                    raise ValueError(c.msgtype)
+                types.update(get_types_from_msg(c.msgdef, c.msgtype))
+        ts = get_typestore(Stores.EMPTY)
+        ts.register(types)
+    except Exception:                   # (a definition missing or damaged: the published ones)
+        ts = default_ts
+    return _ScannedReader(scan, ts)
 
 
 def _messages(path: Path, reader, conns, geometry) -> Iterator[FLSFrame]:

@@ -440,21 +440,26 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
     except sqlite3.Error as exc:
         raise FormatError(f"{path}: cannot open the ViewPoint SQLite log ({exc})") from None
     con.text_factory = lambda b: b.decode("utf-8", "replace")       # a damaged page's text is no error
-    short, lost_run = _sqlite_cut_short(path)
+    short = _sqlite_cut_short(path)
     if short:
         acc.damaged(short)
+    last = None
     try:
         try:
             # (a database cut short says it has more pages than the file holds, and SQLite then
             # refuses it whole: not checking the schema's own page count reads what is there)
             con.execute("PRAGMA writable_schema=ON")
-            cols = {str(r[1]) for r in con.execute("PRAGMA table_info(data)")}
+            info = [(str(r[1]), str(r[2]), int(r[5])) for r in con.execute("PRAGMA table_info(data)")]
+            cols = {c[0] for c in info}
             if not {"timestamp", "type", "payload"} <= cols:
                 raise FormatError(f"{path}: an SQLite file without a ViewPoint 'data' table "
                                   f"(timestamp, type, payload)")
-            key = "entryId" if "entryId" in cols else "rowid"
-            rows = con.execute(f"SELECT {key}, timestamp, type, payload FROM data ORDER BY {key}")
-            last = None
+            if short:
+                # its b-tree's inner pages may lie past the cut: the rows from the leaf pages
+                rows = _page_rows(path, info, acc)
+            else:
+                key = "entryId" if "entryId" in cols else "rowid"
+                rows = con.execute(f"SELECT {key}, timestamp, type, payload FROM data ORDER BY {key}")
             for row in rows:
                 rid, ts, typ, payload = row
                 where = f"data row {rid}"
@@ -463,60 +468,73 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
                     acc.damaged(where + " (no record type or entry number: a damaged page)")
                     continue
                 last = rid
-                if typ != LOG_SONAR:
-                    continue
-                if not isinstance(payload, bytes):
-                    acc.damaged(where)
-                    continue
-                if short and _zero_run(payload) >= lost_run - 8:
-                    # a page past the cut reads as zeros: the row's payload is not whole
-                    acc.damaged(where + " (a payload cut short with the database)")
-                    continue
-                data = payload if payload[:2] == MARKER else _qcompressed(payload)
-                if data is None:
-                    acc.damaged(where + " (a payload that is no Oculus message)")
-                    continue
-                t = _finite_time(ts / 1000.0) if isinstance(ts, (int, float)) and not isinstance(ts, bool) else None
-                yield from _scan(path, data, 0, len(data), acc, t, where)
+                yield from _sqlite_row(path, acc, where, ts, typ, payload)
         except (sqlite3.Error, ValueError) as exc:           # (ValueError: a damaged schema's text)
-            if acc.index == 0:
+            if "info" not in locals() or short:
                 raise FormatError(f"{path}: damaged ViewPoint SQLite log ({exc.__class__.__name__}: "
                                   f"{' '.join(str(exc).split())[:100]})") from None
+            # a damaged b-tree page: the rest of the rows from the leaf pages
             acc.damaged(f"a damaged database page ({exc.__class__.__name__})")
+            for rid, ts, typ, payload in _page_rows(path, info, acc):
+                if isinstance(rid, int) and (last is None or rid > last) and isinstance(typ, int):
+                    yield from _sqlite_row(path, acc, f"data row {rid}", ts, typ, payload)
     finally:
         con.close()
     _finish(path, acc)
 
 
-def _sqlite_cut_short(path: Path) -> tuple[Optional[str], int]:
-    """``(damage, zeros)``: the damage to report when an SQLite file is shorter than its header's
-    page size x page count (bytes 16 and 28, big-endian), else None; ``zeros`` the run of zero
-    bytes the lost part leaves in a payload read across it (a page, or the last page's lost end)."""
+def _sqlite_row(path: Path, acc: "_Acc", where: str, ts, typ: int, payload) -> Iterator[FLSFrame]:
+    """The frame (if any) of one ``data`` row of a ViewPoint v2 log."""
+    if typ != LOG_SONAR:
+        return
+    if not isinstance(payload, bytes):
+        acc.damaged(where)
+        return
+    data = payload if payload[:2] == MARKER else _qcompressed(payload)
+    if data is None:
+        acc.damaged(where + " (a payload that is no Oculus message)")
+        return
+    t = _finite_time(ts / 1000.0) if isinstance(ts, (int, float)) and not isinstance(ts, bool) else None
+    yield from _scan(path, data, 0, len(data), acc, t, where)
+
+
+def _page_rows(path: Path, info, acc: "_Acc") -> Iterator[tuple]:
+    """``(entry, timestamp, type, payload)`` of the ``data`` rows read from the database's leaf
+    pages (:mod:`sonarkit.io.sqlite_pages`), in entry order; rows whose payload runs past the
+    file's end are reported as damage."""
+    from .sqlite_pages import column_order, read_table_pages
+
+    names, key = column_order(info)
+    at = {n: names.index(n) for n in ("timestamp", "type", "payload")}
+
+    def accept(v):
+        return isinstance(v[at["type"]], int) and isinstance(v[at["payload"]], bytes)
+
+    found = read_table_pages(path, len(names), accept, MAX_RECORD + 16)
+    if found.incomplete:
+        acc.damaged(f"{found.incomplete} row(s) whose payload runs past the file's end")
+    for rowid, v in found.rows:
+        rid = rowid if key is None or v[names.index(key)] is None else v[names.index(key)]
+        yield rid, v[at["timestamp"]], v[at["type"]], v[at["payload"]]
+
+
+def _sqlite_cut_short(path: Path) -> Optional[str]:
+    """The damage to report when an SQLite file is shorter than its header's page size x page
+    count (bytes 16 and 28, big-endian), else None."""
     try:
         with path.open("rb") as fh:
             head = fh.read(100)
             size = path.stat().st_size
     except OSError:
-        return None, 4096
+        return None
     if len(head) < 32:
-        return f"byte {len(head)} (the database header cut short)", 4096
+        return f"byte {len(head)} (the database header cut short)"
     page = _U16BE.unpack_from(head, 16)[0]
     page = 65536 if page == 1 else max(page, 512)
     n = _U32BE.unpack_from(head, 28)[0]
     if n and page * n > size:
-        # the zeros a lost page (or the lost end of the last one) leaves in a payload
-        run = max(64, min(page, page * n - size))
-        return f"byte {size} (the database cut short: {page * n} bytes in its {n} pages)", run
-    return None, page
-
-
-def _zero_run(b: bytes) -> int:
-    """The longest run of zero bytes in ``b``."""
-    z = np.frombuffer(b, np.uint8) == 0
-    if not z.any():
-        return 0
-    d = np.diff(np.concatenate([[0], z.view(np.int8), [0]]))
-    return int((np.flatnonzero(d == -1) - np.flatnonzero(d == 1)).max())
+        return f"byte {size} (the database cut short: {page * n} bytes in its {n} pages)"
+    return None
 
 
 def _qcompressed(data: bytes) -> Optional[bytes]:

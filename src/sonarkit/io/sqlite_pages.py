@@ -1,0 +1,191 @@
+"""The rows of one table read straight from an SQLite file's pages, for a database that SQLite
+itself refuses because it is cut short (a log copied or recorded only in part: the b-tree's
+inner pages, written where the file stood when they split, may lie past the cut and with them
+every row below them).
+
+The layout is SQLite's own (sqlite.org/fileformat2.html): a 100-byte header (page size at byte
+16, reserved bytes a page at 20), pages numbered from 1; a table's rows sit in its leaf pages
+(flag 0x0D) as cells of ``payload size, rowid, payload`` (varints) with the payload's tail in a
+chain of overflow pages (each starting with the next one's number); a payload is a record: a
+header of serial types, then the values. Every leaf page the file holds is read, and every cell
+on it whose record has the table's column count and the expected kinds of value; a payload whose
+overflow chain runs past the file's end (or loops) is incomplete and counted, not returned. Rows
+come in rowid order, each once (a freed page may still hold an old copy of a row: the first read
+is kept).
+
+Nothing is allocated from a size the file states before it is checked against the file's size.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+__all__ = ["PageRows", "read_table_pages"]
+
+_LEAF = 0x0D
+
+
+@dataclass
+class PageRows:
+    """What :func:`read_table_pages` found: ``rows`` as ``(rowid, values)`` in rowid order, the
+    number of rows whose payload is incomplete (``incomplete``) and the pages read."""
+    rows: list = field(default_factory=list)
+    incomplete: int = 0
+    pages: int = 0
+
+
+def _varint(b, i: int, end: int) -> tuple[int, int]:
+    """SQLite's varint at ``b[i]``: ``(value, next index)``; raises ValueError past ``end``."""
+    v = 0
+    for k in range(9):
+        if i >= end:
+            raise ValueError("varint past the cell")
+        c = b[i]
+        i += 1
+        if k == 8:
+            return (v << 8) | c, i
+        v = (v << 7) | (c & 0x7F)
+        if c < 0x80:
+            return v, i
+    raise ValueError("varint")  # pragma: no cover (the loop returns)
+
+
+def _value(kind: int, b: bytes, i: int):
+    """The value of serial type ``kind`` at ``b[i]`` and its length."""
+    if kind == 0:
+        return None, 0
+    if kind in (8, 9):
+        return kind - 8, 0
+    if 1 <= kind <= 6:
+        n = (1, 2, 3, 4, 6, 8)[kind - 1]
+        if i + n > len(b):
+            raise ValueError("record cut short")
+        return int.from_bytes(b[i:i + n], "big", signed=True), n
+    if kind == 7:
+        if i + 8 > len(b):
+            raise ValueError("record cut short")
+        return struct.unpack_from(">d", b, i)[0], 8
+    if kind >= 12:
+        n = (kind - 12) // 2
+        if i + n > len(b):
+            raise ValueError("record cut short")
+        v = bytes(b[i:i + n])
+        return (v if kind % 2 == 0 else v.decode("utf-8", "replace")), n
+    raise ValueError(f"serial type {kind}")
+
+
+def _record(payload: bytes, n_cols: int) -> Optional[list]:
+    """A record's values, or None when it does not hold ``n_cols`` columns."""
+    try:
+        hsize, i = _varint(payload, 0, len(payload))
+        if not 1 <= hsize <= len(payload):
+            return None
+        kinds = []
+        while i < hsize:
+            k, i = _varint(payload, i, hsize)
+            kinds.append(k)
+        if len(kinds) != n_cols:
+            return None
+        out, j = [], hsize
+        for k in kinds:
+            v, n = _value(k, payload, j)
+            out.append(v)
+            j += n
+        return out
+    except ValueError:
+        return None
+
+
+def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
+                     max_payload: int) -> PageRows:
+    """The rows with ``n_cols`` columns that ``accept(values)`` takes, from every table leaf page
+    of the SQLite file ``path`` (see the module docstring). A payload over ``max_payload`` bytes
+    is skipped as damaged. An INTEGER PRIMARY KEY column reads as None: its value is the rowid."""
+    path = Path(path)
+    size = path.stat().st_size
+    out = PageRows()
+    with path.open("rb") as fh:
+        head = fh.read(100)
+        if len(head) < 100 or not head.startswith(b"SQLite format 3\x00"):
+            return out
+        page = struct.unpack_from(">H", head, 16)[0]
+        page = 65536 if page == 1 else page
+        if page < 512 or page & (page - 1):
+            return out
+        usable = page - head[20]
+        if usable < 480:
+            return out
+        n_pages = size // page
+        x_max = usable - 35
+        m_min = ((usable - 12) * 32 // 255) - 23
+
+        def read_page(no: int) -> Optional[bytes]:
+            if not 1 <= no <= n_pages:
+                return None
+            fh.seek((no - 1) * page)
+            b = fh.read(page)
+            return b if len(b) == page else None
+
+        seen: dict[int, list] = {}
+        for no in range(1, n_pages + 1):
+            b = read_page(no)
+            hdr = 100 if no == 1 else 0
+            if b is None or b[hdr] != _LEAF:
+                continue
+            out.pages += 1
+            n_cells = struct.unpack_from(">H", b, hdr + 3)[0]
+            ptrs = hdr + 8
+            if ptrs + 2 * n_cells > usable:
+                continue
+            for c in range(n_cells):
+                off = struct.unpack_from(">H", b, ptrs + 2 * c)[0]
+                if not ptrs + 2 * n_cells <= off < usable:
+                    continue
+                try:
+                    p_size, i = _varint(b, off, usable)
+                    rowid, i = _varint(b, i, usable)
+                except ValueError:
+                    continue
+                if p_size > max_payload or p_size > size or rowid in seen:
+                    continue
+                if p_size <= x_max:
+                    local, first = p_size, 0
+                else:
+                    k = m_min + (p_size - m_min) % (usable - 4)
+                    local = k if k <= x_max else m_min
+                    if i + local + 4 > usable:
+                        continue
+                    first = struct.unpack_from(">I", b, i + local)[0]
+                if i + local > usable:
+                    continue
+                parts = [b[i:i + local]]
+                have, nxt, visited = local, first, set()
+                while have < p_size:
+                    ov = read_page(nxt) if nxt not in visited else None
+                    if ov is None:
+                        break
+                    visited.add(nxt)
+                    take = min(usable - 4, p_size - have)
+                    parts.append(ov[4:4 + take])
+                    have += take
+                    nxt = struct.unpack_from(">I", ov, 0)[0]
+                if have < p_size:
+                    out.incomplete += 1
+                    continue
+                values = _record(b"".join(parts), n_cols)
+                if values is not None and accept(values):
+                    seen[rowid] = values
+        out.rows = sorted(seen.items())
+    return out
+
+
+def column_order(cols: Sequence[tuple[str, str, int]]) -> tuple[list[str], Optional[str]]:
+    """The names of ``PRAGMA table_info`` rows ``(name, type, pk)`` in order, and the INTEGER
+    PRIMARY KEY column (read as None in a record: the rowid), if any."""
+    names = [c[0] for c in cols]
+    pk = [c for c in cols if c[2]]
+    key = pk[0][0] if len(pk) == 1 and pk[0][1].strip().upper() == "INTEGER" else None
+    return names, key
