@@ -508,6 +508,26 @@ def test_pingviewer_of_real_messages(sample_bytes, tmp_path):
     assert all(raw[b.offset:b.offset + 2] == b"BR" for b in back)
 
 
+def test_pingviewer_time_stamps_past_24_hours_keep_counting(tmp_path):
+    """A record's stamp is the time since the log started as a QTime, which wraps at 24 h: a log
+    that runs past it (23:59:59.7 -> 00:00:00.6) goes on to 86,400.6 s instead of jumping back a
+    day (which scan assembly would take for backward time)."""
+    beams = synthetic_beams(n=8)
+    for i, b in enumerate(beams):
+        b.time = 86397.0 + 0.9 * i                       # 23:59:57.000 .. 00:00:03.300
+    p = tmp_path / "night.bin"
+    pingviewer.write(p, beams)
+    raw = p.read_bytes()
+    assert "00:00:00.600".encode("utf-16-be") in raw      # written as the format holds it
+    back, w = read_all_pv(p)
+    assert not w and [round(b.time, 3) for b in back] == [round(86397.0 + 0.9 * i, 3) for i in range(8)]
+    # a stamp a little before the one before it is no new day (a late record, a second early)
+    beams[5].time = beams[4].time - 2.0
+    pingviewer.write(p, beams)
+    back, _ = read_all_pv(p)
+    assert back[5].time == pytest.approx(beams[5].time, abs=1e-3) and back[6].time == pytest.approx(beams[6].time, abs=1e-3)
+
+
 def test_pingviewer_truncated_and_corrupt(tmp_path):
     beams = synthetic_beams(n=10)
     p = tmp_path / "log.bin"

@@ -298,8 +298,10 @@ def read(path, sound_speed: float = 1500.0, db_per_count: float = PING360_DB_PER
          inverted: bool = False, chunk_size: int = _CHUNK) -> Iterator[Beam]:
     """Lazily read the Ping360 beams of a PingViewer sensor log.
 
-    Options as for :func:`sonarkit.io.ping360.read`. ``Beam.time`` is the record time stamp
-    (seconds since the log was started). The header is available from :func:`read_header`.
+    Options as for :func:`sonarkit.io.ping360.read`. ``Beam.time`` is the record time stamp in
+    seconds; the stamps wrap at 24 h (a ``QTime``), so a stamp half a day or more before the one
+    before it counts from the next day (a log over 24 h long keeps its clock going).
+    The header is available from :func:`read_header`.
     """
     path = Path(path)
     try:
@@ -319,6 +321,7 @@ def _read(path: Path, decoder: BeamDecoder, chunk_size: int) -> Iterator[Beam]:
     n_messages = 0
     first_bad_file = -1          # file offset of the first bad stream region
     offsets = array("q")         # file offsets of the beams returned (for the warning)
+    day, last_t = 0.0, -math.inf  # whole days the time stamps have wrapped, the last stamp read
     with path.open("rb") as fh:
         _, start = _read_header(path, fh)
         fh.seek(start)
@@ -330,6 +333,15 @@ def _read(path: Path, decoder: BeamDecoder, chunk_size: int) -> Iterator[Beam]:
             if mid != DEVICE_DATA and mid != AUTO_DEVICE_DATA:
                 continue
             foff, t = recs.locate(pos)
+            if t == t:                  # (NaN: no time stamp)
+                # a QTime wraps at 24 h: a stamp half a day or more before the last one is the
+                # next day's, one half a day or more after it (a late record) the day before's
+                if t + day < last_t - 43200.0:
+                    day += 86400.0
+                t += day
+                if t > last_t + 43200.0 and day > 0.0:
+                    t -= 86400.0
+                last_t = t
             try:
                 beam = decoder.decode(mid, buf, off, ln, foff, t)
             except ValueError:
