@@ -247,6 +247,62 @@ def test_oculus_sqlite_log_cut_short_reads_the_rows_its_leaf_pages_hold(tmp_path
             np.testing.assert_array_equal(a.polar, b.polar)
 
 
+def test_sqlite_pages_each_overflow_page_serves_one_row(tmp_path):
+    """Cells of many leaf pages that all point into one overflow chain (a crafted or badly damaged
+    file): one row at most takes the chain, the rest are incomplete, so the work and the memory
+    stay those of the file (the chain had been walked again for every cell: 800 MB for 400 KB)."""
+    import sqlite3
+    import struct
+
+    from sonarkit.io.sqlite_pages import read_table_pages
+
+    def varint(v):
+        out = [v & 0x7F]
+        v >>= 7
+        while v:
+            out.append(0x80 | (v & 0x7F))
+            v >>= 7
+        return bytes(reversed(out))
+
+    p = tmp_path / "alias.db"
+    con = sqlite3.connect(p)
+    con.execute("PRAGMA page_size=512")
+    con.execute("CREATE TABLE t (a INT, b BLOB)")
+    con.commit()
+    con.close()
+    b = bytearray(p.read_bytes())
+    base, n_leaf, n_chain = len(b) // 512, 30, 30
+    m_min = ((512 - 12) * 32 // 255) - 23
+    size = m_min + 508 * n_chain                          # the local part, then the whole chain
+    head = bytes([1]) + varint(12 + 2 * (size - 5))        # serial types: an int8, a blob
+    body = bytes([1 + len(head)]) + head + bytes([7])      # header length, types, the int's value
+    local = (body + bytes(m_min))[:m_min]
+    first, rid = base + n_leaf + 1, 1
+    for _ in range(n_leaf):
+        leaf = bytearray(512)
+        leaf[0] = 0x0D
+        cells, off = [], 512
+        while True:
+            cell = varint(size) + varint(rid) + local + struct.pack(">I", first)
+            if off - len(cell) < 8 + 2 * (len(cells) + 1):
+                break
+            off -= len(cell)
+            leaf[off:off + len(cell)] = cell
+            cells.append(off)
+            rid += 1
+        struct.pack_into(">HH", leaf, 3, len(cells), off)
+        for c, o in enumerate(cells):
+            struct.pack_into(">H", leaf, 8 + 2 * c, o)
+        b += leaf
+    for k in range(n_chain):
+        ov = bytearray(512)
+        struct.pack_into(">I", ov, 0, first + k + 1 if k < n_chain - 1 else 0)
+        b += ov
+    p.write_bytes(bytes(b))
+    got = read_table_pages(p, 2, lambda v: True, 1 << 26)
+    assert got.pages >= n_leaf and len(got.rows) <= 1 and got.incomplete >= rid - 2 > 100
+
+
 def test_oculus_truncated_and_not_oculus(tmp_path):
     p = tmp_path / "t.raw"
     write_oculus(p, [_frame(seed=i) for i in range(3)])
@@ -706,7 +762,7 @@ def test_ros1_bag_cut_short_gives_its_readable_messages_and_one_warning(tmp_path
             assert not counts, f"a cut at {cut:.2f} refused after earlier cuts read frames"
             continue
         trunc = [x for x in w if issubclass(x.category, TruncatedDataWarning)]
-        assert len(trunc) == 1 and "without its index" in str(trunc[0].message) and "cut.bag" in str(trunc[0].message)
+        assert len(trunc) == 1 and "index cannot be read" in str(trunc[0].message) and "cut.bag" in str(trunc[0].message)
         assert len(frames) <= 8 and [f.index for f in frames] == list(range(len(frames)))
         for f, img in zip(frames, want):
             np.testing.assert_array_equal(f.polar, img)
@@ -727,6 +783,45 @@ def test_ros1_bag_cut_short_gives_its_readable_messages_and_one_warning(tmp_path
         frames = list(read_frames(p))
     assert len(frames) == 8 and frames[3].time_s == 13
     np.testing.assert_array_equal(frames[7].polar, want[7])
+
+
+def _bag_record(fields, data):
+    import struct
+
+    h = b"".join(struct.pack("<I", len(k.encode()) + 1 + len(v)) + k.encode() + b"=" + v for k, v in fields)
+    return struct.pack("<I", len(h)) + h + struct.pack("<I", len(data)) + data
+
+
+def test_ros1_record_scanner_stops_at_what_is_not_the_formats_and_bounds_its_chunks(tmp_path):
+    """A small bag whose bz2 chunk undoes to a megabyte of zeros (records of no op) stops there
+    (it had walked them 8 bytes at a time, minutes for a 1 GiB chunk); an lz4 chunk whose stated
+    size is 4 GiB is undone a piece at a time, and its messages read."""
+    pytest.importorskip("rosbags")
+    import bz2
+    import struct
+
+    conn = b"".join(struct.pack("<I", len(k) + 1 + len(v)) + k + b"=" + v for k, v in
+                    ((b"topic", b"/sonar"), (b"type", b"sensor_msgs/Image"), (b"md5sum", b"0" * 32),
+                     (b"message_definition", b"")))
+    bag = b"#ROSBAG V2.0\n" + _bag_record([("op", b"\x03"), ("index_pos", bytes(8))], b" " * 100)
+    bag += _bag_record([("op", b"\x07"), ("conn", bytes(4)), ("topic", b"/sonar")], conn)
+    bag += _bag_record([("op", b"\x05"), ("compression", b"bz2"), ("size", struct.pack("<I", 1 << 20))],
+                       bz2.compress(bytes(1 << 20)))
+    p = tmp_path / "zeros.bag"
+    p.write_bytes(bag)
+    with pytest.warns(TruncatedDataWarning, match=r"zeros\.bag.*0 message.*no message or connection"):
+        assert list(read_frames(p)) == []
+    q = tmp_path / "lz4.bag"
+    want = _expected(write_sonar_bag(q, n=6, ros1=True, compression="lz4", chunk_bytes=2500))
+    b = bytearray(q.read_bytes()[:int(0.8 * q.stat().st_size)])
+    k = b.index(b"size=") + 5                             # the first chunk's uncompressed size
+    b[k:k + 4] = struct.pack("<I", 0xFFFFFFFF)
+    q.write_bytes(bytes(b))
+    with pytest.warns(TruncatedDataWarning, match="index cannot be read"):
+        frames = list(read_frames(q))
+    assert len(frames) >= 3
+    for f, img in zip(frames, want):
+        np.testing.assert_array_equal(f.polar, img)
 
 
 def test_rosbag_not_a_bag_and_missing_package(tmp_path, monkeypatch):

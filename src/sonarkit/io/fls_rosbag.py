@@ -218,8 +218,8 @@ class _ScannedReader:
                 yield conn, t_ns, raw
         stop = f"; reading stopped at {self.scan.stopped}" if self.scan.stopped else ""
         warnings.warn(TruncatedDataWarning(
-            f"{self.scan.path}: a ROS 1 bag without its index (cut short, or left by a recording that "
-            f"was not closed): {n} message(s) on {', '.join(sorted({c.topic for c in connections}))} "
+            f"{self.scan.path}: a ROS 1 bag whose index cannot be read (cut short, or left by a recording "
+            f"that was not closed): {n} message(s) on {', '.join(sorted({c.topic for c in connections}))} "
             f"read from its records{stop}"))
 
     def deserialize(self, raw: bytes, msgtype: str):
@@ -241,7 +241,7 @@ def _scanned_ros1(bag: Path, default_ts) -> Optional[_ScannedReader]:
                 return None
         scan = ScannedBag(bag)
         conns = scan.scan_connections()
-    except (OSError, ValueError):
+    except (OSError, ValueError, MemoryError):
         return None
     if not conns:
         return None

@@ -512,7 +512,8 @@ def _page_rows(path: Path, info, acc: "_Acc") -> Iterator[tuple]:
 
     found = read_table_pages(path, len(names), accept, MAX_RECORD + 16)
     if found.incomplete:
-        acc.damaged(f"{found.incomplete} row(s) whose payload runs past the file's end")
+        what = f"{found.incomplete} row(s) whose payload runs past the file's end or is damaged"
+        acc.problem = what if acc.problem is None else f"{acc.problem}; {what}"
     for rowid, v in found.rows:
         rid = rowid if key is None or v[names.index(key)] is None else v[names.index(key)]
         yield rid, v[at["timestamp"]], v[at["type"]], v[at["payload"]]

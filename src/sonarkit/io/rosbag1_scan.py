@@ -13,9 +13,13 @@ data a header block with ``type``, ``md5sum``, ``message_definition``), 0x02 a m
 0x04 and 0x06 the index (skipped).
 
 Every length is checked against what is left of the file (or of the chunk) before anything is
-read or allocated; a compressed chunk is undone a piece at a time, at most :data:`MAX_CHUNK`
-bytes. Reading stops at the first record that does not fit, and :attr:`ScannedBag.stopped`
-says where and why (None when the file ended cleanly).
+read or allocated; a compressed chunk is undone a megabyte at a time, at most :data:`MAX_CHUNK`
+bytes, and one reading decompresses at most :data:`BUDGET_BYTES` plus :data:`BUDGET_RATIO` times
+the file's size. Reading stops at the first record that does not fit or whose ``op`` is not one
+of the format's (inside a chunk: not a message or a connection), and :attr:`ScannedBag.stopped`
+says where and why (None when the file ended cleanly). An uncompressed chunk cut short keeps its
+whole records; a compressed one cut short keeps what its decompressor gives back (usually nothing:
+its stream is one block).
 """
 
 from __future__ import annotations
@@ -30,7 +34,11 @@ __all__ = ["MAGIC", "MAX_CHUNK", "ScannedBag", "ScannedConnection", "sniff_ros1"
 
 MAGIC = b"#ROSBAG V2.0\n"
 #: the most bytes one chunk may decompress to (rosbag's default chunks are 768 KiB)
-MAX_CHUNK = 1 << 30
+MAX_CHUNK = 1 << 26
+#: a walk decompresses at most this many bytes, plus this many for each byte of the file
+BUDGET_BYTES, BUDGET_RATIO = 1 << 26, 100
+_PIECE = 1 << 20
+_TOP_OPS = frozenset((0x02, 0x03, 0x04, 0x05, 0x06, 0x07))
 _U32 = struct.Struct("<I")
 _OP_MSG, _OP_HEADER, _OP_CHUNK, _OP_CONN = 0x02, 0x03, 0x05, 0x07
 
@@ -78,6 +86,8 @@ def _records(buf: bytes, chunk: str) -> Iterator[tuple[dict, bytes, str]]:
         dl = _U32.unpack_from(buf, j)[0]
         if dl > end - j - 4:
             raise _Stop(f"{where}: record data of {dl} bytes with {end - j - 4} left")
+        if _op(fields) not in (_OP_MSG, _OP_CONN):
+            raise _Stop(f"{where}: a record that is no message or connection (op {_op(fields)})")
         yield fields, buf[j + 4:j + 4 + dl], where
         i = j + 4 + dl
 
@@ -94,11 +104,17 @@ def _u32(fields: dict, name: str, where: str) -> int:
     return _U32.unpack(v)[0]
 
 
-def _decompress(kind: bytes, data: bytes, size: int, where: str) -> bytes:
-    """A chunk's records, undone (what a cut-short stream holds; at most ``size`` bytes)."""
-    cap = min(size, MAX_CHUNK)
+def _decompress(kind: bytes, data: bytes, size: int, where: str, budget: list) -> bytes:
+    """A chunk's records, undone a megabyte at a time (what a cut-short stream holds), at most
+    ``size`` bytes, :data:`MAX_CHUNK`, and what is left of the walk's ``budget`` (a one-item list,
+    decremented)."""
+    cap = min(size, MAX_CHUNK, budget[0])
+    if budget[0] <= 0:
+        raise _Stop(f"{where}: the chunks undo to more than {BUDGET_RATIO} times the file's size")
     if kind == b"none":
-        return data[:cap]
+        out = data[:cap]
+        budget[0] -= len(out)
+        return out
     if kind == b"bz2":
         dec = bz2.BZ2Decompressor()
     elif kind == b"lz4":
@@ -109,10 +125,20 @@ def _decompress(kind: bytes, data: bytes, size: int, where: str) -> bytes:
         dec = lz4.frame.LZ4FrameDecompressor()
     else:
         raise _Stop(f"{where}: chunk compression '{kind.decode('latin-1')[:20]}'")
+    parts, n, feed = [], 0, data
     try:
-        return dec.decompress(data, max_length=cap)
-    except (OSError, ValueError, RuntimeError, EOFError):
-        raise _Stop(f"{where}: a chunk that does not decompress") from None
+        while n < cap:
+            piece = dec.decompress(feed, max_length=min(_PIECE, cap - n))
+            feed = b""
+            parts.append(piece)
+            n += len(piece)
+            if dec.eof or (not piece and getattr(dec, "needs_input", True)):
+                break
+    except (OSError, ValueError, RuntimeError, EOFError, MemoryError) as exc:
+        if not parts:
+            raise _Stop(f"{where}: a chunk that does not decompress ({exc.__class__.__name__})") from None
+    budget[0] -= n
+    return b"".join(parts)
 
 
 @dataclass
@@ -169,7 +195,12 @@ class ScannedBag:
             if hl > left - 8:
                 raise _Stop(f"{where}: a record header of {hl} bytes with {left - 8} left")
             fields = _fields(fh.read(hl), where)
-            dl = _U32.unpack(fh.read(4))[0]
+            if _op(fields) not in _TOP_OPS:
+                raise _Stop(f"{where}: a record without a known op")
+            tail = fh.read(4)
+            if len(tail) < 4:                       # (the file shrank while it was read)
+                raise _Stop(f"{where}: the file ended inside a record")
+            dl = _U32.unpack(tail)[0]
             room = left - 8 - hl
             data = fh.read(min(dl, room))
             if dl > room:
@@ -180,6 +211,7 @@ class ScannedBag:
 
     def _walk(self, want_messages: bool) -> Iterator[tuple[ScannedConnection, int, bytes]]:
         self.stopped = None
+        budget = [BUDGET_BYTES + BUDGET_RATIO * self.size]
         with self.path.open("rb") as fh:
             try:
                 for fields, data, off, cut in self._top_records(fh):
@@ -189,7 +221,7 @@ class ScannedBag:
                         self._connection(fields, data, where)
                     elif op == _OP_CHUNK:
                         inner = _decompress(fields.get("compression", b"none"), data,
-                                            _u32(fields, "size", where), where)
+                                            _u32(fields, "size", where), where, budget)
                         for f2, d2, o2 in _records(inner, where):
                             op2 = _op(f2)
                             if op2 == _OP_CONN:

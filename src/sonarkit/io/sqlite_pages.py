@@ -9,11 +9,14 @@ The layout is SQLite's own (sqlite.org/fileformat2.html): a 100-byte header (pag
 chain of overflow pages (each starting with the next one's number); a payload is a record: a
 header of serial types, then the values. Every leaf page the file holds is read, and every cell
 on it whose record has the table's column count and the expected kinds of value; a payload whose
-overflow chain runs past the file's end (or loops) is incomplete and counted, not returned. Rows
-come in rowid order, each once (a freed page may still hold an old copy of a row: the first read
-is kept).
+overflow chain runs past the file's end, loops, or enters a leaf or an overflow page another
+cell's chain took, is incomplete and counted, not returned. Rows come in rowid order, each rowid once
+(a freed page may still hold an old copy of a row: the copy on the lowest-numbered page is kept,
+which for an append-only log is the live one but need not be in general).
 
-Nothing is allocated from a size the file states before it is checked against the file's size.
+Nothing is allocated from a size the file states before it is checked against the file's size;
+each overflow page serves one row at most, and the payloads kept total at most twice the file's
+size, so the work and the memory grow with the file.
 """
 
 from __future__ import annotations
@@ -130,26 +133,37 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
             return b if len(b) == page else None
 
         seen: dict[int, list] = {}
+        used: set = set()              # overflow pages already read: each serves one row at most
+        kept = 0                       # payload bytes kept (at most the file's size)
+        leaves = []
         for no in range(1, n_pages + 1):
             b = read_page(no)
             hdr = 100 if no == 1 else 0
-            if b is None or b[hdr] != _LEAF:
-                continue
+            if b is not None and b[hdr] == _LEAF:
+                leaves.append(no)
+        leaf_set = set(leaves)
+        for no in leaves:
+            b = read_page(no)
+            hdr = 100 if no == 1 else 0
             out.pages += 1
             n_cells = struct.unpack_from(">H", b, hdr + 3)[0]
             ptrs = hdr + 8
             if ptrs + 2 * n_cells > usable:
                 continue
+            offsets = set()
             for c in range(n_cells):
                 off = struct.unpack_from(">H", b, ptrs + 2 * c)[0]
-                if not ptrs + 2 * n_cells <= off < usable:
+                if not ptrs + 2 * n_cells <= off < usable or off in offsets:
                     continue
+                offsets.add(off)
                 try:
                     p_size, i = _varint(b, off, usable)
                     rowid, i = _varint(b, i, usable)
                 except ValueError:
                     continue
-                if p_size > max_payload or p_size > size or rowid in seen:
+                if rowid >= 1 << 63:
+                    rowid -= 1 << 64                       # (a rowid is a signed 64-bit integer)
+                if p_size > max_payload or p_size > size or kept + p_size > 2 * size or rowid in seen:
                     continue
                 if p_size <= x_max:
                     local, first = p_size, 0
@@ -162,22 +176,26 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
                 if i + local > usable:
                     continue
                 parts = [b[i:i + local]]
-                have, nxt, visited = local, first, set()
+                have, nxt, chain = local, first, set()
                 while have < p_size:
-                    ov = read_page(nxt) if nxt not in visited else None
+                    # a chain into a page another cell's chain took, or into a leaf, is damaged
+                    ov = None if nxt in used or nxt in leaf_set or nxt in chain else read_page(nxt)
                     if ov is None:
                         break
-                    visited.add(nxt)
+                    chain.add(nxt)
                     take = min(usable - 4, p_size - have)
                     parts.append(ov[4:4 + take])
                     have += take
                     nxt = struct.unpack_from(">I", ov, 0)[0]
                 if have < p_size:
                     out.incomplete += 1
+                    used.update(chain)                     # (walked once: no other cell walks it again)
                     continue
+                used.update(chain)
                 values = _record(b"".join(parts), n_cols)
                 if values is not None and accept(values):
                     seen[rowid] = values
+                    kept += p_size
         out.rows = sorted(seen.items())
     return out
 
