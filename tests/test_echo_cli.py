@@ -195,6 +195,15 @@ def test_map_of_a_tiny_cell_keeps_its_sparse_map_and_draws_a_bounded_grid(transe
     assert g.size <= MAX_GRID_CELLS and res < 2 * (30.0 * 20.0 / MAX_GRID_CELLS) ** 0.5 * 1.25
 
 
+def test_map_of_a_cell_too_fine_for_its_extent_is_one_line(transect, tmp_path, capsys):
+    """A cell index must fit the sparse map's keys (2^20 cells each way): a micrometre cell over a
+    transect of tens of metres had ended in a traceback after the tracking."""
+    code, _, err = run(["echo", "map", str(transect / "transect.npz"), "--out", str(tmp_path / "m"),
+                        "--cell", "1e-6"], capsys)
+    assert one_line_error(code, err) and "too fine for this map" in err and "--cell" in err
+    assert not (tmp_path / "m").exists()
+
+
 def test_grid_resolution_ends_for_any_cell_budget():
     from sonarkit.mapping.occupancy import OccupancyParams, SparseOccupancy
 

@@ -210,6 +210,19 @@ def progress_bar():
                     transient=True, disable=not sys.stderr.isatty())
 
 
+def _name_safe_streams() -> None:
+    """Standard output and error write a file name that is not valid UTF-8 back as the bytes it
+    was given (``surrogateescape``), as a UTF-8 locale's strict streams would fail on it (a
+    traceback after the work was done)."""
+    for stream in (sys.stdout, sys.stderr):
+        reconf = getattr(stream, "reconfigure", None)
+        if reconf is not None and getattr(stream, "errors", None) == "strict":
+            try:
+                reconf(errors="surrogateescape")
+            except (ValueError, OSError, TypeError):
+                pass
+
+
 def _warning_line(message, category, filename, lineno, file=None, line=None):
     text = " ".join(str(message).split())            # one line whatever the message holds
     typer.echo(f"sonarkit: warning: {text}", err=True)
@@ -313,6 +326,7 @@ def run_app(app, argv: Optional[list[str]] = None) -> None:
             # put back)
             warnings.showwarning = _warning_line
             sys.unraisablehook = _unraisable(old_unraisable)
+            _name_safe_streams()
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
                     old_handlers[sig] = signal.signal(sig, _on_signal)

@@ -148,7 +148,7 @@ def run_map(input: Path, out: Path, channel: Optional[str] = None, format: str =
     import numpy as np
 
     from ..echo.track import track
-    from ..mapping.occupancy import OccupancyParams, SparseOccupancy, transect_points
+    from ..mapping.occupancy import MAX_CELL_INDEX, OccupancyParams, SparseOccupancy, transect_points
     from ..mapping.sediment import classify_sediment, plot_sediment_map, reflection_coefficient
 
     if not (cell_m > 0 and math.isfinite(cell_m)):
@@ -173,6 +173,12 @@ def run_map(input: Path, out: Path, channel: Optional[str] = None, format: str =
         z = r * np.sin(tr.angle_rad) + draft
         pts = np.column_stack([e[ok], n[ok], z[ok]])
         along, across = e[ok], n[ok]
+    if len(pts):
+        reach = float(np.abs(pts).max())
+        if reach / cell_m >= MAX_CELL_INDEX:
+            raise InputError(f"{input}: --cell {cell_m:g} is too fine for this map, which reaches {reach:.4g} m "
+                             f"from its origin ({MAX_CELL_INDEX} cells each way at most: --cell "
+                             f"{1.01 * reach / MAX_CELL_INDEX:.2g} or more)")
     occ = SparseOccupancy(OccupancyParams(cell_m=cell_m))
     if len(pts):
         occ.insert(pts)

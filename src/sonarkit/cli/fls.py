@@ -163,9 +163,8 @@ def _save_frame_png(path: Path, frame, labels) -> None:
     side by side, fan view when the frame has metric geometry, polar otherwise."""
     import numpy as np
 
-    import cv2
-
     from ..core.fls import LABELS, fan_to_cartesian
+    from ..io.image import write_image
 
     if frame.units == "m":
         img = fan_to_cartesian(frame).image
@@ -178,8 +177,7 @@ def _save_frame_png(path: Path, frame, labels) -> None:
     left = np.repeat(g[:, :, None], 3, axis=2)
     sep = np.full((left.shape[0], 4, 3), 255, np.uint8)
     rgb = np.concatenate([left, sep, _label_rgb(lab)], axis=1)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[:, :, ::-1])):
-        raise InputError(f"{path}: cannot write the PNG")
+    write_image(path, rgb[:, :, ::-1])
 
 
 def _overwrites_input(out: Path, inputs: list) -> bool:

@@ -174,14 +174,9 @@ def _dumps(doc: dict) -> str:
 
 
 def _imwrite(path: Path, img) -> None:
-    import cv2
+    from ..io.image import write_image
 
-    try:
-        ok = cv2.imwrite(str(path), img)
-    except cv2.error as exc:
-        raise InputError(f"{path}: cannot write ({' '.join(str(exc).split())[:120]})") from None
-    if not ok:
-        raise InputError(f"{path}: cannot write the image")
+    write_image(path, img)
 
 
 def run_waterfall(input: Path, out: Path, pings: Optional[str] = None, ground_range: bool = True,

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core.errors import FormatError, InputError
 
-__all__ = ["read_image", "image_header", "MAX_FILE_BYTES", "MAX_PIXELS"]
+__all__ = ["read_image", "write_image", "image_header", "check_png", "MAX_FILE_BYTES", "MAX_PIXELS"]
 
 #: files larger than this are refused (512 MiB)
 MAX_FILE_BYTES = 512 << 20
@@ -162,6 +162,54 @@ def image_header(path) -> tuple[str, int, int]:
     return fmt, int(w), int(h)
 
 
+def check_png(path, raw) -> None:
+    """A :class:`~sonarkit.core.FormatError` naming ``path`` unless the PNG bytes ``raw`` are whole:
+    every chunk inside the file, the critical ones (``IHDR``, ``PLTE``, ``IDAT``, ``IEND``) with
+    their CRC right, up to ``IEND``. (libpng, under OpenCV, prints its
+    own "libpng error" line for a cut-short or damaged PNG before the decoder fails; checked here
+    first, a damaged PNG is one line of ours.)"""
+    import zlib
+
+    b = memoryview(raw).cast("B")
+    n, i = len(b), 8
+    while True:
+        if i + 12 > n:
+            raise FormatError(f"{path}: PNG cut short at byte {n} (no IEND chunk)")
+        length = int.from_bytes(b[i:i + 4], "big")
+        if length > n - i - 12:
+            raise FormatError(f"{path}: PNG cut short or damaged: a chunk of {length} bytes at byte {i} "
+                              f"with {n - i - 12} left")
+        kind = bytes(b[i + 4:i + 8])
+        crc = int.from_bytes(b[i + 8 + length:i + 12 + length], "big")
+        if kind[:1].isupper() and zlib.crc32(b[i + 4:i + 8 + length]) != crc:
+            # (a critical chunk's: libpng, too, only skips an ancillary chunk with a bad CRC)
+            raise FormatError(f"{path}: damaged PNG: the CRC of its {kind.decode('latin-1', 'replace')!r} chunk "
+                              f"at byte {i} is wrong")
+        if kind == b"IEND":
+            return
+        i += 12 + length
+
+
+def write_image(path, img: np.ndarray) -> None:
+    """Write ``img`` as the format of ``path``'s suffix (``.png``, ``.tif``, ...), atomically.
+    The bytes are made by OpenCV (``cv2.imencode``) and written by Python: ``cv2.imwrite`` crashes
+    the process on a path that is not valid UTF-8. A failure is an :class:`InputError` naming
+    ``path``."""
+    import cv2
+
+    from .base import atomic_write
+
+    path = Path(path)
+    try:
+        ok, buf = cv2.imencode(path.suffix or ".png", np.ascontiguousarray(img))
+    except cv2.error as exc:
+        raise InputError(f"{path}: cannot encode the image ({' '.join(str(exc).split())[:120]})") from None
+    if not ok:
+        raise InputError(f"{path}: cannot encode the image as {path.suffix or '.png'}")
+    with atomic_write(path) as fh:
+        fh.write(buf.tobytes())
+
+
 def read_image(path) -> np.ndarray:
     """A waterfall image as a 2-D grayscale array in its own sample type (``uint8``, ``uint16``;
     ``float32`` for a floating-point TIFF). Colour images are converted to gray."""
@@ -173,6 +221,8 @@ def read_image(path) -> np.ndarray:
         raw = np.fromfile(path, dtype=np.uint8)
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    if fmt == "PNG":
+        check_png(path, raw)
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)   # no WARN lines of its own
     try:

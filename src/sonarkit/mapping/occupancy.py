@@ -26,7 +26,8 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-__all__ = ["OccupancyParams", "SparseOccupancy", "transect_points", "pose_points", "pack_keys", "unpack_keys"]
+__all__ = ["OccupancyParams", "SparseOccupancy", "transect_points", "pose_points", "pack_keys", "unpack_keys",
+           "MAX_CELL_INDEX"]
 
 #: the most cells a dense depth grid (:meth:`SparseOccupancy.depth_grid`) may hold (two float64
 #: grids of it: 16 MB; a PNG shows far fewer)
@@ -35,6 +36,9 @@ MAX_GRID_CELLS = 1_000_000
 _BITS = 21
 _OFF = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
+#: a cell index (each axis) lies in ``[-MAX_CELL_INDEX, MAX_CELL_INDEX)`` (2^20: a 0.1 m cell
+#: reaches 104 km from the map's origin)
+MAX_CELL_INDEX = _OFF
 
 
 @dataclass(frozen=True)

@@ -459,6 +459,8 @@ def plot_matches(path, img_a, img_b, result: MatchResult, max_outliers: int = 30
     top. ``img_a`` / ``img_b`` are the images ``result``'s coordinates refer to."""
     import cv2
 
+    from ..io.image import write_image
+
     a, b = _display_u8(img_a), _display_u8(img_b)
     head = 22
     h = max(a.shape[0], b.shape[0])
@@ -492,8 +494,7 @@ def plot_matches(path, img_a, img_b, result: MatchResult, max_outliers: int = 30
     text = (f"{result.method}: {result.keypoints_a} / {result.keypoints_b} keypoints, {result.n_matches} matches, "
             f"{result.n_inliers} inliers ({result.model}, {found})")
     cv2.putText(canvas, text, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    if not cv2.imwrite(str(path), canvas):
-        raise OSError(f"{path}: could not write the PNG")
+    write_image(path, canvas)
 
 
 # ---------------------------------------------------------------------------------- benchmark

@@ -261,7 +261,7 @@ def special_pairs(rng, base: Optional[np.ndarray] = None, base_mask: Optional[np
 
 def write_pairs(out: Path, pairs: list[Pair], progress: Optional[Callable[[int], None]] = None) -> list[Path]:
     """Write the pairs (see the module docstring); returns the JSON files written."""
-    import cv2
+    from ..io.image import write_image
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -271,8 +271,7 @@ def write_pairs(out: Path, pairs: list[Pair], progress: Optional[Callable[[int],
         names = {k: f"{p.name}_{k}.png" for k in ("a", "b", "a_mask", "b_mask")}
         for k, img in (("a", p.img_a), ("b", p.img_b), ("a_mask", p.mask_a.astype(np.uint8) * 255),
                        ("b_mask", p.mask_b.astype(np.uint8) * 255)):
-            if not cv2.imwrite(str(out / names[k]), img):
-                raise OSError(f"cannot write {out / names[k]}")
+            write_image(out / names[k], img)
         doc = {"format": PAIR_FORMAT, "name": p.name, "a": names["a"], "b": names["b"], "mask_a": names["a_mask"],
                "mask_b": names["b_mask"], "transform": np.asarray(p.transform).tolist(), "overlap": p.overlap,
                "kind": p.kind, "effects": p.effects,
