@@ -511,6 +511,7 @@ def test_a_cut_short_fls_npz_gives_its_whole_frames_and_one_warning(tmp_path):
         with pytest.warns(TruncatedDataWarning) as rec:
             got = list(read_frames(q))
         assert len(rec) == 1 and f"{keep} frame(s) read" in str(rec[0].message)
+        assert "labels and other per-frame extras, is lost" in str(rec[0].message)     # (fls train: none)
         assert len(got) == keep and all(np.array_equal(a.polar, b.polar) for a, b in zip(frames, got))
         assert all(np.allclose(g.bearings, frames[0].bearings) for g in got)
     # cut before the geometry: nothing is readable, one line
@@ -519,6 +520,20 @@ def test_a_cut_short_fls_npz_gives_its_whole_frames_and_one_warning(tmp_path):
         q.write_bytes(data[:cut])
         with pytest.raises(FormatError, match=msg):
             list(read_frames(q))
+
+
+def test_non_finite_samples_of_an_fls_npz_read_as_no_echo(tmp_path):
+    """NaN (no echo) or a damaged file's bytes: 0, so that no numpy warning naming no file leaks
+    out of the chain and one frame's garbage does not reach the others' background."""
+    frames = [_frame(seed=s) for s in range(3)]
+    frames[1].polar[2, 5:9] = np.nan
+    frames[1].polar[3, 0] = np.inf
+    p = tmp_path / "nan.npz"
+    write_fls_npz(p, frames)
+    got = read_all_quietly(read_frames, p)
+    assert np.isfinite(got[1].polar).all() and got[1].polar[2, 5] == 0 and got[1].polar[3, 0] == 0
+    np.testing.assert_array_equal(got[1].polar[4], frames[1].polar[4])
+    np.testing.assert_array_equal(got[0].polar, frames[0].polar)
 
 
 @pytest.mark.parametrize("mapped", [True, False])

@@ -165,7 +165,8 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
         t = np.full(shape[0], np.nan)
     yield from _frames(path, polar, bearings, ranges, t, meta)
     where = problem[0] if problem else size
-    what = f"file ends inside the frames ({k} of {shape[0]} whole)" if k < shape[0] else "file ends after the frames"
+    what = (f"file ends inside the frames ({k} of {shape[0]} whole)" if k < shape[0] else "file ends after the frames"
+            ) + " (what is written after them, a simulation's labels and other per-frame extras, is lost)"
     px = ("; written by an older sonarkit, its geometry after the frames: the frames in pixel units "
           "(nominal bearings, bin numbers for ranges)") if no_geometry else ""
     warnings.warn(TruncatedDataWarning(f"{path}: {what} at byte {where}; {k} frame(s) read{px}"), stacklevel=2)
@@ -356,13 +357,18 @@ def has_zip_directory(path: Path) -> bool:
 
 
 def _frames(path: Path, polar, bearings, ranges, t, meta) -> Iterator[FLSFrame]:
+    """The frames; a frame holding non-finite samples (NaN: no echo; or a damaged file's bytes,
+    which the CRC warning reports) gets them as 0."""
     if len(bearings) > 1 and np.any(np.diff(bearings) <= 0):
         raise FormatError(f"{path}: bearings are not strictly ascending")
     fx = meta.get("frame_extra") if isinstance(meta.get("frame_extra"), list) else []
     units = str(meta.get("units", "m"))
     for i in range(polar.shape[0]):
         extra = fx[i] if i < len(fx) and isinstance(fx[i], dict) else {}
-        yield FLSFrame(polar=polar[i], bearings=bearings, ranges=ranges, time_s=float(t[i]), index=i,
+        a = polar[i]
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            a = np.where(np.isfinite(a), a, 0).astype(a.dtype)
+        yield FLSFrame(polar=a, bearings=bearings, ranges=ranges, time_s=float(t[i]), index=i,
                        source=path.name, units=units,
                        geometry=InputGeometry("polar_beam_rows", polar.shape[1:]), extra=extra)
 
