@@ -154,6 +154,27 @@ def test_model_file_errors(tmp_path):
         p.write_text(json.dumps({"format": "sonarkit-fls-model", "version": v}))
         with pytest.raises(InputError, match="must be a positive integer"):
             load_model(p)
+    (tmp_path / "a_folder").mkdir()
+    with pytest.raises(InputError, match="a_folder: is a folder, not a model file"):
+        load_model(tmp_path / "a_folder")
+
+
+def test_cli_train_and_sidecar_paths_are_checked_before_the_work(tmp_path, capsys):
+    """``fls train --out FILE/m.json`` (FILE a file) had failed only after the training, with
+    "File exists"; a folder given as ``--sidecar`` had been called missing."""
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "dir").mkdir()
+    frames = tmp_path / "none.npz"                        # never read: the --out check comes first
+    code, _, err = run(["fls", "train", str(frames), "--out", str(tmp_path / "afile" / "m.json")], capsys)
+    assert one_line_error(code, err) and "cannot write here" in err and "afile is a file" in err
+    code, _, err = run(["fls", "train", str(frames), "--out", str(tmp_path / "dir")], capsys)
+    assert one_line_error(code, err) and "is a folder, not a file to write" in err
+    pic = tmp_path / "p.png"
+    import cv2
+    cv2.imwrite(str(pic), np.full((40, 30), 9, np.uint8))
+    code, _, err = run(["fls", "classify", str(pic), "--sidecar", str(tmp_path / "dir"), "--out",
+                        str(tmp_path / "o")], capsys)
+    assert one_line_error(code, err) and "is a folder, not a sidecar file" in err
 
 
 # ------------------------------------------------------------------------------------------ CLI

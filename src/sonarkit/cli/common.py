@@ -69,6 +69,24 @@ def check_out_dir(out: Path) -> Path:
     return out
 
 
+def check_out_file(out: Path) -> Path:
+    """An output file we can write (checked before any work): not a folder, and its folder one we
+    can make or write in. Raises :class:`InputError` naming ``out`` otherwise."""
+    out = Path(out)
+    if out.is_dir():
+        raise InputError(f"{out}: is a folder, not a file to write")
+    if out.exists() and not out.is_file():
+        raise InputError(f"{out}: exists and is not a regular file")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{out}: cannot write here, {parent} is a file")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise InputError(f"{out}: cannot write here, {parent} is not writable")
+            break
+    return out
+
+
 def make_out_dir(out: Path) -> Path:
     """Create ``out`` (checked with :func:`check_out_dir`) with a one-line error on failure."""
     out = check_out_dir(out)

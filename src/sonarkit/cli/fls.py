@@ -14,7 +14,7 @@ from typing import List, Optional
 
 import typer
 
-from .common import InputError, Staged, check_choice, check_out_dir, echo, progress_bar
+from .common import InputError, Staged, check_choice, check_out_dir, check_out_file, echo, progress_bar
 
 fls_app = typer.Typer(no_args_is_help=True,
                       help="Forward-looking sonar (document E): background, interference, ground and obstacles.")
@@ -40,8 +40,6 @@ def _frames_of(inputs: List[Path], topic: Optional[str] = None, sidecar: Optiona
     if sidecar is not None:
         from ..io.fls_image import load_sidecar
 
-        if not Path(sidecar).is_file():
-            raise InputError(f"{sidecar}: no such sidecar file")
         load_sidecar(sidecar)            # checked once: a bad sidecar is its own error, not every file's
         opts["sidecar"] = Path(sidecar)
     for p in inputs:
@@ -69,6 +67,7 @@ def run_train(inputs: List[Path], out: Path, say=echo) -> dict:
 
     if not inputs:
         raise InputError("give at least one frames file or folder")
+    check_out_file(out)                 # before the training: a bad --out fails at once
     from ..io.fls import detect, frame_files
 
     frames, labels, unlabelled = [], [], []

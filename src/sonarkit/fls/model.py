@@ -90,6 +90,8 @@ def save_model(model: FLSModel, path) -> None:
 def load_model(path) -> FLSModel:
     """Read a model JSON with one-line errors naming the file."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a model file")
     try:
         text = path.read_text()
     except FileNotFoundError:

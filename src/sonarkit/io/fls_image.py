@@ -209,6 +209,8 @@ def parse_sidecar(d, where: str = "sidecar") -> ImageGeometry:
 def load_sidecar(path) -> ImageGeometry:
     """Read and validate a sidecar file."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a sidecar file")
     try:
         size = path.stat().st_size
         if size > MAX_SIDECAR_BYTES:
