@@ -59,14 +59,19 @@ def check_out_dir(out: Path) -> Path:
         if not os.access(out, os.W_OK | os.X_OK):
             raise InputError(f"{out}: the output folder is not writable")
         return out
+    _check_nearest_folder(out, "cannot make this folder")
+    return out
+
+
+def _check_nearest_folder(out: Path, cannot: str) -> None:
+    """The nearest existing ancestor of ``out`` must be a writable folder (else ``OUT: CANNOT, ...``)."""
     for parent in out.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise InputError(f"{out}: cannot make this folder, {parent} is a file")
+                raise InputError(f"{out}: {cannot}, {parent} is a file")
             if not os.access(parent, os.W_OK | os.X_OK):
-                raise InputError(f"{out}: cannot make this folder, {parent} is not writable")
+                raise InputError(f"{out}: {cannot}, {parent} is not writable")
             break
-    return out
 
 
 def check_out_file(out: Path) -> Path:
@@ -77,13 +82,7 @@ def check_out_file(out: Path) -> Path:
         raise InputError(f"{out}: is a folder, not a file to write")
     if out.exists() and not out.is_file():
         raise InputError(f"{out}: exists and is not a regular file")
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(f"{out}: cannot write here, {parent} is a file")
-            if not os.access(parent, os.W_OK | os.X_OK):
-                raise InputError(f"{out}: cannot write here, {parent} is not writable")
-            break
+    _check_nearest_folder(out, "cannot write here")
     return out
 
 
