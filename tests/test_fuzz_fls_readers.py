@@ -51,7 +51,9 @@ def read_all(path, **options):
     return outcome, n
 
 
-def _campaign(tmp_path, blobs, name, n, seed, header_bytes=0, **options):
+def _campaign(tmp_path, blobs, name, n, seed, header_bytes=0, read_path=None, **options):
+    """``n`` seeded mutations of ``blobs`` written to ``tmp_path / name`` and read (from
+    ``read_path`` when given: the folder a mutated file belongs to)."""
     target = tmp_path / name
     outcomes = {}
     frames = 0
@@ -59,7 +61,7 @@ def _campaign(tmp_path, blobs, name, n, seed, header_bytes=0, **options):
         rng = np.random.default_rng([seed, i])
         target.write_bytes(fuzz_case(blobs[int(rng.integers(len(blobs)))], rng, header_bytes))
         try:
-            out, k = read_all(target, **options)
+            out, k = read_all(read_path or target, **options)
         except AssertionError:
             raise
         except Exception as exc:                    # any other exception is a bug: say which case
@@ -172,6 +174,24 @@ def test_fuzz_ros1_bag_read_by_its_records(tmp_path):
         blobs.append(data[:int(0.85 * len(data))])
     outcomes, frames = _campaign(tmp_path, blobs, "m.bag", 100, 9700, header_bytes=400)
     assert frames > 0 and outcomes.get("warned", 0) > 0 and sum(outcomes.values()) == 100, outcomes
+
+
+def test_fuzz_ros2_bag_database(tmp_path):
+    """A ROS 2 bag folder whose .db3 is mutated (cut short too): rosbags, or the page reader when
+    the database is cut short or refused."""
+    pytest.importorskip("rosbags")
+    import shutil
+
+    from test_io_fls import write_sonar_bag
+
+    src = tmp_path / "seed_bag"
+    write_sonar_bag(src, n=6, ros1=False, image_topic=True)
+    db = next(src.glob("*.db3"))
+    blob = db.read_bytes()
+    bag = tmp_path / "m_bag"
+    shutil.copytree(src, bag)
+    outcomes, frames = _campaign(tmp_path, [blob], f"m_bag/{db.name}", 80, 9800, header_bytes=400, read_path=bag)
+    assert frames > 0 and outcomes.get("warned", 0) > 0, outcomes
 
 
 def test_fuzz_open_npz(tmp_path):

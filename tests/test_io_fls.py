@@ -839,6 +839,33 @@ def test_ros1_record_scanner_stops_at_what_is_not_the_formats_and_bounds_its_chu
         np.testing.assert_array_equal(f.polar, img)
 
 
+def test_ros2_bag_with_its_database_cut_short_gives_whole_messages_and_one_warning(tmp_path):
+    """SQLite fills what a cut took with zeros (200 bytes short: a frame came back with zeroed
+    pixels, no warning) or refuses the database (a page short: 'malformed'); the messages are read
+    from the leaf pages instead, each one whole."""
+    pytest.importorskip("rosbags")
+    import shutil
+
+    src = tmp_path / "full_bag"
+    want = _expected(write_sonar_bag(src, n=8, ros1=False, image_topic=True))
+    db = next(src.glob("*.db3"))
+    data = db.read_bytes()
+    counts = []
+    for cut in (200, 4096, 10000):
+        d = tmp_path / f"cut{cut}"
+        shutil.copytree(src, d)
+        (d / db.name).write_bytes(data[:len(data) - cut])
+        with pytest.warns(TruncatedDataWarning, match=r"cut\d+: a ROS 2 bag whose database is cut short") as rec:
+            frames = list(read_frames(d))
+        assert sum(issubclass(r.category, TruncatedDataWarning) for r in rec) == 1
+        assert [f.index for f in frames] == list(range(len(frames)))
+        for f, img in zip(frames, want):
+            np.testing.assert_array_equal(f.polar, img)
+        counts.append(len(frames))
+    assert counts == sorted(counts, reverse=True) and counts[0] >= 6 and counts[-1] >= 1
+    assert len(list(read_frames(src))) == 8                # the whole bag: rosbags, as before
+
+
 def test_rosbag_not_a_bag_and_missing_package(tmp_path, monkeypatch):
     pytest.importorskip("rosbags")
     p = tmp_path / "junk.bag"

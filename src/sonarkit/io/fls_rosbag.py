@@ -35,13 +35,15 @@ A message that cannot be decoded ends the reading with one
 a bag is a :class:`~sonarkit.core.FormatError`. A ROS 1 bag without a readable index (cut short:
 the index is written last; or the ``.bag.active`` file of a recording that was killed) is read
 record by record (:mod:`sonarkit.io.rosbag1_scan`), its messages in the file's order, with one
-warning saying how many were read and where the reading stopped.
+warning saying how many were read and where the reading stopped. A ROS 2 bag whose SQLite storage
+is cut short is read from its database pages (:class:`_ScannedDb3Reader`), with one warning.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Optional, Union
 
@@ -154,6 +156,8 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
     _rosbags()
     from rosbags.highlevel import AnyReader
 
+    from .sqlite_pages import cut_short
+
     bag = _bag_path(path)
     ts = sonar_typestore()
     geometry = None
@@ -161,11 +165,13 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
     if sidecar is not None:
         geometry = parse_sidecar(sidecar, f"{path.name} (sidecar given)") if isinstance(sidecar, dict) \
             else load_sidecar(sidecar)
+    reader = _scanned_ros2(bag, ts) if any(cut_short(d) for d in _db3_files(bag)) else None
     try:
-        reader = AnyReader([bag], default_typestore=ts)
-        reader.open()
+        if reader is None:
+            reader = AnyReader([bag], default_typestore=ts)
+            reader.open()
     except Exception as exc:                            # rosbags' errors share no base class
-        reader = _scanned_ros1(bag, ts)
+        reader = _scanned_ros1(bag, ts) or _scanned_ros2(bag, ts)
         if reader is None:
             raise FormatError(f"{path}: not a readable ROS bag ({exc.__class__.__name__}: "
                               f"{str(exc).splitlines()[0][:120] if str(exc) else ''})") from None
@@ -198,7 +204,22 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
             pass
 
 
-class _ScannedReader:
+class _Scanned:
+    """What the chain asks of a bag reader (``AnyReader``'s ``connections``, ``messages``,
+    ``deserialize``, ``close``), for the bags rosbags cannot read."""
+
+    connections: list = []
+
+    def close(self):
+        pass
+
+    @staticmethod
+    def _warn(where, what: str, n: int, connections, how: str) -> None:
+        warnings.warn(TruncatedDataWarning(
+            f"{where}: {what}: {n} message(s) on {', '.join(sorted({c.topic for c in connections}))} {how}"))
+
+
+class _ScannedReader(_Scanned):
     """A ROS 1 bag without a readable index (cut short, or ``rosbag record``'s ``.bag.active``),
     read by its records (:mod:`sonarkit.io.rosbag1_scan`) behind the few calls of ``AnyReader``
     used here; its messages come in the file's order. When the reading ends, one
@@ -217,16 +238,11 @@ class _ScannedReader:
                 n += 1
                 yield conn, t_ns, raw
         stop = f"; reading stopped at {self.scan.stopped}" if self.scan.stopped else ""
-        warnings.warn(TruncatedDataWarning(
-            f"{self.scan.path}: a ROS 1 bag whose index cannot be read (cut short, or left by a recording "
-            f"that was not closed): {n} message(s) on {', '.join(sorted({c.topic for c in connections}))} "
-            f"read from its records{stop}"))
+        self._warn(self.scan.path, "a ROS 1 bag whose index cannot be read (cut short, or left by a recording "
+                   "that was not closed)", n, connections, f"read from its records{stop}")
 
     def deserialize(self, raw: bytes, msgtype: str):
         return self.typestore.deserialize_ros1(raw, msgtype)
-
-    def close(self):
-        pass
 
 
 def _scanned_ros1(bag: Path, default_ts) -> Optional[_ScannedReader]:
@@ -259,6 +275,96 @@ def _scanned_ros1(bag: Path, default_ts) -> Optional[_ScannedReader]:
     except Exception:                   # (a definition missing or damaged: the published ones)
         ts = default_ts
     return _ScannedReader(scan, ts)
+
+
+@dataclass
+class _Topic:
+    id: int
+    topic: str
+    msgtype: str
+
+
+def _db3_files(bag: Path) -> list:
+    """The SQLite storage files of a ROS 2 bag (a folder, or one ``.db3`` in it), in split order."""
+    import re
+
+    if bag.is_file():
+        return [bag] if bag.suffix.lower() == ".db3" else []
+    if not (bag / "metadata.yaml").is_file():
+        return []
+
+    def order(p):
+        m = re.search(r"(\d+)$", p.stem)
+        return (p.stem[:m.start()] if m else p.stem, int(m.group(1)) if m else -1)
+    return sorted(bag.glob("*.db3"), key=order)
+
+
+class _ScannedDb3Reader(_Scanned):
+    """A ROS 2 bag whose SQLite storage is cut short (SQLite refuses it, or fills the lost part of a
+    message with zeros and says nothing), read from its files' leaf pages
+    (:mod:`sonarkit.io.sqlite_pages`): the ``topics`` and ``messages`` tables, each message whose
+    data lie whole in the file, in the order they were written; one
+    :class:`~sonarkit.core.TruncatedDataWarning` when the reading ends. The messages are CDR,
+    decoded with the published definitions."""
+
+    def __init__(self, files: list, typestore, damage: str):
+        self.files, self.typestore, self.damage = files, typestore, damage
+        self.connections, self.incomplete = [], 0
+        seen = {}
+        for f in files:
+            for rid, v in self._rows(f, "topics", lambda v, at: isinstance(v[at["name"]], str)
+                                     and isinstance(v[at["type"]], str)):
+                seen.setdefault(rid, _Topic(rid, v[0], v[1]))
+        self.connections = list(seen.values())
+
+    def _rows(self, f, table: str, accept):
+        from .sqlite_pages import column_order, read_table_pages, table_columns
+
+        cols = table_columns(f, table)
+        if cols is None:
+            return []
+        names, key = column_order(cols)
+        want = {"topics": ("name", "type"), "messages": ("topic_id", "timestamp", "data")}[table]
+        if not set(want) <= set(names):
+            return []
+        at = {n: names.index(n) for n in want}
+        got = read_table_pages(f, len(names), lambda v: accept(v, at), 1 << 30)
+        self.incomplete += got.incomplete if table == "messages" else 0
+        return [(rid if key is None or v[names.index(key)] is None else v[names.index(key)],
+                 [v[at[n]] for n in want]) for rid, v in got.rows]
+
+    def messages(self, connections):
+        by_id = {c.id: c for c in connections}
+        n = 0
+        for f in self.files:
+            ok = (lambda v, at: isinstance(v[at["topic_id"]], int) and isinstance(v[at["timestamp"]], int)
+                  and isinstance(v[at["data"]], bytes))
+            for _, (tid, t_ns, raw) in self._rows(f, "messages", ok):
+                if tid in by_id:
+                    n += 1
+                    yield by_id[tid], t_ns, raw
+        lost = f", {self.incomplete} damaged or past the cut" if self.incomplete else ""
+        self._warn(self.files[0].parent, f"a ROS 2 bag whose database is cut short ({self.damage})", n,
+                   connections, f"read from its pages{lost}")
+
+    def deserialize(self, raw: bytes, msgtype: str):
+        return self.typestore.deserialize_cdr(raw, msgtype)
+
+
+def _scanned_ros2(bag: Path, default_ts) -> Optional[_ScannedDb3Reader]:
+    """A :class:`_ScannedDb3Reader` for a ROS 2 bag with SQLite storage whose topics can be read
+    from its pages, else None."""
+    from .sqlite_pages import cut_short
+
+    files = _db3_files(bag)
+    if not files:
+        return None
+    damage = next((d for d in map(cut_short, files) if d), "a damaged database")
+    try:
+        r = _ScannedDb3Reader(files, default_ts, damage)
+    except (OSError, ValueError, MemoryError):
+        return None
+    return r if r.connections else None
 
 
 def _messages(path: Path, reader, conns, geometry) -> Iterator[FLSFrame]:

@@ -440,7 +440,9 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
     except sqlite3.Error as exc:
         raise FormatError(f"{path}: cannot open the ViewPoint SQLite log ({exc})") from None
     con.text_factory = lambda b: b.decode("utf-8", "replace")       # a damaged page's text is no error
-    short = _sqlite_cut_short(path)
+    from .sqlite_pages import cut_short
+
+    short = cut_short(path)
     if short:
         acc.damaged(short)
     last = None
@@ -517,25 +519,6 @@ def _page_rows(path: Path, info, acc: "_Acc") -> Iterator[tuple]:
     for rowid, v in found.rows:
         rid = rowid if key is None or v[names.index(key)] is None else v[names.index(key)]
         yield rid, v[at["timestamp"]], v[at["type"]], v[at["payload"]]
-
-
-def _sqlite_cut_short(path: Path) -> Optional[str]:
-    """The damage to report when an SQLite file is shorter than its header's page size x page
-    count (bytes 16 and 28, big-endian), else None."""
-    try:
-        with path.open("rb") as fh:
-            head = fh.read(100)
-            size = path.stat().st_size
-    except OSError:
-        return None
-    if len(head) < 32:
-        return f"byte {len(head)} (the database header cut short)"
-    page = _U16BE.unpack_from(head, 16)[0]
-    page = 65536 if page == 1 else max(page, 512)
-    n = _U32BE.unpack_from(head, 28)[0]
-    if n and page * n > size:
-        return f"byte {size} (the database cut short: {page * n} bytes in its {n} pages)"
-    return None
 
 
 def _qcompressed(data: bytes) -> Optional[bytes]:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-__all__ = ["PageRows", "read_table_pages"]
+__all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short"]
 
 _LEAF = 0x0D
 
@@ -198,6 +198,45 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
                     kept += p_size
         out.rows = sorted(seen.items())
     return out
+
+
+def cut_short(path) -> Optional[str]:
+    """The damage to report when an SQLite file is shorter than its header's page size x page
+    count (bytes 16 and 28, big-endian), else None."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(100)
+            size = path.stat().st_size
+    except OSError:
+        return None
+    if len(head) < 32:
+        return f"byte {len(head)} (the database header cut short)"
+    page = struct.unpack_from(">H", head, 16)[0]
+    page = 65536 if page == 1 else max(page, 512)
+    n = struct.unpack_from(">I", head, 28)[0]
+    if n and page * n > size:
+        return f"byte {size} (the database cut short: {page * n} bytes in its {n} pages)"
+    return None
+
+
+def table_columns(path, table: str) -> Optional[list[tuple[str, str, int]]]:
+    """``(name, type, pk)`` of ``table``'s columns from the schema on the database's first page
+    (read even when the file is cut short), or None when it cannot be read or has no such table."""
+    import sqlite3
+
+    try:
+        con = sqlite3.connect(f"{Path(path).resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+    except sqlite3.Error:
+        return None
+    try:
+        con.execute("PRAGMA writable_schema=ON")     # (a cut-short file's page count not checked)
+        cols = [(str(r[1]), str(r[2]), int(r[5])) for r in con.execute(f"PRAGMA table_info({table})")]
+    except (sqlite3.Error, ValueError):
+        return None
+    finally:
+        con.close()
+    return cols or None
 
 
 def column_order(cols: Sequence[tuple[str, str, int]]) -> tuple[list[str], Optional[str]]:
