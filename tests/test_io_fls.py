@@ -839,6 +839,30 @@ def test_ros1_record_scanner_stops_at_what_is_not_the_formats_and_bounds_its_chu
         np.testing.assert_array_equal(f.polar, img)
 
 
+@pytest.mark.parametrize("compression,says", [(None, "1 message(s) that cannot be decoded left out"),
+                                               ("bz2", "could not read to its end")])
+def test_ros1_bag_with_a_damaged_chunk_reads_on_past_it(tmp_path, compression, says):
+    """Its index intact, a chunk zeroed in its middle: the reading had stopped there (2 of 8
+    frames came back). Uncompressed, the damaged message is left out and the next ones read; bz2,
+    the chunk does not decompress and rosbags stops: the records after it are read on. One
+    warning either way."""
+    pytest.importorskip("rosbags")
+    p = tmp_path / "d.bag"
+    want = _expected(write_sonar_bag(p, n=8, ros1=True, compression=compression, chunk_bytes=2500))
+    data = bytearray(p.read_bytes())
+    chunks = [i for i in range(len(data) - 4) if data[i:i + 4] == b"op=\x05"]
+    assert len(chunks) >= 3
+    data[chunks[1] + 200:chunks[1] + 500] = bytes(300)
+    p.write_bytes(bytes(data))
+    with pytest.warns(TruncatedDataWarning) as rec:
+        frames = list(read_frames(p))
+    msgs = [str(r.message) for r in rec if issubclass(r.category, TruncatedDataWarning)]
+    assert len(msgs) == 1 and says in msgs[0], msgs
+    got = [next(j for j, im in enumerate(want) if np.array_equal(f.polar, im)) for f in frames]
+    assert got == sorted(got) and len(set(got)) == len(got) and got[0] == 0 and got[-1] == 7
+    assert len(got) >= 5 and [f.index for f in frames] == list(range(len(frames)))
+
+
 def test_ros2_bag_with_its_database_cut_short_gives_whole_messages_and_one_warning(tmp_path):
     """SQLite fills what a cut took with zeros (200 bytes short: a frame came back with zeroed
     pixels, no warning) or refuses the database (a page short: 'malformed'); the messages are read

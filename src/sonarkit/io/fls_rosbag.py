@@ -30,9 +30,10 @@ Two message types are read:
 
 With several candidate topics, pass ``topic=`` (``--topic`` on the command line); sonar topics are
 preferred over image topics.
-A message that cannot be decoded ends the reading with one
-:class:`~sonarkit.core.TruncatedDataWarning` naming the file and the message; a file that is not
-a bag is a :class:`~sonarkit.core.FormatError`. A ROS 1 bag without a readable index (cut short:
+A message that cannot be decoded is left out and the reading goes on; one
+:class:`~sonarkit.core.TruncatedDataWarning` names the file, how many were left out and the first;
+a file that is not a bag is a :class:`~sonarkit.core.FormatError`. A ROS 1 bag that rosbags stops
+reading mid-way (a damaged chunk) is read on by its records, past the damaged chunk. A ROS 1 bag without a readable index (cut short:
 the index is written last; or the ``.bag.active`` file of a recording that was killed) is read
 record by record (:mod:`sonarkit.io.rosbag1_scan`), its messages in the file's order, with one
 warning saying how many were read and where the reading stopped. A ROS 2 bag whose SQLite storage
@@ -196,7 +197,8 @@ def read_rosbag_frames(path, topic: Optional[str] = None, sidecar: Union[None, s
                 if cand.is_file():
                     geometry = load_sidecar(cand)
                     break
-        yield from _messages(path, reader, conns, geometry)
+        yield from _messages(path, reader, conns, geometry, fallback=lambda: _scanned_ros1(
+            bag, ts, "a ROS 1 bag that rosbags could not read to its end (a damaged chunk?), read on by its records"))
     finally:
         try:
             reader.close()
@@ -209,14 +211,15 @@ class _Scanned:
     ``deserialize``, ``close``), for the bags rosbags cannot read."""
 
     connections: list = []
+    note = ""                               # what the frames' decoding adds to the warning
 
     def close(self):
         pass
 
-    @staticmethod
-    def _warn(where, what: str, n: int, connections, how: str) -> None:
+    def _warn(self, where, what: str, n: int, connections, how: str) -> None:
         warnings.warn(TruncatedDataWarning(
-            f"{where}: {what}: {n} message(s) on {', '.join(sorted({c.topic for c in connections}))} {how}"))
+            f"{where}: {what}: {n} message(s) on {', '.join(sorted({c.topic for c in connections}))} {how}"
+            f"{self.note}"))
 
 
 class _ScannedReader(_Scanned):
@@ -225,8 +228,12 @@ class _ScannedReader(_Scanned):
     used here; its messages come in the file's order. When the reading ends, one
     :class:`~sonarkit.core.TruncatedDataWarning` says what was read and where it stopped."""
 
-    def __init__(self, scan, typestore):
+    #: the warning's account of the bag
+    WHY = "a ROS 1 bag whose index cannot be read (cut short, or left by a recording that was not closed)"
+
+    def __init__(self, scan, typestore, why: Optional[str] = None):
         self.scan = scan
+        self.why = why or self.WHY
         self.connections = scan.scan_connections()
         self.typestore = typestore
 
@@ -238,14 +245,15 @@ class _ScannedReader(_Scanned):
                 n += 1
                 yield conn, t_ns, raw
         stop = f"; reading stopped at {self.scan.stopped}" if self.scan.stopped else ""
-        self._warn(self.scan.path, "a ROS 1 bag whose index cannot be read (cut short, or left by a recording "
-                   "that was not closed)", n, connections, f"read from its records{stop}")
+        if self.scan.damaged:
+            stop = f"; {len(self.scan.damaged)} damaged chunk(s) passed over, the first at {self.scan.damaged[0]}" + stop
+        self._warn(self.scan.path, self.why, n, connections, f"read from its records{stop}")
 
     def deserialize(self, raw: bytes, msgtype: str):
         return self.typestore.deserialize_ros1(raw, msgtype)
 
 
-def _scanned_ros1(bag: Path, default_ts) -> Optional[_ScannedReader]:
+def _scanned_ros1(bag: Path, default_ts, why: Optional[str] = None) -> Optional[_ScannedReader]:
     """A :class:`_ScannedReader` for a ROS 1 bag file whose records hold at least one connection,
     else None. The message types come from the bag's own definitions of the types read here, or
     all from the published ones when one of those is missing or does not parse."""
@@ -274,7 +282,7 @@ def _scanned_ros1(bag: Path, default_ts) -> Optional[_ScannedReader]:
         ts.register(types)
     except Exception:                   # (a definition missing or damaged: the published ones)
         ts = default_ts
-    return _ScannedReader(scan, ts)
+    return _ScannedReader(scan, ts, why)
 
 
 @dataclass
@@ -367,11 +375,15 @@ def _scanned_ros2(bag: Path, default_ts) -> Optional[_ScannedDb3Reader]:
     return r if r.connections else None
 
 
-def _messages(path: Path, reader, conns, geometry) -> Iterator[FLSFrame]:
+def _messages(path: Path, reader, conns, geometry, fallback=None) -> Iterator[FLSFrame]:
+    """The frames of ``reader``'s messages on ``conns``; ``fallback()`` (optional) gives a
+    :class:`_Scanned` reader to go on with when ``reader`` fails mid-way (None: stop there)."""
     from .fls_image import NOMINAL_FOV_DEG, NoGeometryWarning, image_to_frame
 
     index = 0
     warned = False
+    last_t = None
+    bad, first_bad = 0, ""                  # messages that cannot be decoded, left out
     it = reader.messages(connections=conns)
     while True:
         try:
@@ -379,9 +391,20 @@ def _messages(path: Path, reader, conns, geometry) -> Iterator[FLSFrame]:
         except StopIteration:
             break
         except Exception as exc:
-            warnings.warn(TruncatedDataWarning(
-                f"{path}: damaged ROS bag after message {index} ({exc.__class__.__name__}); {index} frame(s) read"))
-            return
+            alt = fallback() if fallback is not None and not isinstance(reader, _Scanned) else None
+            if alt is None:
+                warnings.warn(TruncatedDataWarning(
+                    f"{path}: damaged ROS bag after message {index} ({exc.__class__.__name__}); {index} frame(s) read"))
+                return
+            # a ROS 1 bag with a damaged chunk: its records read on from where rosbags stopped
+            # (the messages after the last one read, by time), past the damaged chunk
+            topics = {c.topic for c in conns}
+            reader = alt
+            reader.note = _bad_note(bad, first_bad)
+            it = (m for m in alt.messages([c for c in alt.connections if c.topic in topics])
+                  if last_t is None or m[1] > last_t)
+            continue
+        last_t = t_ns
         try:
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.msgtype in SONAR_TYPES:
@@ -399,16 +422,25 @@ def _messages(path: Path, reader, conns, geometry) -> Iterator[FLSFrame]:
         except InputError:
             raise
         except Exception as exc:
-            warnings.warn(TruncatedDataWarning(
-                f"{path}: message {index} on {conn.topic} cannot be decoded ({exc.__class__.__name__}); "
-                f"{index} frame(s) read"))
-            return
+            # a damaged message: left out, the next ones read (one warning says how many)
+            bad += 1
+            first_bad = first_bad or f"message {index + bad - 1} on {conn.topic} ({exc.__class__.__name__})"
+            if isinstance(reader, _Scanned):
+                reader.note = _bad_note(bad, first_bad)
+            continue
         frame.index = index
         stamp = getattr(getattr(msg, "header", None), "stamp", None)
         frame.time_s = float(stamp.sec + stamp.nanosec * 1e-9) if stamp is not None else t_ns * 1e-9
         frame.extra["topic"] = conn.topic
         yield frame
         index += 1
+    if bad and not isinstance(reader, _Scanned):           # (a scanned reader's warning says it)
+        warnings.warn(TruncatedDataWarning(f"{path}: damaged ROS bag: {_bad_note(bad, first_bad)[2:]}; "
+                                           f"{index} frame(s) read"))
+
+
+def _bad_note(bad: int, first: str) -> str:
+    return f"; {bad} message(s) that cannot be decoded left out (the first: {first})" if bad else ""
 
 
 class _BadMessage(ValueError):

@@ -16,8 +16,10 @@ Every length is checked against what is left of the file (or of the chunk) befor
 read or allocated; a compressed chunk is undone a megabyte at a time, at most :data:`MAX_CHUNK`
 bytes, and one reading decompresses at most :data:`BUDGET_BYTES` plus :data:`BUDGET_RATIO` times
 the file's size. Reading stops at the first record that does not fit or whose ``op`` is not one
-of the format's (inside a chunk: not a message or a connection), and :attr:`ScannedBag.stopped`
-says where and why (None when the file ended cleanly). An uncompressed chunk cut short keeps its
+of the format's, and :attr:`ScannedBag.stopped` says where and why (None when the file ended
+cleanly); a whole chunk record whose data do not decompress or hold a record that does not fit
+(or is not a message or a connection) loses the rest of that chunk only, and
+:attr:`ScannedBag.damaged` lists it. An uncompressed chunk cut short keeps its
 whole records; a compressed one cut short keeps what its decompressor gives back (usually nothing:
 its stream is one block).
 """
@@ -169,6 +171,7 @@ class ScannedBag:
                 raise ValueError(f"{self.path}: not a ROS 1 bag (no '#ROSBAG V2.0' line)")
         self.connections: dict[int, ScannedConnection] = {}
         self.stopped: Optional[str] = None
+        self.damaged: list[str] = []          # the damaged chunks passed over (the first words of each)
 
     def _connection(self, fields: dict, data: bytes, where: str) -> None:
         cid = _u32(fields, "conn", where)
@@ -211,6 +214,7 @@ class ScannedBag:
 
     def _walk(self, want_messages: bool) -> Iterator[tuple[ScannedConnection, int, bytes]]:
         self.stopped = None
+        self.damaged = []
         budget = [BUDGET_BYTES + BUDGET_RATIO * self.size]
         with self.path.open("rb") as fh:
             try:
@@ -220,14 +224,21 @@ class ScannedBag:
                     if op == _OP_CONN and not cut:
                         self._connection(fields, data, where)
                     elif op == _OP_CHUNK:
-                        inner = _decompress(fields.get("compression", b"none"), data,
-                                            _u32(fields, "size", where), where, budget)
-                        for f2, d2, o2 in _records(inner, where):
-                            op2 = _op(f2)
-                            if op2 == _OP_CONN:
-                                self._connection(f2, d2, o2)
-                            elif op2 == _OP_MSG and want_messages:
-                                yield from self._message(f2, d2, o2)
+                        try:
+                            inner = _decompress(fields.get("compression", b"none"), data,
+                                                _u32(fields, "size", where), where, budget)
+                            for f2, d2, o2 in _records(inner, where):
+                                op2 = _op(f2)
+                                if op2 == _OP_CONN:
+                                    self._connection(f2, d2, o2)
+                                elif op2 == _OP_MSG and want_messages:
+                                    yield from self._message(f2, d2, o2)
+                        except _Stop as exc:
+                            if cut:
+                                raise
+                            # a damaged chunk whose record is whole: the rest of it is lost, the
+                            # records after it are read
+                            self.damaged.append(str(exc))
                     elif op == _OP_MSG and want_messages and not cut:
                         yield from self._message(fields, data, where)
             except _Stop as exc:
