@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clihelp import one_line_error
 from sonarkit.cli import main
 from sonarkit.core import Beam, SensorSettings, bin_ranges
 from sonarkit.io.base import write_beams
@@ -126,6 +127,14 @@ def test_truncated_recording_gives_what_is_readable_and_one_warning(tmp_path, ca
     doc = json.loads((tmp_path / "o" / "corners.json").read_text())
     assert 600 < doc["n_beams_read"] < 800          # 80 % of 800 beams, give or take a packet
     assert len(doc["scans"]) >= 1
+    # cut before its first beam: one line, the reader's reason folded in (it had been a warning
+    # line and then the error); the same for convert
+    early = tmp_path / "early.V4LOG"
+    early.write_bytes(data[:300])
+    for args in (["msis", "corners", str(early), "--out", str(tmp_path / "o2")],
+                 ["convert", str(early), str(tmp_path / "e.npz")]):
+        code, _, err = run(args, capsys)
+        assert one_line_error(code, err) and "no beams could be read (" in err and "byte" in err, err
 
 
 def test_wrong_format_flag_is_a_clear_error(tmp_path, capsys):

@@ -86,6 +86,24 @@ def check_out_file(out: Path) -> Path:
     return out
 
 
+def first_beam(beams, input):
+    """``(first beam, the rest)`` of a reader's beams, or one :class:`InputError` when there is
+    none, which says why in the same line (the reader's warning, held until a beam came: a
+    recording cut short before its first record had printed that warning and then the error)."""
+    import itertools
+
+    it = iter(beams)
+    with warnings.catch_warnings(record=True) as held:
+        warnings.simplefilter("always")
+        first = next(it, None)
+    if first is None:
+        why = "; ".join(" ".join(str(w.message).split()).removeprefix(f"{input}: ") for w in held)
+        raise InputError(f"{input}: no beams could be read" + (f" ({why})" if why else ""))
+    for w in held:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return first, itertools.chain([first], it)
+
+
 def make_out_dir(out: Path) -> Path:
     """Create ``out`` (checked with :func:`check_out_dir`) with a one-line error on failure."""
     out = check_out_dir(out)

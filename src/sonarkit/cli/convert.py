@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from .common import InputError, check_choice, check_out_dir, echo
+from .common import InputError, check_choice, check_out_dir, echo, first_beam
 
 
 #: the forward-looking sonar frame formats (``sonarkit fls classify`` / ``train`` read them; not
@@ -107,14 +107,9 @@ def run_convert(input: Path, output: Path, format: Optional[str] = None, to: Opt
         raise InputError(f"{output}: the output would overwrite the input")
     if Path(output).exists() and not Path(output).is_file():   # a folder, a device, a FIFO
         raise InputError(f"{output}: exists and is not a regular file (refusing to replace it)")
-    import itertools
-
     fmt = input_format(input, format)
     check_out_dir(Path(output).parent if str(Path(output).parent) else Path("."))
-    beams = iter(read_beams(input, format=fmt))
-    first = next(beams, None)
-    if first is None:                         # before anything is written
-        raise InputError(f"{input}: no beams could be read")
+    _, beams = first_beam(read_beams(input, format=fmt), input)   # before anything is written
     n = 0
 
     def counted(it):
@@ -123,7 +118,7 @@ def run_convert(input: Path, output: Path, format: Optional[str] = None, to: Opt
             n += 1
             yield b
 
-    write_beams(output, counted(itertools.chain([first], beams)), format=to)
+    write_beams(output, counted(beams), format=to)
     say(f"{input}: {n} beams -> {output}")
     return n
 

@@ -11,8 +11,8 @@ from typing import Callable, Optional
 
 import typer
 
-from .common import (InputError, Staged, check_choice, check_finite, check_out_dir, echo, make_out_dir,
-                     parse_range, plot_name, progress_bar)
+from .common import (InputError, Staged, check_choice, check_finite, check_out_dir, echo, first_beam,
+                     make_out_dir, parse_range, plot_name, progress_bar)
 
 msis_app = typer.Typer(no_args_is_help=True, help="Mechanically scanned imaging sonar: scans, segmentation, corners.")
 
@@ -111,8 +111,6 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
     corners.csv, the first ``plots`` scans' PNGs and an overview PNG; ``plots`` -1: every scan,
     0: no PNG; ``keep_partial``: partial turns and sweeps too, ``"complete": false``). Returns the
     corners.json document."""
-    import itertools
-
     from ..core.pose import PoseTrack
     from ..io.base import read_beams
     from ..msis.pipeline import process_scan
@@ -124,10 +122,7 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
     _check_plots(plots)
     check_out_dir(out)
     track = PoseTrack.from_csv(pose) if pose is not None else None
-    beams = iter(read_beams(input, format=format))
-    first = next(beams, None)
-    if first is None:
-        raise InputError(f"{input}: no beams could be read")
+    _, beams = first_beam(read_beams(input, format=format), input)
     records = []
     n_plots = 0
     t0 = time.perf_counter()
@@ -138,7 +133,7 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
 
     def scans():
         nonlocal n_beams
-        for b in itertools.chain([first], beams):
+        for b in beams:
             n_beams += 1
             yield from asm.push(b)
         yield from asm.flush()

@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from .common import InputError, Staged, check_choice, check_out_dir, echo, plot_name, progress_bar
+from .common import InputError, Staged, check_choice, check_out_dir, echo, first_beam, plot_name, progress_bar
 
 segment_app = typer.Typer(no_args_is_help=True,
                           help="Document B: segmentation operators for MSIS corners, their evaluation against ground truth.")
@@ -95,17 +95,12 @@ def run_segment(input: Path, out: Path, method: str = "best", format: Optional[s
         raise InputError("--plots must be -1 (every scan), 0 or a positive count")
     check_out_dir(out)
     t0 = time.perf_counter()
-    beams = iter(read_beams(input, format=format))
-    first = next(beams, None)
-    if first is None:
-        raise InputError(f"{input}: no beams could be read")
+    _, beams = first_beam(read_beams(input, format=format), input)
     asm = ScanAssembler()
     records = []
     n_plots = 0
-    import itertools
-
     def scans():
-        for b in itertools.chain([first], beams):
+        for b in beams:
             yield from asm.push(b)
         yield from asm.flush()
 
