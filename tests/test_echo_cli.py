@@ -109,6 +109,60 @@ def test_traces_round_trip_and_bad_files(tmp_path):
         read_traces(tmp_path / "other.npz")
 
 
+def test_a_cut_short_traces_file_gives_its_whole_pings_and_one_warning(transect, tmp_path, capsys):
+    """The per-ping fields are written before the samples: a file cut short (30 bytes were enough
+    to refuse it: 'not an .npz archive') keeps its whole pings, and echo depth runs on them."""
+    from sonarkit.core.errors import FormatError, TruncatedDataWarning
+
+    full = read_traces(transect / "transect.npz")
+    data = (transect / "transect.npz").read_bytes()
+    row = full.samples.shape[1] * full.samples.dtype.itemsize
+    for cut in (30, len(data) // 2):
+        p = tmp_path / f"cut{cut}.npz"
+        p.write_bytes(data[:len(data) - cut])
+        with pytest.warns(TruncatedDataWarning, match=rf"cut{cut}\.npz: file ends (inside|after) the samples") as rec:
+            tr = read_traces(p)
+        assert len(rec) == 1
+        k = tr.n_pings
+        assert (k == full.n_pings) if cut == 30 else (0 < k < full.n_pings and k >= (len(data) - cut) // row - 2)
+        np.testing.assert_array_equal(tr.samples, full.samples[:k])
+        np.testing.assert_array_equal(tr.sample_m, full.sample_m[:k])
+        assert tr.channel == full.channel
+    code, _, err = run(["echo", "depth", str(tmp_path / "cut30.npz"), "--out", str(tmp_path / "d")], capsys)
+    assert code == 0 and err.count("warning") == 1, err
+    early = tmp_path / "early.npz"
+    early.write_bytes(data[:200])
+    with pytest.raises(FormatError, match="early.npz"):
+        read_traces(early)
+
+
+def test_fuzz_traces_reader(transect, tmp_path):
+    """Seeded mutations of a simulated traces file: traces, at most one warning, or our one-line
+    error -- never another exception."""
+    import warnings
+
+    from conftest import fuzz_case
+    from sonarkit.core.errors import InputError
+
+    blob = (transect / "transect.npz").read_bytes()
+    p = tmp_path / "m.npz"
+    outcomes = {"read": 0, "error": 0}
+    for i in range(150):
+        rng = np.random.default_rng([9900, i])
+        p.write_bytes(fuzz_case(blob, rng, 600))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                tr = read_traces(p)
+                assert tr.samples.ndim == 2 and tr.n_samples.shape == (tr.n_pings,)
+                outcomes["read"] += 1
+            except InputError as exc:
+                assert "\n" not in str(exc) and "m.npz" in str(exc)
+                outcomes["error"] += 1
+        assert len(caught) <= 1, [str(w.message) for w in caught]
+    assert outcomes["read"] > 0 and outcomes["error"] > 0, outcomes
+
+
 def test_ringdown_end_finds_a_synthetic_ring_down():
     P, n, dr = 50, 400, 0.01
     rng = np.random.default_rng(0)

@@ -87,17 +87,9 @@ def is_fls_npz(path) -> bool:
 
 
 def _truncated_tag(path: Path) -> bool:
-    from .npz import _from_local_headers, _small_array
+    from .npz import truncated_tag
 
-    try:
-        with open(path, "rb") as fh:
-            members, _ = _from_local_headers(fh, path.stat().st_size, _MEMBERS)
-            if "format.npy" not in members:
-                return False
-            tag = _small_array(path, fh, members["format.npy"], "US")
-        return tag.shape == () and str(tag[()]) == MAGIC
-    except Exception:
-        return False
+    return truncated_tag(path, MAGIC, _MEMBERS)
 
 
 def _read_truncated(path: Path) -> Iterator[FLSFrame]:

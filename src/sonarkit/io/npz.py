@@ -174,6 +174,20 @@ def _from_local_headers(fh, size: int, names: frozenset = _OURS) -> tuple[dict, 
         p = start + csize + (16 if flags & 0x08 else 0)
 
 
+def truncated_tag(path: Path, magic: str, names: frozenset) -> bool:
+    """Whether a cut-short archive (no central directory) of our open formats starts with the
+    ``format`` member ``magic`` (found from its local header; ``names`` the format's members)."""
+    try:
+        with open(path, "rb") as fh:
+            members, _ = _from_local_headers(fh, Path(path).stat().st_size, names)
+            if "format.npy" not in members:
+                return False
+            tag = _small_array(Path(path), fh, members["format.npy"], "US")
+        return tag.shape == () and str(tag[()]) == magic
+    except Exception:
+        return False
+
+
 def _label(name: str, names: frozenset = _OURS) -> str:
     """A member's name for a message: ours as it is, any other (maybe corrupt) one summarised."""
     return name if name in names else "of another name"

@@ -31,16 +31,25 @@ def write_traces(path, tr: EchoTraces, metadata: dict | None = None) -> None:
     extra = jsonable_extras(tr.extra, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
     meta = {**extra, "nav_units": tr.nav_units, "transducer_depth_m": tr.transducer_depth_m,
             "sound_speed": tr.sound_speed, "channel": tr.channel, "source": tr.source, **(metadata or {})}
-    arrays = {"format": np.array(MAGIC), "samples": tr.samples, "meta": np.array(json.dumps(meta, default=str))}
+    arrays = {"format": np.array(MAGIC), "meta": np.array(json.dumps(meta, default=str))}
     for k in _VEC:
         arrays[k] = np.asarray(getattr(tr, k))
+    arrays["samples"] = tr.samples       # last: a file cut short keeps the per-ping fields and whole pings
     with atomic_write(path) as fh:
         np.savez(fh, **arrays)
 
 
 def read_traces(path) -> EchoTraces:
-    """Read a traces ``.npz`` (one-line :class:`InputError` on anything else)."""
+    """Read a traces ``.npz`` (one-line :class:`InputError` on anything else). A file cut short
+    (its zip directory, at the end, lost) gives its whole pings and one
+    :class:`~sonarkit.core.TruncatedDataWarning`: the per-ping fields are written before the
+    samples (since 2026-12-25; a cut-short file written before is refused)."""
     path = Path(path)
+    if path.is_file():
+        from .fls_npz import has_zip_directory
+
+        if not has_zip_directory(path) and _truncated_tag(path):
+            return _read_truncated(path)
     check_npz_archive(path, "a traces file", "sonarkit traces file")
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -58,8 +67,78 @@ def read_traces(path) -> EchoTraces:
                         raise FormatError(f"{path}: {k} has shape {a.shape}, not ({P},)")
                     vec[k] = a
             meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
-    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError) as exc:
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, OSError, RuntimeError,
+            NotImplementedError, TypeError, OverflowError, MemoryError) as exc:
+        # (OSError: a member's offset the archive's damage sends before the file's start)
         raise FormatError(f"{path}: a damaged sonarkit traces file ({exc.__class__.__name__})") from None
+    return _traces(path, samples, vec, meta)
+
+
+_MEMBERS = frozenset({"format.npy", "meta.npy", "samples.npy"} | {f"{k}.npy" for k in _VEC})
+
+
+def _truncated_tag(path: Path) -> bool:
+    from .npz import truncated_tag
+
+    return truncated_tag(path, MAGIC, _MEMBERS)
+
+
+def _read_truncated(path: Path) -> EchoTraces:
+    """The whole pings of a cut-short traces file, from its members' local headers (the per-ping
+    fields all whole), and one warning."""
+    import warnings
+
+    from ..core.errors import TruncatedDataWarning
+    from .npz import _from_local_headers, _npy_header, _small_array
+
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        members, problem = _from_local_headers(fh, size, _MEMBERS)
+        if "samples.npy" not in members:
+            at = f" at byte {problem[0]}" if problem else ""
+            raise FormatError(f"{path}: a truncated sonarkit traces file{at}, before its samples (or written "
+                              "before 2026-12-25, its per-ping fields after them): no ping is readable")
+        meta = {}
+        if "meta.npy" in members:
+            try:
+                meta = json.loads(str(_small_array(path, fh, members["meta.npy"], "US")[()]))
+            except (ValueError, IndexError):
+                meta = {}
+        vec = {k: _small_array(path, fh, members[f"{k}.npy"], "fiub") for k in _VEC if f"{k}.npy" in members}
+        if not {"n_samples", "sample_m"} <= set(vec):
+            raise FormatError(f"{path}: a truncated sonarkit traces file written before 2026-12-25 (its per-ping "
+                              "fields after the samples, lost with the cut): no ping is readable")
+        m = members["samples.npy"]
+        fh.seek(m.start)
+        head = fh.read(min(m.avail, 4096))
+        try:
+            shape, fortran, dtype, hl = _npy_header(path, m, head)
+        except FormatError:
+            raise FormatError(f"{path}: a truncated sonarkit traces file, cut inside the samples' header: "
+                              "no ping is readable") from None
+        if len(shape) != 2 or fortran or dtype.kind not in "fiu":
+            raise FormatError(f"{path}: samples {dtype} {shape} are not a pings x samples matrix")
+        row = shape[1] * dtype.itemsize
+        k = min(shape[0], max(m.avail - hl, 0) // row) if row else 0
+        fh.seek(m.start + hl)
+        samples = np.frombuffer(fh.read(k * row), dtype=dtype).reshape(k, shape[1]).copy()
+    for key, a in vec.items():
+        if a.shape != (shape[0],):
+            raise FormatError(f"{path}: {key} has shape {a.shape}, not ({shape[0]},)")
+        vec[key] = a[:k]
+    if not isinstance(meta, dict):
+        meta = {}
+    if k == 0:
+        raise FormatError(f"{path}: a truncated sonarkit traces file, cut before its first whole ping")
+    what = f"inside the samples ({k} of {shape[0]} pings whole)" if k < shape[0] else \
+        "after the samples (its zip directory lost)"
+    warnings.warn(TruncatedDataWarning(f"{path}: file ends {what} at byte {size}; {k} ping(s) read"), stacklevel=3)
+    return _traces(path, samples, vec, meta)
+
+
+def _traces(path: Path, samples, vec: dict, meta: dict) -> EchoTraces:
     n = vec.get("n_samples")
     if n is not None and ((n < 0).any() or (n > samples.shape[1]).any()):
         raise FormatError(f"{path}: n_samples exceed the sample matrix's {samples.shape[1]} columns")
