@@ -247,6 +247,34 @@ def test_oculus_sqlite_log_cut_short_reads_the_rows_its_leaf_pages_hold(tmp_path
             np.testing.assert_array_equal(a.polar, b.polar)
 
 
+def test_oculus_sqlite_log_with_its_header_zeroed_is_read_from_its_pages(tmp_path):
+    """The first 100 bytes zeroed: no longer SQLite to sqlite3, the log had been scanned as a byte
+    stream and its pings, split over the pages, came out as 4 garbage frames of 6 (1-5 % of their
+    pixels right). The page size is found from the pages themselves and the schema from page 1."""
+    from sonarkit.io.sqlite_pages import guess_page_size
+
+    frames = [_frame(nb=64, nr=900, seed=i) for i in range(6)]
+    p = tmp_path / "z.oculus"
+    write_oculus(p, frames, container="sqlite")
+    b = bytearray(p.read_bytes())
+    b[:100] = bytes(100)
+    p.write_bytes(bytes(b))
+    assert guess_page_size(p) == 4096
+    with pytest.warns(TruncatedDataWarning, match=r"z\.oculus.*database header damaged"):
+        got = list(read_oculus(p))
+    assert len(got) == 6
+    for a, g in zip(frames, got):
+        np.testing.assert_array_equal(a.polar, g.polar)
+    # never taken for pages: a capture with zero gaps, a v1 log, zeros
+    for name, kw in (("raw.oculus", {"gap": bytes(300)}), ("v1.oculus", {"container": "log"})):
+        q = tmp_path / name
+        write_oculus(q, frames, **kw)
+        assert guess_page_size(q) is None and len(read_all_quietly(read_oculus, q)) == 6
+    z = tmp_path / "zeros.oculus"
+    z.write_bytes(bytes(100) + b"\x0d" + bytes(100_000))
+    assert guess_page_size(z) is None
+
+
 def test_sqlite_pages_each_overflow_page_serves_one_row(tmp_path):
     """Cells of many leaf pages that all point into one overflow chain (a crafted or badly damaged
     file): one row at most takes the chain, the rest are incomplete, so the work and the memory

@@ -249,6 +249,13 @@ def read_oculus(path, **_options) -> Iterator[FLSFrame]:
         if fh.read(len(SQLITE_MAGIC)) == SQLITE_MAGIC:
             yield from _sqlite_frames(path)
             return
+        from .sqlite_pages import guess_page_size
+
+        page = guess_page_size(path) if not sniff_oculus(_head(fh)) else None
+        if page is not None:
+            # a ViewPoint v2 log whose database header is damaged: SQLite's pages, not a stream
+            yield from _damaged_sqlite_frames(path, page)
+            return
         try:
             buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
         except (ValueError, OSError) as exc:
@@ -485,6 +492,32 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
     _finish(path, acc)
 
 
+def _head(fh, n: int = 64) -> bytes:
+    fh.seek(0)
+    return fh.read(n)
+
+
+def _damaged_sqlite_frames(path: Path, page: int) -> Iterator[FLSFrame]:
+    """The frames of a ViewPoint v2 log whose SQLite header is damaged (SQLite refuses it, and read
+    as a byte stream its pings, split over the pages, came out as garbage): its ``data`` table's
+    schema and rows from its pages at the guessed ``page`` size."""
+    from .sqlite_pages import schema_from_pages
+
+    info = schema_from_pages(path, "data", page)
+    if info is None or not {"timestamp", "type", "payload"} <= {c[0] for c in info}:
+        raise FormatError(f"{path}: an SQLite database whose header is damaged, without a readable ViewPoint "
+                          f"'data' table")
+    acc = _Acc()
+    acc.seen_marker = True
+    acc.damaged(f"byte 0 (the database header damaged: read from its {page}-byte pages)")
+    last = None
+    for rid, ts, typ, payload in _page_rows(path, info, acc, page_size=page):
+        if isinstance(rid, int) and isinstance(typ, int) and (last is None or rid > last):
+            last = rid
+            yield from _sqlite_row(path, acc, f"data row {rid}", ts, typ, payload)
+    _finish(path, acc)
+
+
 def _sqlite_row(path: Path, acc: "_Acc", where: str, ts, typ: int, payload) -> Iterator[FLSFrame]:
     """The frame (if any) of one ``data`` row of a ViewPoint v2 log."""
     if typ != LOG_SONAR:
@@ -500,7 +533,7 @@ def _sqlite_row(path: Path, acc: "_Acc", where: str, ts, typ: int, payload) -> I
     yield from _scan(path, data, 0, len(data), acc, t, where)
 
 
-def _page_rows(path: Path, info, acc: "_Acc") -> Iterator[tuple]:
+def _page_rows(path: Path, info, acc: "_Acc", page_size: Optional[int] = None) -> Iterator[tuple]:
     """``(entry, timestamp, type, payload)`` of the ``data`` rows read from the database's leaf
     pages (:mod:`sonarkit.io.sqlite_pages`), in entry order; rows whose payload runs past the
     file's end are reported as damage."""
@@ -512,7 +545,7 @@ def _page_rows(path: Path, info, acc: "_Acc") -> Iterator[tuple]:
     def accept(v):
         return isinstance(v[at["type"]], int) and isinstance(v[at["payload"]], bytes)
 
-    found = read_table_pages(path, len(names), accept, MAX_RECORD + 16)
+    found = read_table_pages(path, len(names), accept, MAX_RECORD + 16, page_size=page_size)
     if found.incomplete:
         what = f"{found.incomplete} row(s) whose payload runs past the file's end or is damaged"
         acc.problem = what if acc.problem is None else f"{acc.problem}; {what}"

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-__all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short"]
+__all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short", "guess_page_size", "schema_from_pages"]
 
 _LEAF = 0x0D
 
@@ -103,22 +103,30 @@ def _record(payload: bytes, n_cols: int) -> Optional[list]:
 
 
 def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
-                     max_payload: int) -> PageRows:
+                     max_payload: int, page_size: Optional[int] = None) -> PageRows:
     """The rows with ``n_cols`` columns that ``accept(values)`` takes, from every table leaf page
     of the SQLite file ``path`` (see the module docstring). A payload over ``max_payload`` bytes
-    is skipped as damaged. An INTEGER PRIMARY KEY column reads as None: its value is the rowid."""
+    is skipped as damaged. An INTEGER PRIMARY KEY column reads as None: its value is the rowid.
+    ``page_size``: for a file whose header is damaged (:func:`guess_page_size`; no reserved bytes
+    assumed), else the header's."""
     path = Path(path)
     size = path.stat().st_size
     out = PageRows()
     with path.open("rb") as fh:
         head = fh.read(100)
-        if len(head) < 100 or not head.startswith(b"SQLite format 3\x00"):
+        if len(head) < 100:
             return out
-        page = struct.unpack_from(">H", head, 16)[0]
-        page = 65536 if page == 1 else page
+        if page_size is not None:
+            page, reserved = int(page_size), 0
+        elif head.startswith(b"SQLite format 3\x00"):
+            page = struct.unpack_from(">H", head, 16)[0]
+            page = 65536 if page == 1 else page
+            reserved = head[20]
+        else:
+            return out
         if page < 512 or page & (page - 1):
             return out
-        usable = page - head[20]
+        usable = page - reserved
         if usable < 480:
             return out
         n_pages = size // page
@@ -198,6 +206,60 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
                     kept += p_size
         out.rows = sorted(seen.items())
     return out
+
+
+_PAGE_SIZES = (4096, 1024, 2048, 8192, 16384, 32768, 65536, 512)
+
+
+def guess_page_size(path) -> Optional[int]:
+    """The page size of an SQLite file whose header is damaged: the size at which page 1 holds a
+    table b-tree header at byte 100 and at least 80 % of the next pages (up to 200) start as a
+    b-tree page (flag 2, 5, 10 or 13, a cell count that fits) or an overflow page (the number of
+    a page of the file); None when no size does."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as fh:
+            if fh.read(101)[100:101] not in (b"\x0d", b"\x05"):
+                return None
+            for page in _PAGE_SIZES:
+                n = size // page
+                if n < 3:
+                    continue
+                ok = tot = 0
+                for no in range(2, min(n, 201) + 1):
+                    fh.seek((no - 1) * page)
+                    b = fh.read(8)
+                    tot += 1
+                    nxt = int.from_bytes(b[:4], "big")
+                    cells = int.from_bytes(b[3:5], "big")
+                    # a b-tree page (its cell count fits the page) or an overflow page pointing on
+                    # to a page of the file (not 0: a run of zero bytes is no evidence)
+                    ok += (b[0] in (2, 5, 10, 13) and 0 < cells < page // 2) or 0 < nxt <= n
+                if tot and ok >= 0.8 * tot:
+                    return page
+    except OSError:
+        return None
+    return None
+
+
+def schema_from_pages(path, table: str, page_size: int) -> Optional[list[tuple[str, str, int]]]:
+    """:func:`table_columns` for a file whose header is damaged: ``table``'s ``CREATE TABLE``
+    statement read from the schema's leaf pages, its columns as SQLite parses it (in memory)."""
+    import sqlite3
+
+    got = read_table_pages(path, 5, lambda v: v[0] == "table" and v[1] == table and isinstance(v[4], str),
+                           1 << 20, page_size=page_size)
+    if not got.rows:
+        return None
+    con = sqlite3.connect(":memory:")
+    try:
+        con.execute(got.rows[0][1][4])
+        return [(str(r[1]), str(r[2]), int(r[5])) for r in con.execute(f"PRAGMA table_info({table})")] or None
+    except (sqlite3.Error, ValueError):
+        return None
+    finally:
+        con.close()
 
 
 def cut_short(path) -> Optional[str]:
