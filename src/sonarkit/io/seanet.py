@@ -435,7 +435,8 @@ def _read_v4log(path: Path, dec: _Decoder, chunk: int) -> Iterator[Beam]:
             raise FormatError(f"{path}: not a readable SeaNet V4LOG file (data offset {data_off} "
                               f"inside the header)")
         if data_off > size:
-            warn_truncated(path, size, "file ends before the first record", 0)
+            warn_truncated(path, size, f"its header's data offset ({data_off}) lies past the file's end: "
+                           "cut short before the first record, or a damaged header", 0)
             return
         # records end where the config section starts; a log whose header was never finished
         # (offsets 0) is read to the end of the file
