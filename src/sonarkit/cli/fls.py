@@ -344,8 +344,8 @@ def run_classify(inputs: List[Path], out: Path, model_path: Optional[Path] = Non
     for f, path, ok in zip(frames, paths, applies):
         if not ok and f.units == "m":            # a pixel-unit frame has had its own warning
             g = outside.setdefault((round(math.degrees(f.fov)), round(f.range_max, 2), f.units), [])
-            if names[path] not in g:
-                g.append(names[path])
+            if path not in g:
+                g.append(path)               # (the path as given: as the readers' own warnings name it)
     for (fov, rmax, units), sources in outside.items():
         more = f" and {len(sources) - 1} other input(s)" if len(sources) > 1 else ""
         warnings.warn(f"{sources[0]}{more}: frames of {fov} degrees to {rmax:g} {units} are outside the model's sonar "
