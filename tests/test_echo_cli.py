@@ -258,6 +258,31 @@ def test_map_of_a_cell_too_fine_for_its_extent_is_one_line(transect, tmp_path, c
     assert not (tmp_path / "m").exists()
 
 
+def test_map_cell_check_holds_with_unknown_positions_and_its_suggestion_is_fine_enough(transect, tmp_path, capsys):
+    """A ping without a position (NaN) had made the map's reach NaN, so the cell check passed and
+    the sparse map's key packing raised a traceback; and the suggested cell, rounded to two digits,
+    could itself be too fine. Positions over 216 m with the first one unknown: one line, then the
+    suggested cell maps."""
+    import dataclasses
+    import re
+
+    from sonarkit.io.traces_npz import read_traces, write_traces
+
+    tr = read_traces(transect / "transect.npz")
+    x = np.linspace(0.0, 216.0, tr.n_pings)
+    x[0] = np.nan
+    tr = dataclasses.replace(tr, x=x, y=np.zeros(tr.n_pings))
+    write_traces(tmp_path / "far.npz", tr)
+    code, _, err = run(["echo", "map", str(tmp_path / "far.npz"), "--out", str(tmp_path / "m"), "--cell", "1e-6"],
+                       capsys)
+    assert one_line_error(code, err) and "too fine for this map" in err, err
+    assert not (tmp_path / "m").exists()
+    least = re.search(r"--cell (\S+) or more", err).group(1)
+    code, _, err = run(["echo", "map", str(tmp_path / "far.npz"), "--out", str(tmp_path / "m2"), "--cell", least],
+                       capsys)
+    assert code == 0, err
+
+
 def test_grid_resolution_ends_for_any_cell_budget():
     from sonarkit.mapping.occupancy import OccupancyParams, SparseOccupancy
 

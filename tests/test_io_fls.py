@@ -275,6 +275,53 @@ def test_oculus_sqlite_log_with_its_header_zeroed_is_read_from_its_pages(tmp_pat
     assert guess_page_size(z) is None
 
 
+@pytest.mark.parametrize("offset, value", [(16, b"\x00\x03"), (16, b"\x20\x00"), (20, b"\x40"), (21, b"\x41")],
+                         ids=["page-size-invalid", "page-size-valid-but-wrong", "reserved-bytes", "payload-fraction"])
+def test_oculus_sqlite_log_with_a_damaged_header_field_is_read_from_its_pages(tmp_path, offset, value):
+    """The magic string intact but a header field damaged: SQLite refuses the file ("not a
+    database") or, when the field is still a valid value, misreads it into no frame at all; the
+    pages' own page size reads every ping."""
+    frames = [_frame(nb=64, nr=900, seed=i) for i in range(6)]
+    p = tmp_path / "h.oculus"
+    write_oculus(p, frames, container="sqlite")
+    b = bytearray(p.read_bytes())
+    b[offset:offset + len(value)] = value
+    p.write_bytes(bytes(b))
+    with pytest.warns(TruncatedDataWarning, match=r"h\.oculus.*database header damaged"):
+        got = list(read_oculus(p))
+    assert len(got) == 6
+    for a, g in zip(frames, got):
+        np.testing.assert_array_equal(a.polar, g.polar)
+
+
+@pytest.mark.parametrize("sql", ["VACUUM INTO '{out}'", "ATTACH DATABASE '{out}' AS x",
+                                 "CREATE TABLE data AS WITH RECURSIVE c(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM c) "
+                                 "SELECT i AS timestamp, i AS type, i AS payload FROM c",
+                                 "CREATE TABLE data (timestamp INT, type INT, payload BLOB); VACUUM INTO '{out}'"],
+                         ids=["vacuum-into", "attach", "recursive-select", "two-statements"])
+def test_a_damaged_headers_schema_text_runs_no_statement_but_a_plain_create_table(tmp_path, sql):
+    """The schema of a log whose header is damaged is the file's own text: it had been run as it
+    was, so a crafted file could write files (VACUUM INTO, ATTACH) or loop forever. Only a plain
+    CREATE TABLE of the table runs now; anything else leaves the schema unread (one error line)."""
+    import sqlite3
+
+    out = tmp_path / "written.db"
+    frames = [_frame(nb=64, nr=900, seed=i) for i in range(3)]
+    p = tmp_path / "evil.oculus"
+    write_oculus(p, frames, container="sqlite")
+    con = sqlite3.connect(p)
+    con.execute("PRAGMA writable_schema=ON")
+    con.execute("UPDATE sqlite_master SET sql = ? WHERE name = 'data'", (sql.format(out=out),))
+    con.commit()
+    con.close()
+    b = bytearray(p.read_bytes())
+    b[:100] = bytes(100)
+    p.write_bytes(bytes(b))
+    with pytest.raises(FormatError, match=r"evil\.oculus: .*header is damaged, without a readable ViewPoint 'data'"):
+        list(read_oculus(p))
+    assert not out.exists()
+
+
 def test_sqlite_pages_each_overflow_page_serves_one_row(tmp_path):
     """Cells of many leaf pages that all point into one overflow chain (a crafted or badly damaged
     file): one row at most takes the chain, the rest are incomplete, so the work and the memory

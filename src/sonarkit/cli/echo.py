@@ -173,12 +173,16 @@ def run_map(input: Path, out: Path, channel: Optional[str] = None, format: str =
         z = r * np.sin(tr.angle_rad) + draft
         pts = np.column_stack([e[ok], n[ok], z[ok]])
         along, across = e[ok], n[ok]
-    if len(pts):
-        reach = float(np.abs(pts).max())
+    fin = np.isfinite(pts).all(axis=1) if len(pts) else np.zeros(0, bool)    # (the map drops the others)
+    if fin.any():
+        reach = float(np.abs(pts[fin]).max())
         if reach / cell_m >= MAX_CELL_INDEX:
+            # the suggestion rounded up, so that it is itself fine enough
+            least = 1.01 * reach / MAX_CELL_INDEX
+            e = math.floor(math.log10(least)) - 1
+            least = math.ceil(least / 10 ** e) * 10 ** e
             raise InputError(f"{input}: --cell {cell_m:g} is too fine for this map, which reaches {reach:.4g} m "
-                             f"from its origin ({MAX_CELL_INDEX} cells each way at most: --cell "
-                             f"{1.01 * reach / MAX_CELL_INDEX:.2g} or more)")
+                             f"from its origin ({MAX_CELL_INDEX} cells each way at most: --cell {least:.2g} or more)")
     occ = SparseOccupancy(OccupancyParams(cell_m=cell_m))
     if len(pts):
         occ.insert(pts)

@@ -246,12 +246,30 @@ def read_oculus(path, **_options) -> Iterator[FLSFrame]:
         size = _fsize(fh)
         if size == 0:
             raise FormatError(f"{path}: not an Oculus recording (file is empty)")
-        if fh.read(len(SQLITE_MAGIC)) == SQLITE_MAGIC:
-            yield from _sqlite_frames(path)
-            return
-        from .sqlite_pages import guess_page_size
+        from .sqlite_pages import guess_page_size, header_ok
 
-        page = guess_page_size(path) if not sniff_oculus(_head(fh)) else None
+        magic = fh.read(len(SQLITE_MAGIC)) == SQLITE_MAGIC
+        page = guess_page_size(path) if magic or not sniff_oculus(_head(fh)) else None
+        head = _head(fh, 100)
+        if magic and header_ok(head):
+            hp = int.from_bytes(head[16:18], "big")
+            odd = page is not None and (page != (65536 if hp == 1 else hp) or head[20] != 0)
+            n = 0
+            try:
+                for f in _sqlite_frames(path):
+                    n += 1
+                    yield f
+                return
+            except FormatError:
+                # a header SQLite accepts may still be wrong (a page size or reserved bytes
+                # damaged into other valid values, unlike its pages): nothing readable, the pages
+                # on their own
+                if n or not odd:
+                    raise
+        # (a damaged header, its magic string too or only its page size or fractions: SQLite
+        # refuses the file, and read as a byte stream its pings, split over pages, are garbage)
+        if magic and page is None:
+            raise FormatError(f"{path}: an SQLite file whose header is damaged, and no page size found in its pages")
         if page is not None:
             # a ViewPoint v2 log whose database header is damaged: SQLite's pages, not a stream
             yield from _damaged_sqlite_frames(path, page)
@@ -457,6 +475,7 @@ def _sqlite_frames(path: Path) -> Iterator[FLSFrame]:
         try:
             # (a database cut short says it has more pages than the file holds, and SQLite then
             # refuses it whole: not checking the schema's own page count reads what is there)
+            con.execute("PRAGMA trusted_schema=OFF")       # (the file's schema runs no function of ours)
             con.execute("PRAGMA writable_schema=ON")
             info = [(str(r[1]), str(r[2]), int(r[5])) for r in con.execute("PRAGMA table_info(data)")]
             cols = {c[0] for c in info}

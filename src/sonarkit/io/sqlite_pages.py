@@ -21,12 +21,14 @@ size, so the work and the memory grow with the file.
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-__all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short", "guess_page_size", "schema_from_pages"]
+__all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short", "guess_page_size", "schema_from_pages",
+           "header_ok"]
 
 _LEAF = 0x0D
 
@@ -252,14 +254,53 @@ def schema_from_pages(path, table: str, page_size: int) -> Optional[list[tuple[s
                            1 << 20, page_size=page_size)
     if not got.rows:
         return None
+    sql = got.rows[0][1][4]
+    # the statement is the file's: only a plain CREATE TABLE of ``table`` may run (no SELECT, no
+    # function, no ATTACH or VACUUM INTO, nothing but the schema's own rows written), bounded in time
+    # (one statement: sqlite3 refuses more than one)
+    if len(sql) > _MAX_SCHEMA_SQL or not re.match(r"\s*CREATE\s+TABLE\b", sql, re.IGNORECASE):
+        return None
     con = sqlite3.connect(":memory:")
     try:
-        con.execute(got.rows[0][1][4])
+        con.set_authorizer(lambda action, a1, a2, db, trig: _schema_authorizer(table, action, a1, db))
+        con.set_progress_handler(lambda: 1, 100_000)         # (non-zero: the statement is stopped)
+        con.execute(sql)
+        con.set_authorizer(None)
+        con.set_progress_handler(None, 0)
         return [(str(r[1]), str(r[2]), int(r[5])) for r in con.execute(f"PRAGMA table_info({table})")] or None
     except (sqlite3.Error, ValueError):
         return None
     finally:
         con.close()
+
+
+#: the longest CREATE TABLE statement :func:`schema_from_pages` runs
+_MAX_SCHEMA_SQL = 1 << 16
+
+
+def _schema_authorizer(table: str, action: int, a1, db) -> int:
+    """SQLite's authorizer for :func:`schema_from_pages`: creating ``table`` in the main database,
+    and the schema rows that writes, and nothing else."""
+    import sqlite3
+
+    ok = ((action == sqlite3.SQLITE_CREATE_TABLE and a1 == table and db == "main")
+          or (action in (sqlite3.SQLITE_INSERT, sqlite3.SQLITE_UPDATE, sqlite3.SQLITE_READ)
+              and a1 in ("sqlite_master", "sqlite_schema") and db == "main")
+          or (action == sqlite3.SQLITE_READ and a1 == table and db == "main"))    # (its CHECK constraints)
+    return sqlite3.SQLITE_OK if ok else sqlite3.SQLITE_DENY
+
+
+def header_ok(head: bytes) -> bool:
+    """Whether the first 100 bytes of an SQLite file (its magic string checked elsewhere) hold a
+    header SQLite accepts: a page size that is a power of two from 512 to 65536, file format
+    versions 1 or 2, room for a page's content past its reserved bytes, and the fixed payload
+    fractions 64 / 32 / 32 (sqlite.org/fileformat.html, section 1.3)."""
+    if len(head) < 100:
+        return False
+    page = struct.unpack_from(">H", head, 16)[0]
+    page = 65536 if page == 1 else page
+    return (page in _PAGE_SIZES and head[18] in (1, 2) and head[19] in (1, 2) and page - head[20] >= 480
+            and head[21:24] == b"\x40\x20\x20")
 
 
 def cut_short(path) -> Optional[str]:
