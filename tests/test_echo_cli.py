@@ -136,6 +136,30 @@ def test_a_cut_short_traces_file_gives_its_whole_pings_and_one_warning(transect,
         read_traces(early)
 
 
+def test_a_cut_short_traces_file_of_the_old_member_order_is_refused_not_read_with_defaults(transect, tmp_path):
+    """Before 2026-12-25 the samples came before the per-ping fields: such a file cut after its
+    first fields had been read with the rest as defaults (every range start 0, every position
+    NaN: depths off by the range start), with only the cut-short warning."""
+    import io as _io
+    import json
+
+    from sonarkit.core.errors import FormatError
+    from sonarkit.io.traces_npz import MAGIC, _VEC
+
+    full = read_traces(transect / "transect.npz")
+    arrays = {"format": np.array(MAGIC), "meta": np.array(json.dumps({"channel": full.channel})),
+              "samples": full.samples}
+    arrays.update({k: np.asarray(getattr(full, k)) for k in _VEC})
+    buf = _io.BytesIO()
+    np.savez(buf, **arrays)                                          # the old order: samples first
+    data = buf.getvalue()
+    cut = data.index(b"range_start_m.npy") - 30                      # inside its local header
+    p = tmp_path / "old.npz"
+    p.write_bytes(data[:cut])
+    with pytest.raises(FormatError, match=r"old\.npz: a truncated sonarkit traces file written before 2026-12-25"):
+        read_traces(p)
+
+
 def test_fuzz_traces_reader(transect, tmp_path):
     """Seeded mutations of a simulated traces file: traces, at most one warning, or our one-line
     error -- never another exception."""

@@ -247,6 +247,31 @@ def test_oculus_sqlite_log_cut_short_reads_the_rows_its_leaf_pages_hold(tmp_path
             np.testing.assert_array_equal(a.polar, b.polar)
 
 
+def test_oculus_sqlite_log_cut_short_is_read_a_ping_at_a_time(tmp_path):
+    """The rows of a cut-short log are read from its pages as they are taken: every payload had
+    been held at once (a 31 MB log cut short peaked at 1.3 times its size; a log of gigabytes
+    would not fit). Peak traced memory while its pings are read one by one: under a third of it."""
+    import tracemalloc
+
+    frames = [_frame(nb=256, nr=2000, seed=i % 3) for i in range(60)]
+    p = tmp_path / "big.oculus"
+    write_oculus(p, frames, container="sqlite")
+    q = tmp_path / "cut.oculus"
+    q.write_bytes(p.read_bytes()[:-5000])
+    size = q.stat().st_size
+    tracemalloc.start()
+    try:
+        n = 0
+        with pytest.warns(TruncatedDataWarning, match="cut short"):
+            for f in read_oculus(q):
+                n += 1
+                del f
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert n >= 58 and peak < size / 3, (n, peak, size)
+
+
 def test_oculus_sqlite_log_with_its_header_zeroed_is_read_from_its_pages(tmp_path):
     """The first 100 bytes zeroed: no longer SQLite to sqlite3, the log had been scanned as a byte
     stream and its pings, split over the pages, came out as 4 garbage frames of 6 (1-5 % of their
@@ -936,6 +961,36 @@ def test_ros1_bag_with_a_damaged_chunk_reads_on_past_it(tmp_path, compression, s
     got = [next(j for j, im in enumerate(want) if np.array_equal(f.polar, im)) for f in frames]
     assert got == sorted(got) and len(set(got)) == len(got) and got[0] == 0 and got[-1] == 7
     assert len(got) >= 5 and [f.index for f in frames] == list(range(len(frames)))
+    if compression == "bz2":
+        # the warning counts the messages read from the records only, not those rosbags gave
+        # before it stopped (it had said 6 of 6)
+        import re
+
+        n = int(re.search(r"(\d+) message\(s\) on /\S+ read from its records", msgs[0]).group(1))
+        assert 1 <= n < len(frames), msgs[0]
+
+
+def test_ros2_bag_of_compressed_messages_cut_short_is_one_line_not_every_message_dropped(tmp_path):
+    """rosbag2's per-message compression (``compression_mode: MESSAGE`` in metadata.yaml): the
+    database's pages hold the compressed bytes, which had all been dropped as undecodable, with a
+    warning; now one error line says why the cut-short bag is not read. Its metadata's mode empty,
+    the same bag reads from its pages."""
+    pytest.importorskip("rosbags")
+    from sonarkit.io.fls_rosbag import _compression
+
+    d = tmp_path / "zbag"
+    write_sonar_bag(d, n=4, ros1=False)
+    db = next(d.glob("*.db3"))
+    db.write_bytes(db.read_bytes()[:-4096])
+    assert _compression(d) == ""
+    with pytest.warns(TruncatedDataWarning):
+        assert len(list(read_frames(d))) >= 1
+    meta = d / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("compression_format: ''", "compression_format: zstd")
+                    .replace("compression_mode: ''", "compression_mode: MESSAGE"))
+    assert _compression(d) == "zstd, message"
+    with pytest.raises(FormatError, match=r"zbag: a ROS 2 bag whose database is cut short .* compressed \(zstd, message\)"):
+        list(read_frames(d))
 
 
 def test_ros2_bag_with_its_database_cut_short_gives_whole_messages_and_one_warning(tmp_path):

@@ -97,7 +97,7 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
     members' local headers, then one warning; in a file of sonarkit before 2026-12-24's fifth
     session the geometry came after the frames: its whole frames in pixel units (nominal bearings,
     bin numbers), said in the warning."""
-    from .npz import _from_local_headers, _npy_header, _small_array
+    from .npz import _from_local_headers, _small_array, stored_rows
 
     size = path.stat().st_size
     with open(path, "rb") as fh:
@@ -124,28 +124,25 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
             except (ValueError, IndexError):
                 meta = {}
         m = members["polar.npy"]
-        fh.seek(m.start)
-        head = fh.read(min(m.avail, 4096))
         try:
-            shape, fortran, dtype, hl = _npy_header(path, m, head)
+            shape, fortran, dtype, hl, _, k = stored_rows(path, fh, m, 3, "f", "the frames (polar)")
         except FormatError:
             if m.avail >= min(m.csize, 4096):
                 raise
             raise FormatError(f"{path}: a truncated .npz archive, cut inside the frames' header at byte "
                               f"{m.start + m.avail}: no frame is readable") from None
-        if no_geometry and len(shape) == 3 and min(shape[1:]) >= 1:
+        if no_geometry and min(shape[1:]) >= 1:
             from .fls_image import NOMINAL_FOV_DEG
 
             fov = math.radians(NOMINAL_FOV_DEG)
             bearings = -fov / 2 + (np.arange(shape[1]) + 0.5) * fov / shape[1]
             ranges = np.arange(shape[2]) + 0.5
-        if len(shape) != 3 or fortran or dtype.kind != "f" or bearings is None \
-                or shape[1:] != (len(bearings), len(ranges)):
+        if fortran or bearings is None or shape[1:] != (len(bearings), len(ranges)):
             raise FormatError(f"{path}: polar {dtype} {shape} does not fit bearings "
                               f"{None if bearings is None else bearings.shape} and ranges "
                               f"{None if ranges is None else ranges.shape}")
         fbytes = shape[1] * shape[2] * dtype.itemsize
-        k = min(shape[0], max(m.avail - hl, 0) // fbytes) if fbytes else 0
+        k = k if fbytes else 0
         fh.seek(m.start + hl)
         polar = np.frombuffer(fh.read(k * fbytes), dtype=dtype).reshape((k,) + shape[1:]) if k else \
             np.zeros((0,) + shape[1:], dtype)

@@ -237,11 +237,13 @@ class _ScannedReader(_Scanned):
         self.connections = scan.scan_connections()
         self.typestore = typestore
 
-    def messages(self, connections):
+    def messages(self, connections, after_ns: Optional[int] = None):
+        """The messages on ``connections`` (those stamped after ``after_ns`` only: rosbags
+        gave the others before it stopped), counted in the closing warning."""
         ids = {c.id for c in connections}
         n = 0
         for conn, t_ns, raw in self.scan.messages():
-            if conn.id in ids:
+            if conn.id in ids and (after_ns is None or t_ns > after_ns):
                 n += 1
                 yield conn, t_ns, raw
         stop = f"; reading stopped at {self.scan.stopped}" if self.scan.stopped else ""
@@ -336,10 +338,11 @@ class _ScannedDb3Reader(_Scanned):
         if not set(want) <= set(names):
             return []
         at = {n: names.index(n) for n in want}
-        got = read_table_pages(f, len(names), lambda v: accept(v, at), 1 << 30)
+        # (lazy: a message read when it is taken, so a bag of gigabytes is not held whole)
+        got = read_table_pages(f, len(names), lambda v: accept(v, at), 1 << 30, lazy=True)
         self.incomplete += got.incomplete if table == "messages" else 0
-        return [(rid if key is None or v[names.index(key)] is None else v[names.index(key)],
-                 [v[at[n]] for n in want]) for rid, v in got.rows]
+        return ((rid if key is None or v[names.index(key)] is None else v[names.index(key)],
+                 [v[at[n]] for n in want]) for rid, v in got.rows)
 
     def messages(self, connections):
         by_id = {c.id: c for c in connections}
@@ -368,11 +371,32 @@ def _scanned_ros2(bag: Path, default_ts) -> Optional[_ScannedDb3Reader]:
     if not files:
         return None
     damage = next((d for d in map(cut_short, files) if d), "a damaged database")
+    mode = _compression(files[0].parent)
+    if mode:
+        # (each message compressed by rosbag2: its pages hold the compressed bytes)
+        raise FormatError(f"{files[0].parent}: a ROS 2 bag whose database is cut short or damaged ({damage}) and "
+                          f"whose messages are compressed ({mode}): not read from its pages")
     try:
         r = _ScannedDb3Reader(files, default_ts, damage)
     except (OSError, ValueError, MemoryError):
         return None
     return r if r.connections else None
+
+
+def _compression(folder: Path) -> str:
+    """A ROS 2 bag's compression as its ``metadata.yaml`` states it (``"zstd, message"``), or ""
+    when it has none (or no readable metadata)."""
+    import re
+
+    try:
+        with (folder / "metadata.yaml").open("rb") as fh:
+            text = fh.read(1 << 20).decode("utf-8", "replace")
+    except OSError:
+        return ""
+    get = {k: (m.group(1) if (m := re.search(rf"^\s*{k}:\s*[\"']?([\w-]*)", text, re.MULTILINE)) else "")
+           for k in ("compression_mode", "compression_format")}
+    mode = get["compression_mode"]
+    return "" if mode.lower() in ("", "none") else f"{get['compression_format'] or 'unknown'}, {mode.lower()}"
 
 
 def _messages(path: Path, reader, conns, geometry, fallback=None) -> Iterator[FLSFrame]:
@@ -401,8 +425,7 @@ def _messages(path: Path, reader, conns, geometry, fallback=None) -> Iterator[FL
             topics = {c.topic for c in conns}
             reader = alt
             reader.note = _bad_note(bad, first_bad)
-            it = (m for m in alt.messages([c for c in alt.connections if c.topic in topics])
-                  if last_t is None or m[1] > last_t)
+            it = alt.messages([c for c in alt.connections if c.topic in topics], after_ns=last_t)
             continue
         last_t = t_ns
         try:

@@ -267,6 +267,34 @@ def _small_array(path: Path, fh, m: _Member, kinds: str) -> np.ndarray:
     return arr.reshape(shape, order="F" if fortran else "C").copy()
 
 
+def stored_rows(path: Path, fh, m: _Member, ndim: int, kinds: str, what: str) -> tuple:
+    """The .npy header of the stored (uncompressed) member ``m`` and how many whole slices along
+    its first axis lie before the file's end (all of them when it is whole; none of a column-major
+    array cut short): ``(shape, fortran, dtype, header_length, header_bytes, rows)``. ``ndim`` and
+    ``kinds`` (dtype kinds) are what the member must be, ``what`` names it in the error; the header's
+    size is checked against the member's, so no header drives a read past what the file holds.
+    Shared by the beam, FLS frame and traces readers."""
+    if m.method != zipfile.ZIP_STORED:
+        raise FormatError(f"{path}: member {m.name} uses zip compression method {m.method}")
+    fh.seek(m.start)
+    head = fh.read(min(m.avail, _MAX_NPY_HEADER + 16))
+    shape, fortran, dtype, hl = _npy_header(path, m, head)
+    if len(shape) != ndim or dtype.kind not in kinds:
+        raise FormatError(f"{path}: {what} are {dtype} {shape}, not a {ndim}-D number array")
+    row = math.prod(shape[1:]) * dtype.itemsize
+    need = shape[0] * row
+    if hl + need > m.csize:
+        raise FormatError(f"{path}: member {m.name} is shorter than its {shape} {dtype} header says")
+    have = max(m.avail - hl, 0)
+    if have >= need:
+        rows = shape[0]
+    elif fortran:
+        rows = 0                                   # column-major: no whole row before the end
+    else:
+        rows = have // row if row else shape[0]
+    return shape, fortran, dtype, hl, head, rows
+
+
 def _intensities(path: Path, fh, m: _Member, size: int):
     """The intensities member: memory-mapped when stored (rows cut off by the end of the file
     are left out), read whole when compressed. Returns (array, complete rows, full rows)."""
@@ -275,25 +303,10 @@ def _intensities(path: Path, fh, m: _Member, size: int):
         if arr.ndim != 2:
             raise FormatError(f"{path}: sonarkit .npz intensities are not 2-D")
         return arr, arr.shape[0], arr.shape[0], None                       # (inflating checked its CRC)
-    if m.method != zipfile.ZIP_STORED:
-        raise FormatError(f"{path}: member {m.name} uses zip compression method {m.method}")
-    fh.seek(m.start)
-    head = fh.read(min(m.avail, _MAX_NPY_HEADER + 16))
-    shape, fortran, dtype, hl = _npy_header(path, m, head)
-    if len(shape) != 2 or dtype.kind not in "biuf":
-        raise FormatError(f"{path}: sonarkit .npz intensities are {dtype} {shape}, not a 2-D number array")
+    shape, fortran, dtype, hl, head, rows = stored_rows(path, fh, m, 2, "biuf", "sonarkit .npz intensities")
     n, nb = shape
     need = n * nb * dtype.itemsize
-    if hl + need > m.csize:
-        raise FormatError(f"{path}: member {m.name} is shorter than its {shape} {dtype} header says")
-    have = max(m.avail - hl, 0)
     row = nb * dtype.itemsize
-    if have >= need:
-        rows = n
-    elif fortran:
-        rows = 0                                   # column-major: no whole row before the end
-    else:
-        rows = have // row if row else n
     if rows == 0 or row == 0:
         return np.zeros((rows, nb), dtype=dtype), rows, n, None
     mm = np.memmap(path, dtype=dtype, mode="r", offset=m.start + hl,

@@ -564,7 +564,7 @@ def _page_rows(path: Path, info, acc: "_Acc", page_size: Optional[int] = None) -
     def accept(v):
         return isinstance(v[at["type"]], int) and isinstance(v[at["payload"]], bytes)
 
-    found = read_table_pages(path, len(names), accept, MAX_RECORD + 16, page_size=page_size)
+    found = read_table_pages(path, len(names), accept, MAX_RECORD + 16, page_size=page_size, lazy=True)
     if found.incomplete:
         what = f"{found.incomplete} row(s) whose payload runs past the file's end or is damaged"
         acc.problem = what if acc.problem is None else f"{acc.problem}; {what}"

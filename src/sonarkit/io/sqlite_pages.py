@@ -25,7 +25,7 @@ import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, Iterator, Optional, Sequence
 
 __all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short", "guess_page_size", "schema_from_pages",
            "header_ok"]
@@ -105,12 +105,14 @@ def _record(payload: bytes, n_cols: int) -> Optional[list]:
 
 
 def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
-                     max_payload: int, page_size: Optional[int] = None) -> PageRows:
+                     max_payload: int, page_size: Optional[int] = None, lazy: bool = False) -> PageRows:
     """The rows with ``n_cols`` columns that ``accept(values)`` takes, from every table leaf page
     of the SQLite file ``path`` (see the module docstring). A payload over ``max_payload`` bytes
     is skipped as damaged. An INTEGER PRIMARY KEY column reads as None: its value is the rowid.
     ``page_size``: for a file whose header is damaged (:func:`guess_page_size`; no reserved bytes
-    assumed), else the header's."""
+    assumed), else the header's. ``lazy``: ``rows`` an iterator that reads each payload as it is
+    taken (one payload in memory at a time: a log of gigabytes), else a list; either way the
+    overflow chains are walked first, so ``incomplete`` is known before the first row."""
     path = Path(path)
     size = path.stat().st_size
     out = PageRows()
@@ -131,83 +133,116 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
         usable = page - reserved
         if usable < 480:
             return out
-        n_pages = size // page
-        x_max = usable - 35
-        m_min = ((usable - 12) * 32 // 255) - 23
-
-        def read_page(no: int) -> Optional[bytes]:
-            if not 1 <= no <= n_pages:
-                return None
-            fh.seek((no - 1) * page)
-            b = fh.read(page)
-            return b if len(b) == page else None
-
-        seen: dict[int, list] = {}
-        used: set = set()              # overflow pages already read: each serves one row at most
-        kept = 0                       # payload bytes kept (at most the file's size)
-        leaves = []
-        for no in range(1, n_pages + 1):
-            b = read_page(no)
-            hdr = 100 if no == 1 else 0
-            if b is not None and b[hdr] == _LEAF:
-                leaves.append(no)
-        leaf_set = set(leaves)
-        for no in leaves:
-            b = read_page(no)
-            hdr = 100 if no == 1 else 0
-            out.pages += 1
-            n_cells = struct.unpack_from(">H", b, hdr + 3)[0]
-            ptrs = hdr + 8
-            if ptrs + 2 * n_cells > usable:
-                continue
-            offsets = set()
-            for c in range(n_cells):
-                off = struct.unpack_from(">H", b, ptrs + 2 * c)[0]
-                if not ptrs + 2 * n_cells <= off < usable or off in offsets:
-                    continue
-                offsets.add(off)
-                try:
-                    p_size, i = _varint(b, off, usable)
-                    rowid, i = _varint(b, i, usable)
-                except ValueError:
-                    continue
-                if rowid >= 1 << 63:
-                    rowid -= 1 << 64                       # (a rowid is a signed 64-bit integer)
-                if p_size > max_payload or p_size > size or kept + p_size > 2 * size or rowid in seen:
-                    continue
-                if p_size <= x_max:
-                    local, first = p_size, 0
-                else:
-                    k = m_min + (p_size - m_min) % (usable - 4)
-                    local = k if k <= x_max else m_min
-                    if i + local + 4 > usable:
-                        continue
-                    first = struct.unpack_from(">I", b, i + local)[0]
-                if i + local > usable:
-                    continue
-                parts = [b[i:i + local]]
-                have, nxt, chain = local, first, set()
-                while have < p_size:
-                    # a chain into a page another cell's chain took, or into a leaf, is damaged
-                    ov = None if nxt in used or nxt in leaf_set or nxt in chain else read_page(nxt)
-                    if ov is None:
-                        break
-                    chain.add(nxt)
-                    take = min(usable - 4, p_size - have)
-                    parts.append(ov[4:4 + take])
-                    have += take
-                    nxt = struct.unpack_from(">I", ov, 0)[0]
-                if have < p_size:
-                    out.incomplete += 1
-                    used.update(chain)                     # (walked once: no other cell walks it again)
-                    continue
-                used.update(chain)
-                values = _record(b"".join(parts), n_cols)
-                if values is not None and accept(values):
-                    seen[rowid] = values
-                    kept += p_size
-        out.rows = sorted(seen.items())
+        cells = _cells(fh, size, page, usable, max_payload, out)
+    rows = _rows(path, page, usable, cells, n_cols, accept)
+    out.rows = rows if lazy else list(rows)
     return out
+
+
+def _read_page(fh, page: int, n_pages: int, no: int, n: Optional[int] = None) -> Optional[bytes]:
+    """Page ``no`` (its first ``n`` bytes), or None when the file does not hold it."""
+    if not 1 <= no <= n_pages:
+        return None
+    fh.seek((no - 1) * page)
+    b = fh.read(n or page)
+    return b if len(b) == (n or page) else None
+
+
+def _cells(fh, size: int, page: int, usable: int, max_payload: int, out: PageRows) -> list:
+    """Pass one: every leaf cell whose overflow chain is whole, as ``(rowid, leaf, start, local,
+    first overflow page, payload size)`` in rowid order (a rowid met twice: in leaf order), the
+    chains walked by their pages' next-page numbers only; ``out``'s ``incomplete`` and ``pages``
+    counted."""
+    n_pages = size // page
+    x_max = usable - 35
+    m_min = ((usable - 12) * 32 // 255) - 23
+    used: set = set()              # overflow pages already taken: each serves one row at most
+    kept = 0                       # payload bytes taken (at most twice the file's size)
+    leaves = []
+    for no in range(1, n_pages + 1):
+        b = _read_page(fh, page, n_pages, no, 101)
+        hdr = 100 if no == 1 else 0
+        if b is not None and b[hdr] == _LEAF:
+            leaves.append(no)
+    leaf_set = set(leaves)
+    cells: dict[int, list] = {}
+    for no in leaves:
+        b = _read_page(fh, page, n_pages, no)
+        hdr = 100 if no == 1 else 0
+        out.pages += 1
+        n_cells = struct.unpack_from(">H", b, hdr + 3)[0]
+        ptrs = hdr + 8
+        if ptrs + 2 * n_cells > usable:
+            continue
+        offsets = set()
+        for c in range(n_cells):
+            off = struct.unpack_from(">H", b, ptrs + 2 * c)[0]
+            if not ptrs + 2 * n_cells <= off < usable or off in offsets:
+                continue
+            offsets.add(off)
+            try:
+                p_size, i = _varint(b, off, usable)
+                rowid, i = _varint(b, i, usable)
+            except ValueError:
+                continue
+            if rowid >= 1 << 63:
+                rowid -= 1 << 64                       # (a rowid is a signed 64-bit integer)
+            if p_size > max_payload or p_size > size or kept + p_size > 2 * size:
+                continue
+            if p_size <= x_max:
+                local, first = p_size, 0
+            else:
+                k = m_min + (p_size - m_min) % (usable - 4)
+                local = k if k <= x_max else m_min
+                if i + local + 4 > usable:
+                    continue
+                first = struct.unpack_from(">I", b, i + local)[0]
+            if i + local > usable:
+                continue
+            have, nxt, chain = local, first, set()
+            while have < p_size:
+                # a chain into a page another cell's chain took, or into a leaf, is damaged
+                ov = None if nxt in used or nxt in leaf_set or nxt in chain else _read_page(fh, page, n_pages, nxt, 4)
+                if ov is None:
+                    break
+                chain.add(nxt)
+                have += min(usable - 4, p_size - have)
+                nxt = struct.unpack_from(">I", ov, 0)[0]
+            used.update(chain)                         # (walked once: no other cell walks it again)
+            if have < p_size:
+                out.incomplete += 1
+                continue
+            kept += p_size
+            cells.setdefault(rowid, []).append((rowid, no, i, local, first, p_size))
+    return [c for _, cs in sorted(cells.items()) for c in cs]
+
+
+def _rows(path: Path, page: int, usable: int, cells: list, n_cols: int, accept) -> Iterator[tuple[int, list]]:
+    """Pass two: ``(rowid, values)`` of the cells whose record ``accept`` takes, each rowid once
+    (its first such cell), each payload read when its row is taken."""
+    n_pages = path.stat().st_size // page
+    last = None
+    with path.open("rb") as fh:
+        for rowid, no, i, local, first, p_size in cells:
+            if rowid == last:
+                continue
+            b = _read_page(fh, page, n_pages, no)
+            if b is None:
+                continue
+            parts = [b[i:i + local]]
+            have, nxt = local, first
+            while have < p_size:
+                ov = _read_page(fh, page, n_pages, nxt)
+                if ov is None:
+                    break
+                take = min(usable - 4, p_size - have)
+                parts.append(ov[4:4 + take])
+                have += take
+                nxt = struct.unpack_from(">I", ov, 0)[0]
+            values = _record(b"".join(parts), n_cols) if have == p_size else None
+            if values is not None and accept(values):
+                last = rowid
+                yield rowid, values
 
 
 _PAGE_SIZES = (4096, 1024, 2048, 8192, 16384, 32768, 65536, 512)

@@ -91,7 +91,7 @@ def _read_truncated(path: Path) -> EchoTraces:
     import warnings
 
     from ..core.errors import TruncatedDataWarning
-    from .npz import _from_local_headers, _npy_header, _small_array
+    from .npz import _from_local_headers, _small_array, stored_rows
 
     size = path.stat().st_size
     with open(path, "rb") as fh:
@@ -106,22 +106,25 @@ def _read_truncated(path: Path) -> EchoTraces:
                 meta = json.loads(str(_small_array(path, fh, members["meta.npy"], "US")[()]))
             except (ValueError, IndexError):
                 meta = {}
-        vec = {k: _small_array(path, fh, members[f"{k}.npy"], "fiub") for k in _VEC if f"{k}.npy" in members}
-        if not {"n_samples", "sample_m"} <= set(vec):
+        # every per-ping field lies before the samples since 2026-12-25 (the writer writes them all):
+        # one missing is a file written before, whose fields after the samples went with the cut
+        # (some of them had come back as defaults: every range 0, every position NaN)
+        if any(f"{k}.npy" not in members for k in _VEC):
             raise FormatError(f"{path}: a truncated sonarkit traces file written before 2026-12-25 (its per-ping "
                               "fields after the samples, lost with the cut): no ping is readable")
+        vec = {k: _small_array(path, fh, members[f"{k}.npy"], "fiub") for k in _VEC}
         m = members["samples.npy"]
-        fh.seek(m.start)
-        head = fh.read(min(m.avail, 4096))
         try:
-            shape, fortran, dtype, hl = _npy_header(path, m, head)
+            shape, fortran, dtype, hl, _, k = stored_rows(path, fh, m, 2, "fiu", "samples")
         except FormatError:
+            if m.avail >= min(m.csize, 4096):
+                raise
             raise FormatError(f"{path}: a truncated sonarkit traces file, cut inside the samples' header: "
                               "no ping is readable") from None
-        if len(shape) != 2 or fortran or dtype.kind not in "fiu":
-            raise FormatError(f"{path}: samples {dtype} {shape} are not a pings x samples matrix")
+        if fortran:
+            raise FormatError(f"{path}: samples {dtype} {shape} are not a (row-major) pings x samples matrix")
         row = shape[1] * dtype.itemsize
-        k = min(shape[0], max(m.avail - hl, 0) // row) if row else 0
+        k = k if row else 0
         fh.seek(m.start + hl)
         samples = np.frombuffer(fh.read(k * row), dtype=dtype).reshape(k, shape[1]).copy()
     for key, a in vec.items():
