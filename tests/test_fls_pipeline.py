@@ -3,6 +3,7 @@ whole-frame classification on a small seeded simulated set, and the command line
 
 import csv
 import json
+import os
 import math
 
 import numpy as np
@@ -177,6 +178,31 @@ def test_cli_train_and_sidecar_paths_are_checked_before_the_work(tmp_path, capsy
     assert one_line_error(code, err) and "is a folder, not a sidecar file" in err
 
 
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="a FIFO needs os.mkfifo (POSIX)")
+def test_a_sidecar_or_model_that_is_a_device_or_a_fifo_is_one_line(tmp_path, capsys):
+    """/dev/zero as --sidecar had been read without end (a MemoryError traceback at 2.7 GB), a
+    FIFO had hung: neither is a regular file. A sidecar that is not UTF-8 is one line too."""
+    import cv2
+
+    from sonarkit.fls.model import load_model
+    from sonarkit.io.fls_image import load_sidecar
+
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    pic = tmp_path / "p.png"
+    cv2.imwrite(str(pic), np.full((40, 30), 9, np.uint8))
+    for bad in ("/dev/zero", str(fifo)):
+        code, _, err = run(["fls", "classify", str(pic), "--sidecar", bad, "--out", str(tmp_path / "o")], capsys)
+        assert one_line_error(code, err) and "not a regular file" in err, err
+        with pytest.raises(InputError, match="not a regular file"):
+            load_model(bad)
+    assert not (tmp_path / "o").exists()
+    latin = tmp_path / "latin.json"
+    latin.write_bytes(b'{"layout": "fan", "note": "\xe9"}')
+    with pytest.raises(InputError, match="latin.json: the sidecar file is not UTF-8 text"):
+        load_sidecar(latin)
+
+
 # ------------------------------------------------------------------------------------------ CLI
 
 @pytest.fixture(scope="module")
@@ -222,6 +248,13 @@ def test_cli_train_evaluate(simdir, tmp_path, capsys):
     assert sum(v["frames"] for v in bi.values()) == 12
     n_modem = sum(1 for t in json.loads((simdir / "test" / "truth.json").read_text())["frames"] if t["modem"])
     assert bi.get("modem", {"frames": 0})["frames"] == n_modem
+    # per display law (the truth's): the same obstacles and detections split
+    bd = o["by_display"]
+    laws = {t["display"] for t in json.loads((simdir / "test" / "truth.json").read_text())["frames"]}
+    assert set(bd) == laws and sum(v["frames"] for v in bd.values()) == 12
+    assert sum(v["found"] for v in bd.values()) == o["found"]
+    assert sum(v["detected"] for v in bd.values()) == o["detected"]
+    assert sum(v["detected_correct"] for v in bd.values()) == o["detected_correct"]
     # the pulse frames by contrast: every pulse frame in one bin, the filtered figure beside
     pc = s["details"]["pulse_by_contrast"]
     assert sum(b["n"] for b in pc["bins"]) + pc["detectable"]["unmeasured"] == s["pulse"]["n_with"]

@@ -319,6 +319,30 @@ def test_oculus_sqlite_log_with_a_damaged_header_field_is_read_from_its_pages(tm
         np.testing.assert_array_equal(a.polar, g.polar)
 
 
+@pytest.mark.parametrize("change", ["replace(sql, 'INTEGER PRIMARY KEY', 'INTEGER PRIMARY KEY AUTOINCREMENT')",
+                                    "substr(sql, 1, length(sql) - 1) || ', UNIQUE (timestamp, type))'"],
+                         ids=["autoincrement", "unique"])
+def test_a_damaged_headers_schema_may_hold_what_a_plain_create_table_makes_beside_it(tmp_path, change):
+    """AUTOINCREMENT (SQLite's sqlite_sequence table) and UNIQUE (an automatic index): a plain
+    CREATE TABLE makes them, and the schema's authorizer lets them through (it had refused the log)."""
+    import sqlite3
+
+    frames = [_frame(nb=64, nr=900, seed=i) for i in range(4)]
+    p = tmp_path / "a.oculus"
+    write_oculus(p, frames, container="sqlite")
+    con = sqlite3.connect(p)
+    con.execute("PRAGMA writable_schema=ON")
+    con.execute(f"UPDATE sqlite_master SET sql = {change} WHERE name = 'data'")
+    con.commit()
+    con.close()
+    b = bytearray(p.read_bytes())
+    b[:100] = bytes(100)
+    p.write_bytes(bytes(b))
+    with pytest.warns(TruncatedDataWarning, match="database header damaged"):
+        got = list(read_oculus(p))
+    assert len(got) == 4 and np.array_equal(got[3].polar, frames[3].polar)
+
+
 @pytest.mark.parametrize("sql", ["VACUUM INTO '{out}'", "ATTACH DATABASE '{out}' AS x",
                                  "CREATE TABLE data AS WITH RECURSIVE c(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM c) "
                                  "SELECT i AS timestamp, i AS type, i AS payload FROM c",
@@ -883,6 +907,26 @@ def test_ros1_bag_cut_short_gives_its_readable_messages_and_one_warning(tmp_path
             np.testing.assert_array_equal(f.polar, img)
         counts.append(len(frames))
     assert counts == sorted(counts) and counts[-1] >= 6 and len(set(counts)) >= 3
+    # two passes over the records (the connections, then the messages): each undoes every
+    # chunk, and the connections had been walked twice
+    from sonarkit.io import rosbag1_scan
+
+    walks = []
+    real = rosbag1_scan.ScannedBag._walk
+
+    def counted(self, messages):
+        walks.append(messages)
+        return real(self, messages)
+
+    p.write_bytes(data[:int(0.9 * len(data))])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rosbag1_scan.ScannedBag._walk = counted
+        try:
+            assert len(list(read_frames(p))) >= 1
+        finally:
+            rosbag1_scan.ScannedBag._walk = real
+    assert walks == [False, True], walks
     # rosbag record's unclosed file: its header says "no index" and the index is not there
     import struct
     hl = struct.unpack_from("<I", data, 13)[0]
@@ -991,6 +1035,15 @@ def test_ros2_bag_of_compressed_messages_cut_short_is_one_line_not_every_message
     assert _compression(d) == "zstd, message"
     with pytest.raises(FormatError, match=r"zbag: a ROS 2 bag whose database is cut short .* compressed \(zstd, message\)"):
         list(read_frames(d))
+    # not cut short but refused by rosbags (a newer metadata version): rosbags' own reason, not
+    # a guess at damage
+    whole = tmp_path / "whole"
+    write_sonar_bag(whole, n=2, ros1=False)
+    wm = whole / "metadata.yaml"
+    wm.write_text(wm.read_text().replace("compression_format: ''", "compression_format: zstd")
+                  .replace("compression_mode: ''", "compression_mode: MESSAGE").replace("version: 9", "version: 99"))
+    with pytest.raises(FormatError, match=r"whole: not a readable ROS bag .*version 99"):
+        list(read_frames(whole))
 
 
 def test_ros2_bag_with_its_database_cut_short_gives_whole_messages_and_one_warning(tmp_path):

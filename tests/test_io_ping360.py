@@ -528,6 +528,25 @@ def test_pingviewer_time_stamps_past_24_hours_keep_counting(tmp_path):
     assert back[5].time == pytest.approx(beams[5].time, abs=1e-3) and back[6].time == pytest.approx(beams[6].time, abs=1e-3)
 
 
+def test_pingviewer_one_damaged_stamp_moves_no_later_beam_by_a_day(tmp_path):
+    """A damaged stamp that jumps ahead (00:01:42 read as 20:01:42) had been followed by a 'new
+    day' on the next record, moving every later beam 86,400 s on; only a step back across midnight
+    is the wrap. A stamp that is no time of day (hour 24 and over) is none."""
+    beams = synthetic_beams(n=8)
+    for i, b in enumerate(beams):
+        b.time = 100.0 + i
+    p = tmp_path / "log.bin"
+    pingviewer.write(p, beams)
+    raw = bytearray(p.read_bytes())
+    k = raw.index(pingviewer.format_time(102.0).encode("utf-16-be"))
+    raw[k:k + 4] = "20".encode("utf-16-be")
+    p.write_bytes(bytes(raw))
+    back, _ = read_all_pv(p)
+    assert [round(b.time) for b in back] == [100, 101, 72102, 103, 104, 105, 106, 107]
+    assert math.isnan(pingviewer.parse_time("24:00:01.000")) and math.isnan(pingviewer.parse_time("10:61:00.000"))
+    assert pingviewer.parse_time("23:59:59.999") == pytest.approx(86399.999)
+
+
 def test_pingviewer_truncated_and_corrupt(tmp_path):
     beams = synthetic_beams(n=10)
     p = tmp_path / "log.bin"

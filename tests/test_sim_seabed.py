@@ -72,6 +72,18 @@ def test_seabed_evaluation_small_seeded():
     assert d["ground_good_or_excellent"] >= 0.6 and d["ground_good_or_excellent"] >= m["ground_good_or_excellent"] + 0.3
     assert d["obstacle_recall"] >= m["obstacle_recall"]
     assert d["background_explained"] > 0.9
+    # the obstacles per display law add up to the whole, and the table shows them
+    from sonarkit.eval.fls_seabed import seabed_table
+
+    by = d["obstacles_by_display"]
+    assert set(by) <= {"linear", "log"} and sum(v["frames"] for v in by.values()) == 12
+    assert sum(v["n"] for v in by.values()) == d["obstacles_true"]
+    assert sum(v["found"] for v in by.values()) == d["obstacles_found"]
+    assert sum(v["detected"] for v in by.values()) == d["obstacles_detected"]
+    for v in by.values():
+        assert v["false_per_frame"] == pytest.approx((v["detected"] - v["detected_correct"]) / v["frames"])
+    if len(by) == 2:
+        assert "| linear |" in seabed_table(res) and "false obstacles a frame" in seabed_table(res)
 
 
 def test_random_seabeds_vary():

@@ -151,6 +151,20 @@ def _rate(num, den):
 PULSE_CONTRAST_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, math.inf)
 
 
+def display_table(by_display: Optional[dict]) -> list:
+    """The Markdown lines of the obstacles per display law (the truth's ``display``: ``linear``
+    amplitude or ``log`` compressed), or none when the set holds one law only or does not say."""
+    if not by_display or len(by_display) < 2:
+        return []
+    lines = ["| display (truth) | frames | obstacles >= 1 m found | detections | precision | false obstacles a frame |",
+             "|---|---|---|---|---|---|"]
+    for k, v in by_display.items():
+        fpf = v["false_per_frame"]
+        lines.append(f"| {k} | {v['frames']} | {v['found']} / {v['n']} ({_pct(v['recall'])}) | {v['detected']} | "
+                     f"{_pct(v['precision'])} | {'-' if fpf is None else f'{fpf:.1f}'} |")
+    return lines + [""]
+
+
 def pulse_by_contrast(rows: list, min_contrast_sigma: float = 3.0) -> dict:
     """Pulse detection by how far each pulse stands out (the simulator's truth
     ``pulse_band.contrast_sigma``: its amplitude in speckle sigmas of what it is seen against, on
@@ -234,6 +248,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     faint = 0                             # kept, but under min_contrast_sigma (or unmeasured)
     by_kind = {}
     by_interf = {}
+    by_display = {}                       # per the frame's display law (truth): linear or log
     n_pred = n_pred_ok = 0
     n_outside = 0                         # frames outside the model's sonar: no interference, no ground
     times = []
@@ -330,6 +345,13 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         e_["frames"] += 1
         e_["n"] += len(masks_kept)
         e_["found"] += int(fk.sum())
+        e_ = by_display.setdefault(str(t.get("display") or "?"), {"frames": 0, "n": 0, "found": 0, "detected": 0,
+                                                                   "detected_correct": 0})
+        e_["frames"] += 1
+        e_["n"] += len(masks_kept)
+        e_["found"] += int(fk.sum())
+        e_["detected"] += len(correct)
+        e_["detected_correct"] += int(correct.sum())
         found_all += int(fa.sum())
         found_kept += int(fk.sum())
         obs_kept += len(masks_kept)
@@ -419,7 +441,11 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
                                               recall_detectable=_rate(v["found_detectable"], v["n_detectable"]))
                                       for k, v in sorted(by_kind.items())},
                           "by_interference": {k: dict(v, recall=_rate(v["found"], v["n"]))
-                                              for k, v in sorted(by_interf.items())}},
+                                              for k, v in sorted(by_interf.items())},
+                          "by_display": {k: dict(v, recall=_rate(v["found"], v["n"]),
+                                                 precision=_rate(v["detected_correct"], v["detected"]),
+                                                 false_per_frame=_rate(v["detected"] - v["detected_correct"], v["frames"]))
+                                         for k, v in sorted(by_display.items())}},
             "background_pixels": tot_n,
             "background_in_scenes": _rate(fit_n, tot_n),
             "background_experiment": bexp,
@@ -614,6 +640,7 @@ def write_outputs(result: dict, out: Path) -> None:
                 v = bi[k]
                 lines.append(f"| {names[k]} | {v['frames']} | {v['found']} / {v['n']} ({_pct(v['recall'])}) |")
         lines.append("")
+    lines += display_table(o.get("by_display"))
     lines += [
         f"Ground classes per site against the annotator's outline ({_OUTLINE[d.get('ground_outline', 'labels')]}):",
         "",

@@ -64,6 +64,7 @@ def evaluate_seabed(n_frames: int = 100, seed: int = 1, progress: Optional[Calla
             "obstacle_recall_detectable": o["detectable"]["recall"],
             "detectable_min_contrast_sigma": o["detectable"]["min_contrast_sigma"],
             "obstacle_precision": s["obstacle_precision"], "obstacles_detected": o["detected"],
+            "obstacles_by_display": o.get("by_display"),
             "background_explained": s["background_explained"],
             "modem_false_positive": s["modem"]["false_positive"], "pulse_false_positive": s["pulse"]["false_positive"],
             "ms_per_frame_median": s["details"].get("ms_per_frame_median")}
@@ -83,6 +84,12 @@ def seabed_table(res: dict) -> str:
                      f"{v['obstacles_detected']} | {_pct(v['background_explained'])} | "
                      f"{_pct(v['modem_false_positive'])} / {_pct(v['pulse_false_positive'])} |")
     v = next(iter(res["variants"].values()), None)
+    if v is not None and v.get("obstacles_by_display"):
+        from .fls import display_table
+
+        d = display_table(v["obstacles_by_display"])
+        if d:
+            lines += ["", f"The first variant's obstacles per display law (`{next(iter(res['variants']))}`):", ""] + d[:-1]
     if v is not None:
         lines += ["", f"Standing out: the obstacles whose echo stands {v['detectable_min_contrast_sigma']:g} sigmas or more "
                   "over its surroundings on the smoothed display, the display's clipping included "

@@ -87,17 +87,16 @@ def save_model(model: FLSModel, path) -> None:
         json.dump(model.to_dict(), fh, separators=(",", ":"))
 
 
+#: the largest model file read (a trained model of a 1024-beam sonar is well under a megabyte)
+MAX_MODEL_BYTES = 256 << 20
+
+
 def load_model(path) -> FLSModel:
     """Read a model JSON with one-line errors naming the file."""
+    from ..io.base import read_small_text
+
     path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a model file")
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such model file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read the model ({exc.__class__.__name__})") from None
+    text = read_small_text(path, "model file", MAX_MODEL_BYTES)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -219,6 +219,36 @@ def read_regular(path, what: str) -> bytes:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
 
 
+def read_small_text(path, what: str, max_bytes: int) -> str:
+    """The UTF-8 text of a small file sonarkit reads whole (``what``: "sidecar file", "model
+    file"): one-line errors when it is missing ("no such WHAT"), a folder, not a regular file (a device or a FIFO reads
+    without end), over ``max_bytes``, unreadable or not UTF-8. At most ``max_bytes`` + 1 bytes
+    are ever read, so a file that grows while it is read is refused too."""
+    import stat as _stat
+
+    path = Path(path)
+    try:
+        st = os.stat(path)
+        if _stat.S_ISDIR(st.st_mode):
+            raise InputError(f"{path}: is a folder, not a {what}")
+        if not _stat.S_ISREG(st.st_mode):
+            raise InputError(f"{path}: not a regular file (a {what} must be one)")
+        if st.st_size > max_bytes:
+            raise InputError(f"{path}: a {what} of {st.st_size} bytes, larger than the {max_bytes} sonarkit reads")
+        with path.open("rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such {what}") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    if len(data) > max_bytes:
+        raise InputError(f"{path}: a {what} larger than the {max_bytes} bytes sonarkit reads")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: the {what} is not UTF-8 text") from None
+
+
 def warn_truncated(path, offset: int, what: str, n_ok: int, in_all: str = "", unit: str = "beams") -> None:
     """The one warning every reader gives for a truncated / corrupt file: where (byte offset),
     what, and how many beams (``unit``: pings, frames) were read before that point; ``in_all``:

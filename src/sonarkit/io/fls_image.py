@@ -208,20 +208,10 @@ def parse_sidecar(d, where: str = "sidecar") -> ImageGeometry:
 
 def load_sidecar(path) -> ImageGeometry:
     """Read and validate a sidecar file."""
+    from .base import read_small_text
+
     path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a sidecar file")
-    try:
-        size = path.stat().st_size
-        if size > MAX_SIDECAR_BYTES:
-            raise InputError(f"{path}: sidecar of {size} bytes is larger than the {MAX_SIDECAR_BYTES} sonarkit reads")
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such sidecar file") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: sidecar is not UTF-8 text") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read sidecar ({exc.strerror or exc})") from None
+    text = read_small_text(path, "sidecar file", MAX_SIDECAR_BYTES)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:

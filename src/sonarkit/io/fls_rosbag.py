@@ -231,10 +231,11 @@ class _ScannedReader(_Scanned):
     #: the warning's account of the bag
     WHY = "a ROS 1 bag whose index cannot be read (cut short, or left by a recording that was not closed)"
 
-    def __init__(self, scan, typestore, why: Optional[str] = None):
+    def __init__(self, scan, typestore, why: Optional[str] = None, connections: Optional[list] = None):
         self.scan = scan
         self.why = why or self.WHY
-        self.connections = scan.scan_connections()
+        # (the connections the caller found already: each scan is a pass over the whole bag)
+        self.connections = scan.scan_connections() if connections is None else connections
         self.typestore = typestore
 
     def messages(self, connections, after_ns: Optional[int] = None):
@@ -284,7 +285,7 @@ def _scanned_ros1(bag: Path, default_ts, why: Optional[str] = None) -> Optional[
         ts.register(types)
     except Exception:                   # (a definition missing or damaged: the published ones)
         ts = default_ts
-    return _ScannedReader(scan, ts, why)
+    return _ScannedReader(scan, ts, why, conns)
 
 
 @dataclass
@@ -370,11 +371,15 @@ def _scanned_ros2(bag: Path, default_ts) -> Optional[_ScannedDb3Reader]:
     files = _db3_files(bag)
     if not files:
         return None
-    damage = next((d for d in map(cut_short, files) if d), "a damaged database")
+    short = next((d for d in map(cut_short, files) if d), None)
+    damage = short or "a damaged database"
     mode = _compression(files[0].parent)
     if mode:
-        # (each message compressed by rosbag2: its pages hold the compressed bytes)
-        raise FormatError(f"{files[0].parent}: a ROS 2 bag whose database is cut short or damaged ({damage}) and "
+        # (each message compressed by rosbag2: its pages hold the compressed bytes); a bag not cut
+        # short that rosbags refused: rosbags' own reason says more than a guess at damage
+        if short is None:
+            return None
+        raise FormatError(f"{files[0].parent}: a ROS 2 bag whose database is cut short ({damage}) and "
                           f"whose messages are compressed ({mode}): not read from its pages")
     try:
         r = _ScannedDb3Reader(files, default_ts, damage)

@@ -102,13 +102,21 @@ def qbytearray(b: Optional[bytes]) -> bytes:
     return _U32.pack(len(b)) + bytes(b)
 
 
+#: a step back in the time stamps is the day's wrap when the last stamp lies this close to midnight
+#: before it and the new one this close after it (seconds; a log's records come far more often)
+_WRAP_S = 7200.0
+
+
 def parse_time(s: str) -> float:
     """Seconds of a ``hh:mm:ss.zzz`` time stamp (NaN when it is not one)."""
     try:
         h, m, sec = s.split(":")
-        return int(h) * 3600.0 + int(m) * 60.0 + float(sec)
+        h, m, sec = int(h), int(m), float(sec)
     except (ValueError, AttributeError):
         return math.nan
+    if not (0 <= h <= 23 and 0 <= m <= 59 and 0.0 <= sec < 60.0):
+        return math.nan                     # (a QTime is a time of day: a damaged stamp)
+    return h * 3600.0 + m * 60.0 + sec
 
 
 def format_time(t: float) -> str:
@@ -334,9 +342,11 @@ def _read(path: Path, decoder: BeamDecoder, chunk_size: int) -> Iterator[Beam]:
                 continue
             foff, t = recs.locate(pos)
             if t == t:                  # (NaN: no time stamp)
-                # a QTime wraps at 24 h: a stamp half a day or more before the last one is the
-                # next day's, one half a day or more after it (a late record) the day before's
-                if t + day < last_t - 43200.0:
+                # a QTime wraps at 24 h: a stamp early in the day, half a day or more before a
+                # last one late in the day, is the next day's (any other step back is a damaged
+                # stamp, which must not move every later beam by a day); one half a day or more
+                # after the last (a late record) the day before's
+                if t + day < last_t - 43200.0 and last_t - day >= 86400.0 - _WRAP_S and t < _WRAP_S:
                     day += 86400.0
                 t += day
                 if t > last_t + 43200.0 and day > 0.0:

@@ -133,7 +133,7 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
         usable = page - reserved
         if usable < 480:
             return out
-        cells = _cells(fh, size, page, usable, max_payload, out)
+        cells = _cells(fh, size, page, usable, max_payload, n_cols, out)
     rows = _rows(path, page, usable, cells, n_cols, accept)
     out.rows = rows if lazy else list(rows)
     return out
@@ -148,11 +148,13 @@ def _read_page(fh, page: int, n_pages: int, no: int, n: Optional[int] = None) ->
     return b if len(b) == (n or page) else None
 
 
-def _cells(fh, size: int, page: int, usable: int, max_payload: int, out: PageRows) -> list:
+def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int, out: PageRows) -> list:
     """Pass one: every leaf cell whose overflow chain is whole, as ``(rowid, leaf, start, local,
     first overflow page, payload size)`` in rowid order (a rowid met twice: in leaf order), the
     chains walked by their pages' next-page numbers only; ``out``'s ``incomplete`` and ``pages``
-    counted."""
+    counted. A cell is kept only when its record's header, in the cell's own bytes, holds
+    ``n_cols`` columns, and each costs the budget at least :data:`_CELL_COST` bytes (a crafted
+    page of thousands of empty cells must not cost more memory than the file)."""
     n_pages = size // page
     x_max = usable - 35
     m_min = ((usable - 12) * 32 // 255) - 23
@@ -187,7 +189,7 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, out: PageRow
                 continue
             if rowid >= 1 << 63:
                 rowid -= 1 << 64                       # (a rowid is a signed 64-bit integer)
-            if p_size > max_payload or p_size > size or kept + p_size > 2 * size:
+            if p_size > max_payload or p_size > size or kept + max(p_size, _CELL_COST) > 2 * size:
                 continue
             if p_size <= x_max:
                 local, first = p_size, 0
@@ -197,7 +199,7 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, out: PageRow
                 if i + local + 4 > usable:
                     continue
                 first = struct.unpack_from(">I", b, i + local)[0]
-            if i + local > usable:
+            if i + local > usable or _columns(b, i, i + local) != n_cols:
                 continue
             have, nxt, chain = local, first, set()
             while have < p_size:
@@ -212,9 +214,29 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, out: PageRow
             if have < p_size:
                 out.incomplete += 1
                 continue
-            kept += p_size
+            kept += max(p_size, _CELL_COST)
             cells.setdefault(rowid, []).append((rowid, no, i, local, first, p_size))
     return [c for _, cs in sorted(cells.items()) for c in cs]
+
+
+#: the least a kept cell costs :func:`_cells`' budget (its tuple, whatever its payload's size)
+_CELL_COST = 128
+
+
+def _columns(b: bytes, i: int, end: int) -> int:
+    """The number of columns in the record header at ``b[i:end]`` (a cell's own bytes), or -1
+    when the header does not lie whole there or is damaged."""
+    try:
+        hsize, j = _varint(b, i, end)
+        if hsize < 1 or i + hsize > end:
+            return -1
+        n = 0
+        while j < i + hsize:
+            _, j = _varint(b, j, i + hsize)
+            n += 1
+        return n
+    except ValueError:
+        return -1
 
 
 def _rows(path: Path, page: int, usable: int, cells: list, n_cols: int, accept) -> Iterator[tuple[int, list]]:
@@ -222,11 +244,13 @@ def _rows(path: Path, page: int, usable: int, cells: list, n_cols: int, accept) 
     (its first such cell), each payload read when its row is taken."""
     n_pages = path.stat().st_size // page
     last = None
+    leaf, b = None, None                        # (the leaf page last read: cells in a row share it)
     with path.open("rb") as fh:
         for rowid, no, i, local, first, p_size in cells:
             if rowid == last:
                 continue
-            b = _read_page(fh, page, n_pages, no)
+            if no != leaf:
+                leaf, b = no, _read_page(fh, page, n_pages, no)
             if b is None:
                 continue
             parts = [b[i:i + local]]
@@ -297,7 +321,7 @@ def schema_from_pages(path, table: str, page_size: int) -> Optional[list[tuple[s
         return None
     con = sqlite3.connect(":memory:")
     try:
-        con.set_authorizer(lambda action, a1, a2, db, trig: _schema_authorizer(table, action, a1, db))
+        con.set_authorizer(lambda action, a1, a2, db, trig: _schema_authorizer(table, action, a1, a2, db))
         con.set_progress_handler(lambda: 1, 100_000)         # (non-zero: the statement is stopped)
         con.execute(sql)
         con.set_authorizer(None)
@@ -313,12 +337,16 @@ def schema_from_pages(path, table: str, page_size: int) -> Optional[list[tuple[s
 _MAX_SCHEMA_SQL = 1 << 16
 
 
-def _schema_authorizer(table: str, action: int, a1, db) -> int:
+def _schema_authorizer(table: str, action: int, a1, a2, db) -> int:
     """SQLite's authorizer for :func:`schema_from_pages`: creating ``table`` in the main database,
-    and the schema rows that writes, and nothing else."""
+    what a plain CREATE TABLE makes beside it (the automatic indexes of its UNIQUE and non-integer
+    PRIMARY KEY constraints, ``sqlite_sequence`` for AUTOINCREMENT), the schema rows that writes,
+    and nothing else."""
     import sqlite3
 
-    ok = ((action == sqlite3.SQLITE_CREATE_TABLE and a1 == table and db == "main")
+    ok = ((action == sqlite3.SQLITE_CREATE_TABLE and a1 in (table, "sqlite_sequence") and db == "main")
+          or (action == sqlite3.SQLITE_CREATE_INDEX and a2 == table and str(a1).startswith("sqlite_autoindex_")
+              and db == "main")
           or (action in (sqlite3.SQLITE_INSERT, sqlite3.SQLITE_UPDATE, sqlite3.SQLITE_READ)
               and a1 in ("sqlite_master", "sqlite_schema") and db == "main")
           or (action == sqlite3.SQLITE_READ and a1 == table and db == "main"))    # (its CHECK constraints)
