@@ -371,6 +371,41 @@ def test_a_damaged_headers_schema_text_runs_no_statement_but_a_plain_create_tabl
     assert not out.exists()
 
 
+def test_sqlite_pages_read_every_row_of_a_table_of_many_small_rows(tmp_path):
+    """A table of 100,000 small rows (other topics' messages, a few bytes each in the file) and
+    five large ones after them: every row comes back, and the rows' bookkeeping stays within a few
+    times the file (a budget that charged every small cell 128 bytes had dropped the later rows,
+    without a word). Stale copies of updated rows are no damage when a whole copy is found."""
+    import os
+    import sqlite3
+    import tracemalloc
+
+    from sonarkit.io.sqlite_pages import read_table_pages
+
+    p = tmp_path / "many.db"
+    con = sqlite3.connect(p)
+    con.execute("PRAGMA secure_delete=OFF")
+    con.execute("CREATE TABLE t (a INTEGER, b BLOB)")
+    con.executemany("INSERT INTO t VALUES (?, NULL)", ((i,) for i in range(100_000)))
+    con.executemany("INSERT INTO t VALUES (?, ?)", ((-k, os.urandom(3000)) for k in range(1, 6)))
+    con.execute("UPDATE t SET b = ? WHERE a = -3", (os.urandom(50),))          # (an old copy left)
+    con.commit()
+    con.close()
+    size = p.stat().st_size
+    tracemalloc.start()
+    try:
+        got = read_table_pages(p, 2, lambda v: isinstance(v[0], int), 1 << 20, lazy=True)
+        n = big = 0
+        for _, v in got.rows:
+            n += 1
+            big += isinstance(v[1], bytes) and v[0] < 0
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert n == 100_005 and big == 5 and got.incomplete == 0
+    assert peak < 12 * size, (peak, size)
+
+
 def test_sqlite_pages_each_overflow_page_serves_one_row(tmp_path):
     """Cells of many leaf pages that all point into one overflow chain (a crafted or badly damaged
     file): one row at most takes the chain, the rest are incomplete, so the work and the memory

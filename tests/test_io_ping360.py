@@ -547,6 +547,26 @@ def test_pingviewer_one_damaged_stamp_moves_no_later_beam_by_a_day(tmp_path):
     assert pingviewer.parse_time("23:59:59.999") == pytest.approx(86399.999)
 
 
+@pytest.mark.parametrize("times, damaged, want", [
+    # a damaged stamp early in a log, its hour read as 22 (inside the wrap's window of the day's end)
+    ([100, 101, 102, 103, 104, 105], {2: 79302}, [100, 101, 79302, 103, 104, 105]),
+    # after the first midnight, one stamp's hour damaged back: no later beam moves
+    ([86398, 86401, 126001, 136800, 136801, 136802, 136803, 136804], {5: 3602},
+     [86398, 86401, 126001, 136800, 136801, 90002, 136803, 136804]),
+    # a real wrap, then a late record and the night going on
+    ([86398, 86399, 86400.5, 86399.5, 86401], {}, [86398, 86399, 86400.5, 86399.5, 86401]),
+    # a wrap across a gap of more than two hours: the stamps after it agree, so it is a wrap
+    ([77400, 77401, 88200, 88201, 88202], {}, [77400, 77401, 1800, 88201, 88202]),
+])
+def test_pingviewer_log_clock_wraps_only_at_midnight_and_no_damaged_stamp_moves_the_rest(times, damaged, want):
+    """The clock of the QTime stamps (:class:`pingviewer.LogClock`): the day's wrap, late records,
+    damaged stamps that move no later beam, and a gap over midnight (its first stamp kept as read:
+    one stamp cannot tell a gap from damage)."""
+    clock = pingviewer.LogClock()
+    got = [clock.time(float(damaged.get(i, t) % 86400.0)) for i, t in enumerate(times)]
+    assert got == pytest.approx([float(w) for w in want]), got
+
+
 def test_pingviewer_truncated_and_corrupt(tmp_path):
     beams = synthetic_beams(n=10)
     p = tmp_path / "log.bin"

@@ -119,6 +119,49 @@ def parse_time(s: str) -> float:
     return h * 3600.0 + m * 60.0 + sec
 
 
+class LogClock:
+    """A log's time from its records' QTime stamps (the time since the log started, which wraps
+    at 24 h), stamp by stamp (ours; PingViewer keeps no date):
+
+    * a step back from the last :data:`_WRAP_S` seconds of a day into the first of the next is
+      the day's wrap, so a log over 24 h long keeps its clock going;
+    * a stamp half a day or more after the last one once the clock has wrapped is a late
+      record of the day before;
+    * any other jump of half a day or more is a damaged stamp: the beam keeps it, but it moves
+      no later beam; when the next stamp follows on from it within a minute, the log did jump
+      (a gap in the recording): a step back then is a wrap after the gap, a step ahead the
+      new time.
+    """
+
+    def __init__(self):
+        self.day = 0.0                 # whole days the stamps have wrapped
+        self.last = -math.inf          # the last trusted time
+        self.pending = None            # a jump not yet trusted
+
+    def time(self, t: float) -> float:
+        if t != t:                     # (NaN: no time stamp)
+            return t
+        a = t + self.day
+        if self.day > 0.0 and a > self.last + 43200.0:
+            a -= 86400.0               # a late record of the day before
+        if self.last == -math.inf or abs(a - self.last) < 43200.0:
+            self.last, self.pending = a, None
+            return a
+        if a < self.last and self.last - self.day >= 86400.0 - _WRAP_S and t < _WRAP_S:
+            self.day += 86400.0        # the day's wrap
+            self.last, self.pending = a + 86400.0, None
+            return self.last
+        if self.pending is not None and 0.0 <= a - self.pending <= 60.0:
+            # two stamps in a row agree on the jump: a gap in the recording, not damage
+            if a < self.last:
+                self.day += 86400.0
+                a += 86400.0
+            self.last, self.pending = a, None
+            return a
+        self.pending = a
+        return a
+
+
 def format_time(t: float) -> str:
     """``hh:mm:ss.zzz`` of ``t`` seconds (milliseconds rounded; wraps at 24 h like QTime)."""
     ms = int(math.floor(t * 1000.0 + 0.5)) % 86_400_000
@@ -329,7 +372,7 @@ def _read(path: Path, decoder: BeamDecoder, chunk_size: int) -> Iterator[Beam]:
     n_messages = 0
     first_bad_file = -1          # file offset of the first bad stream region
     offsets = array("q")         # file offsets of the beams returned (for the warning)
-    day, last_t = 0.0, -math.inf  # whole days the time stamps have wrapped, the last stamp read
+    clock = LogClock()
     with path.open("rb") as fh:
         _, start = _read_header(path, fh)
         fh.seek(start)
@@ -341,17 +384,7 @@ def _read(path: Path, decoder: BeamDecoder, chunk_size: int) -> Iterator[Beam]:
             if mid != DEVICE_DATA and mid != AUTO_DEVICE_DATA:
                 continue
             foff, t = recs.locate(pos)
-            if t == t:                  # (NaN: no time stamp)
-                # a QTime wraps at 24 h: a stamp early in the day, half a day or more before a
-                # last one late in the day, is the next day's (any other step back is a damaged
-                # stamp, which must not move every later beam by a day); one half a day or more
-                # after the last (a late record) the day before's
-                if t + day < last_t - 43200.0 and last_t - day >= 86400.0 - _WRAP_S and t < _WRAP_S:
-                    day += 86400.0
-                t += day
-                if t > last_t + 43200.0 and day > 0.0:
-                    t -= 86400.0
-                last_t = t
+            t = clock.time(t)
             try:
                 beam = decoder.decode(mid, buf, off, ln, foff, t)
             except ValueError:

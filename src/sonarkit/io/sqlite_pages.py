@@ -15,8 +15,9 @@ cell's chain took, is incomplete and counted, not returned. Rows come in rowid o
 which for an append-only log is the live one but need not be in general).
 
 Nothing is allocated from a size the file states before it is checked against the file's size;
-each overflow page serves one row at most, and the payloads kept total at most twice the file's
-size, so the work and the memory grow with the file.
+each overflow page serves one row at most, and the cells kept (48 bytes each in memory, a payload
+read only when its row is taken) occupy at most twice the file's size in it, so the work and the
+memory grow with the file.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional, Sequence
+
+import numpy as np
 
 __all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short", "guess_page_size", "schema_from_pages",
            "header_ok"]
@@ -133,8 +136,8 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
         usable = page - reserved
         if usable < 480:
             return out
-        cells = _cells(fh, size, page, usable, max_payload, n_cols, out)
-    rows = _rows(path, page, usable, cells, n_cols, accept)
+        cells, order = _cells(fh, size, page, usable, max_payload, n_cols, out)
+    rows = _rows(path, page, usable, cells, order, n_cols, accept)
     out.rows = rows if lazy else list(rows)
     return out
 
@@ -148,18 +151,23 @@ def _read_page(fh, page: int, n_pages: int, no: int, n: Optional[int] = None) ->
     return b if len(b) == (n or page) else None
 
 
-def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int, out: PageRows) -> list:
-    """Pass one: every leaf cell whose overflow chain is whole, as ``(rowid, leaf, start, local,
-    first overflow page, payload size)`` in rowid order (a rowid met twice: in leaf order), the
-    chains walked by their pages' next-page numbers only; ``out``'s ``incomplete`` and ``pages``
-    counted. A cell is kept only when its record's header, in the cell's own bytes, holds
-    ``n_cols`` columns, and each costs the budget at least :data:`_CELL_COST` bytes (a crafted
-    page of thousands of empty cells must not cost more memory than the file)."""
+def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int, out: PageRows) -> tuple:
+    """Pass one: every leaf cell whose overflow chain is whole, as rows ``(rowid, leaf, start,
+    local, first overflow page, payload size)`` of an int64 array in leaf order, and the order
+    that sorts them by rowid (a rowid met twice: in leaf order), the chains walked by their pages' next-page numbers only; ``out``'s
+    ``incomplete`` (a copy of a row whose chain is broken, when no whole copy of it is found) and
+    ``pages`` counted. A cell is kept only when its record's header, in the cell's own bytes,
+    holds ``n_cols`` columns. Each kept cell's bytes in the file (its pointer, its own bytes, its
+    overflow pages) count against a budget of twice the file's size, which no real file reaches
+    (its cells do not overlap) and which bounds a crafted one's overlapping cells; the rows are
+    kept as 48 bytes each."""
+    from array import array
+
     n_pages = size // page
     x_max = usable - 35
     m_min = ((usable - 12) * 32 // 255) - 23
     used: set = set()              # overflow pages already taken: each serves one row at most
-    kept = 0                       # payload bytes taken (at most twice the file's size)
+    kept = 0                       # the kept cells' bytes in the file
     leaves = []
     for no in range(1, n_pages + 1):
         b = _read_page(fh, page, n_pages, no, 101)
@@ -167,7 +175,8 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
         if b is not None and b[hdr] == _LEAF:
             leaves.append(no)
     leaf_set = set(leaves)
-    cells: dict[int, list] = {}
+    flat = array("q")              # the kept cells' six numbers, one after another
+    broken = array("q")            # rowids of copies whose chain is broken
     for no in leaves:
         b = _read_page(fh, page, n_pages, no)
         hdr = 100 if no == 1 else 0
@@ -189,7 +198,7 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
                 continue
             if rowid >= 1 << 63:
                 rowid -= 1 << 64                       # (a rowid is a signed 64-bit integer)
-            if p_size > max_payload or p_size > size or kept + max(p_size, _CELL_COST) > 2 * size:
+            if p_size > max_payload or p_size > size:
                 continue
             if p_size <= x_max:
                 local, first = p_size, 0
@@ -212,15 +221,18 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
                 nxt = struct.unpack_from(">I", ov, 0)[0]
             used.update(chain)                         # (walked once: no other cell walks it again)
             if have < p_size:
-                out.incomplete += 1
+                broken.append(rowid)
                 continue
-            kept += max(p_size, _CELL_COST)
-            cells.setdefault(rowid, []).append((rowid, no, i, local, first, p_size))
-    return [c for _, cs in sorted(cells.items()) for c in cs]
-
-
-#: the least a kept cell costs :func:`_cells`' budget (its tuple, whatever its payload's size)
-_CELL_COST = 128
+            cost = 2 + (i - off) + local + (4 if first else 0) + page * len(chain)
+            if kept + cost > 2 * size:
+                broken.append(rowid)                   # (only a crafted file's overlapping cells)
+                continue
+            kept += cost
+            flat.extend((rowid, no, i, local, first, p_size))
+    cells = np.frombuffer(flat, np.int64).reshape(-1, 6) if len(flat) else np.zeros((0, 6), np.int64)
+    if len(broken):
+        out.incomplete += int((~np.isin(np.frombuffer(broken, np.int64), cells[:, 0])).sum())
+    return cells, np.argsort(cells[:, 0], kind="stable")
 
 
 def _columns(b: bytes, i: int, end: int) -> int:
@@ -239,14 +251,16 @@ def _columns(b: bytes, i: int, end: int) -> int:
         return -1
 
 
-def _rows(path: Path, page: int, usable: int, cells: list, n_cols: int, accept) -> Iterator[tuple[int, list]]:
+def _rows(path: Path, page: int, usable: int, cells: np.ndarray, order: np.ndarray, n_cols: int,
+          accept) -> Iterator[tuple[int, list]]:
     """Pass two: ``(rowid, values)`` of the cells whose record ``accept`` takes, each rowid once
     (its first such cell), each payload read when its row is taken."""
     n_pages = path.stat().st_size // page
     last = None
     leaf, b = None, None                        # (the leaf page last read: cells in a row share it)
     with path.open("rb") as fh:
-        for rowid, no, i, local, first, p_size in cells:
+        for k in order:
+            rowid, no, i, local, first, p_size = cells[k].tolist()
             if rowid == last:
                 continue
             if no != leaf:
