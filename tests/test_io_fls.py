@@ -406,6 +406,76 @@ def test_sqlite_pages_read_every_row_of_a_table_of_many_small_rows(tmp_path):
     assert peak < 12 * size, (peak, size)
 
 
+@pytest.mark.parametrize("page_size", [1024, 4096])
+def test_sqlite_pages_of_a_database_with_updates_and_deletes_are_sqlites_rows(tmp_path, page_size):
+    """Updates and deletes leave old copies of rows on freed pages: one's broken overflow chain had
+    claimed the pages of a live row's chain (the live row lost), another's chain, reused, had come
+    back as a row with garbage in it. The freelist's pages are left out now: every row and value as
+    sqlite3 reads them."""
+    import random
+    import sqlite3
+
+    from sonarkit.io.sqlite_pages import read_table_pages
+
+    rng = random.Random(page_size)
+    db = tmp_path / "upd.db"
+    con = sqlite3.connect(db)
+    con.execute(f"PRAGMA page_size={page_size}")
+    con.execute("PRAGMA secure_delete=OFF")
+    con.execute("CREATE TABLE t (a INTEGER, b BLOB, c TEXT)")
+    n = 0
+    for step in range(8):
+        for _ in range(60):
+            con.execute("INSERT INTO t VALUES (?, ?, ?)", (n, rng.randbytes(rng.choice([0, 5, 300, 1500, 5000, 20000])),
+                                                          "x" * rng.randint(0, 20)))
+            n += 1
+        for _ in range(25):
+            con.execute("UPDATE t SET b = ? WHERE a = ?", (rng.randbytes(rng.choice([3, 300, 3000, 30000])),
+                                                         rng.randrange(n)))
+        for _ in range(15):
+            con.execute("DELETE FROM t WHERE a = ?", (rng.randrange(n),))
+        con.commit()
+    want = [(r[0], list(r[1:])) for r in con.execute("SELECT rowid, a, b, c FROM t ORDER BY rowid")]
+    con.close()
+    got = read_table_pages(db, 3, lambda v: isinstance(v[0], int), 1 << 30)
+    assert got.rows == want and got.incomplete == 0
+
+
+def test_sqlite_pages_overlapping_cells_of_a_crafted_page_cost_little(tmp_path):
+    """Leaf pages whose 21,800 cell pointers point one byte apart, every one of them a valid cell
+    of the table's column count: the cells overlap, which no real page's do, and the later ones are
+    left out, so the memory stays a few times the file (24 times before)."""
+    import struct
+    import tracemalloc
+
+    from sonarkit.io.sqlite_pages import read_table_pages
+
+    ps, n_pages, n = 65536, 4, 21800
+
+    def leaf(first):
+        h = 100 if first else 0
+        b = bytearray([3]) * ps
+        b[h] = 0x0D
+        struct.pack_into(">HHHB", b, h + 1, 0, n, 0, 0)
+        start = h + 8 + 2 * n
+        for c in range(n):
+            struct.pack_into(">H", b, h + 8 + 2 * c, start + c)
+        if first:
+            b[:100] = b"SQLite format 3\x00" + struct.pack(">HBBBBBBII", 1, 1, 1, 0, 64, 32, 32, 0, n_pages) + bytes(68)
+        return bytes(b)
+
+    p = tmp_path / "craft.db"
+    p.write_bytes(b"".join(leaf(k == 0) for k in range(n_pages)))
+    tracemalloc.start()
+    try:
+        got = read_table_pages(p, 2, lambda v: True, 1 << 30, lazy=True)
+        rows = sum(1 for _ in got.rows)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert rows < n * n_pages // 4 and peak < 8 * p.stat().st_size, (rows, peak)
+
+
 def test_sqlite_pages_each_overflow_page_serves_one_row(tmp_path):
     """Cells of many leaf pages that all point into one overflow chain (a crafted or badly damaged
     file): one row at most takes the chain, the rest are incomplete, so the work and the memory

@@ -555,13 +555,25 @@ def test_pingviewer_one_damaged_stamp_moves_no_later_beam_by_a_day(tmp_path):
      [86398, 86401, 126001, 136800, 136801, 90002, 136803, 136804]),
     # a real wrap, then a late record and the night going on
     ([86398, 86399, 86400.5, 86399.5, 86401], {}, [86398, 86399, 86400.5, 86399.5, 86401]),
-    # a wrap across a gap of more than two hours: the stamps after it agree, so it is a wrap
-    ([77400, 77401, 88200, 88201, 88202], {}, [77400, 77401, 1800, 88201, 88202]),
+    # a wrap across a gap of three hours, and of thirteen (a step back of eleven hours by the clock)
+    ([77399, 77400, 77401, 88200, 88201, 88202, 88203], {}, [77399, 77400, 77401, 88200, 88201, 88202, 88203]),
+    ([72000, 72001, 72002, 118801, 118802, 118803, 118804], {}, [72000, 72001, 72002, 118801, 118802, 118803, 118804]),
+    # after the wrap, a gap of fourteen hours within a day
+    ([86397, 86402, 93600, 93601, 93602, 144000, 144001, 144002], {}, [86397, 86402, 93600, 93601, 93602, 144000,
+                                                                         144001, 144002]),
+    # two damaged stamps in a row that agree: no gap, nothing later moves
+    ([36000, 36000.5, 36001, 36001.5, 36002, 36002.5, 36003], {2: 82801, 3: 82801.5},
+     [36000, 36000.5, 82801, 82801.5, 36002, 36002.5, 36003]),
+    # a minute damaged by seven: taken, then left at once
+    ([36000, 36001, 36002, 36003, 36004], {2: 36420}, [36000, 36001, 36420, 36003, 36004]),
+    # the log's first stamp damaged: the run after it wins (its first two stamps, not yet
+    # confirmed, a day ahead)
+    ([0.1, 0.2, 0.3, 0.4, 0.5], {0: 54000.1}, [54000.1, 86400.2, 86400.3, 0.4, 0.5]),
 ])
 def test_pingviewer_log_clock_wraps_only_at_midnight_and_no_damaged_stamp_moves_the_rest(times, damaged, want):
     """The clock of the QTime stamps (:class:`pingviewer.LogClock`): the day's wrap, late records,
-    damaged stamps that move no later beam, and a gap over midnight (its first stamp kept as read:
-    one stamp cannot tell a gap from damage)."""
+    gaps in the recording (across midnight too), damaged stamps (one, two in a row, the first)
+    that move no later beam."""
     clock = pingviewer.LogClock()
     got = [clock.time(float(damaged.get(i, t) % 86400.0)) for i, t in enumerate(times)]
     assert got == pytest.approx([float(w) for w in want]), got

@@ -86,6 +86,29 @@ def test_seabed_evaluation_small_seeded():
         assert "| linear |" in seabed_table(res) and "false obstacles a frame" in seabed_table(res)
 
 
+def test_lowest_mode_background_leaves_a_saturated_bed_out():
+    """A bearing 84 % saturated (a bright bed clipped at 255 on a linear display) and 16 % water:
+    the saturation had been the lowest mode reaching a fifth of the highest, so the water's level
+    came out as 255 and the ground vanished there (42 bearings of a second-simulator frame). Left
+    out, the water's level is found; a bearing unclipped is as it was."""
+    rng = np.random.default_rng(5)
+    nb, nr = 32, 461
+    img = (50 + 5 * rng.standard_normal((nb, nr))).astype(np.float32)
+    img[:16, 75:] = 255.0                                            # half the bearings clipped
+    img[16:, 75:] = np.clip(150 + 30 * rng.standard_normal((16, nr - 75)), 1, 254)
+    bearings = np.linspace(-0.8, 0.8, nb)
+    got = fit_background_robust([img], bearings=bearings, smoothed=True,
+                                params=BackgroundParams(robust_level="lowest_mode"))
+    # (75 water values a bearing: each bearing's mode is noisy, the running median across them not)
+    assert np.all(np.abs(got.mu[:16] - 50) < 6) and np.all(got.sigma[:16] < 12), got.mu[:16]   # (its sigma: 5)
+    assert np.all(np.abs(got.mu[16:] - 50) < 6)
+    # a bearing of saturation only, or nearly: nothing else to take, its level the clip's
+    img[:4, :] = 255.0
+    got = fit_background_robust([img], bearings=bearings, smoothed=True,
+                                params=BackgroundParams(robust_level="lowest_mode", bearing_window=1))
+    assert np.all(got.mu[:4] > 250)
+
+
 def test_random_seabeds_vary():
     rng = np.random.default_rng(0)
     scenes = [random_seabed(rng) for _ in range(30)]

@@ -102,9 +102,10 @@ def qbytearray(b: Optional[bytes]) -> bytes:
     return _U32.pack(len(b)) + bytes(b)
 
 
-#: a step back in the time stamps is the day's wrap when the last stamp lies this close to midnight
-#: before it and the new one this close after it (seconds; a log's records come far more often)
-_WRAP_S = 7200.0
+#: :class:`LogClock`: a step between stamps taken as it comes (seconds; a log's records come many
+#: times a second), and the stamps in a row that make a longer jump the clock's
+_STEP_S = 600.0
+_CONFIRM = 3
 
 
 def parse_time(s: str) -> float:
@@ -120,46 +121,57 @@ def parse_time(s: str) -> float:
 
 
 class LogClock:
-    """A log's time from its records' QTime stamps (the time since the log started, which wraps
-    at 24 h), stamp by stamp (ours; PingViewer keeps no date):
+    """A log's time from its records' QTime stamps (the time since the log started, a time of day
+    that wraps at 24 h; PingViewer keeps no date), stamp by stamp (ours). Each stamp ``t`` is one
+    of the times ``t + k 86,400 s``:
 
-    * a step back from the last :data:`_WRAP_S` seconds of a day into the first of the next is
-      the day's wrap, so a log over 24 h long keeps its clock going;
-    * a stamp half a day or more after the last one once the clock has wrapped is a late
-      record of the day before;
-    * any other jump of half a day or more is a damaged stamp: the beam keeps it, but it moves
-      no later beam; when the next stamp follows on from it within a minute, the log did jump
-      (a gap in the recording): a step back then is a wrap after the gap, a step ahead the
-      new time.
+    * a stamp within :data:`_STEP_S` of the last trusted time takes the nearest of them: the
+      next record, a late one, the day's wrap at midnight (23:59:59 then 00:00:01), or a return
+      from a damaged stamp;
+    * a jump further than that takes the first of them on or after the last time (a recording's
+      gap goes forward, across midnight too) but moves nothing yet: only :data:`_CONFIRM`
+      stamps in a row that follow on from one another make it the clock's, so a damaged stamp,
+      or two, moves no later beam;
+    * when the last trusted time rests on fewer than :data:`_CONFIRM` stamps (the log's first,
+      say) and such a run disagrees with it, the run is right and the one before was damaged:
+      the run keeps that time's day.
+
+    The stamps of a run not yet confirmed come back as taken (after a gap they are right; a
+    damaged stamp is wrong whatever is done with it).
     """
 
     def __init__(self):
-        self.day = 0.0                 # whole days the stamps have wrapped
-        self.last = -math.inf          # the last trusted time
-        self.pending = None            # a jump not yet trusted
+        self.last = None               # the last trusted time
+        self.run = 0                   # the stamps in a row that the last trusted time rests on
+        self.pending = []              # a jump's stamps not yet confirmed
 
     def time(self, t: float) -> float:
         if t != t:                     # (NaN: no time stamp)
             return t
-        a = t + self.day
-        if self.day > 0.0 and a > self.last + 43200.0:
-            a -= 86400.0               # a late record of the day before
-        if self.last == -math.inf or abs(a - self.last) < 43200.0:
-            self.last, self.pending = a, None
-            return a
-        if a < self.last and self.last - self.day >= 86400.0 - _WRAP_S and t < _WRAP_S:
-            self.day += 86400.0        # the day's wrap
-            self.last, self.pending = a + 86400.0, None
-            return self.last
-        if self.pending is not None and 0.0 <= a - self.pending <= 60.0:
-            # two stamps in a row agree on the jump: a gap in the recording, not damage
-            if a < self.last:
-                self.day += 86400.0
-                a += 86400.0
-            self.last, self.pending = a, None
-            return a
-        self.pending = a
-        return a
+        if self.last is None:
+            self.last, self.run = t, 1
+            return t
+        base = math.floor(self.last / 86400.0) * 86400.0
+        near = min((base + k * 86400.0 + t for k in (-1, 0, 1)), key=lambda a: abs(a - self.last))
+        if abs(near - self.last) <= _STEP_S:
+            self.last, self.pending = near, []
+            self.run += 1
+            return near
+        ahead = base - 86400.0 + t
+        while ahead < self.last:
+            ahead += 86400.0
+        if self.pending and 0.0 <= ahead - self.pending[-1] <= _STEP_S:
+            self.pending.append(ahead)
+        else:
+            self.pending = [ahead]
+        if len(self.pending) < _CONFIRM:
+            return ahead
+        if self.run >= _CONFIRM:
+            got = ahead                # a gap in the recording
+        else:
+            got = base + t             # the time before was a damaged stamp: its day kept
+        self.last, self.run, self.pending = got, len(self.pending), []
+        return got
 
 
 def format_time(t: float) -> str:

@@ -10,9 +10,13 @@ chain of overflow pages (each starting with the next one's number); a payload is
 header of serial types, then the values. Every leaf page the file holds is read, and every cell
 on it whose record has the table's column count and the expected kinds of value; a payload whose
 overflow chain runs past the file's end, loops, or enters a leaf or an overflow page another
-cell's chain took, is incomplete and counted, not returned. Rows come in rowid order, each rowid once
-(a freed page may still hold an old copy of a row: the copy on the lowest-numbered page is kept,
-which for an append-only log is the live one but need not be in general).
+cell's chain took, is incomplete and counted, not returned. Rows come in rowid order, each rowid once.
+The pages on the freelist the header names (freed pages, holding deleted rows and old copies of
+updated ones) are not read, so an intact database gives sqlite3's rows; where the freelist is lost
+(a header damaged, a trunk page past the cut) a freed page may still hold an old copy of a row: the
+copy on the lowest-numbered page is kept, which for an append-only log is the live one but need not
+be in general. Cells whose bytes overlap a cell kept before them on the page (never on a real page)
+are left out.
 
 Nothing is allocated from a size the file states before it is checked against the file's size;
 each overflow page serves one row at most, and the cells kept (48 bytes each in memory, a payload
@@ -136,7 +140,8 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
         usable = page - reserved
         if usable < 480:
             return out
-        cells, order = _cells(fh, size, page, usable, max_payload, n_cols, out)
+        free = _freelist(fh, size, page, head) if page_size is None else set()
+        cells, order = _cells(fh, size, page, usable, max_payload, n_cols, out, free)
     rows = _rows(path, page, usable, cells, order, n_cols, accept)
     out.rows = rows if lazy else list(rows)
     return out
@@ -151,16 +156,18 @@ def _read_page(fh, page: int, n_pages: int, no: int, n: Optional[int] = None) ->
     return b if len(b) == (n or page) else None
 
 
-def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int, out: PageRows) -> tuple:
+def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int, out: PageRows,
+           free: frozenset = frozenset()) -> tuple:
     """Pass one: every leaf cell whose overflow chain is whole, as rows ``(rowid, leaf, start,
     local, first overflow page, payload size)`` of an int64 array in leaf order, and the order
     that sorts them by rowid (a rowid met twice: in leaf order), the chains walked by their pages' next-page numbers only; ``out``'s
     ``incomplete`` (a copy of a row whose chain is broken, when no whole copy of it is found) and
     ``pages`` counted. A cell is kept only when its record's header, in the cell's own bytes,
-    holds ``n_cols`` columns. Each kept cell's bytes in the file (its pointer, its own bytes, its
-    overflow pages) count against a budget of twice the file's size, which no real file reaches
-    (its cells do not overlap) and which bounds a crafted one's overlapping cells; the rows are
-    kept as 48 bytes each."""
+    holds ``n_cols`` columns, and when its bytes overlap no cell kept before it on its page (a
+    real page's cells never do). The pages of the freelist (``free``: freed pages, whose cells
+    are deleted rows' and old copies') are not read. Each kept cell's bytes in the file (its
+    pointer, its own bytes, its overflow pages) count against a budget of the file's size, which
+    a real file's cells cannot exceed; the rows are kept as 48 bytes each."""
     from array import array
 
     n_pages = size // page
@@ -172,7 +179,7 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
     for no in range(1, n_pages + 1):
         b = _read_page(fh, page, n_pages, no, 101)
         hdr = 100 if no == 1 else 0
-        if b is not None and b[hdr] == _LEAF:
+        if b is not None and b[hdr] == _LEAF and no not in free:
             leaves.append(no)
     leaf_set = set(leaves)
     flat = array("q")              # the kept cells' six numbers, one after another
@@ -185,12 +192,11 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
         ptrs = hdr + 8
         if ptrs + 2 * n_cells > usable:
             continue
-        offsets = set()
+        taken = bytearray(usable)                      # the page's bytes kept cells hold
         for c in range(n_cells):
             off = struct.unpack_from(">H", b, ptrs + 2 * c)[0]
-            if not ptrs + 2 * n_cells <= off < usable or off in offsets:
+            if not ptrs + 2 * n_cells <= off < usable or taken[off]:
                 continue
-            offsets.add(off)
             try:
                 p_size, i = _varint(b, off, usable)
                 rowid, i = _varint(b, i, usable)
@@ -208,7 +214,8 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
                 if i + local + 4 > usable:
                     continue
                 first = struct.unpack_from(">I", b, i + local)[0]
-            if i + local > usable or _columns(b, i, i + local) != n_cols:
+            end = i + local + (4 if p_size > x_max else 0)
+            if i + local > usable or taken.find(1, off, end) >= 0 or _columns(b, i, i + local) != n_cols:
                 continue
             have, nxt, chain = local, first, set()
             while have < p_size:
@@ -221,18 +228,50 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
                 nxt = struct.unpack_from(">I", ov, 0)[0]
             used.update(chain)                         # (walked once: no other cell walks it again)
             if have < p_size:
-                broken.append(rowid)
+                if len(broken) < len(flat) // 6 + 1024:
+                    broken.append(rowid)
+                else:
+                    out.incomplete += 1                # (more broken than whole: not sorted out)
                 continue
-            cost = 2 + (i - off) + local + (4 if first else 0) + page * len(chain)
-            if kept + cost > 2 * size:
-                broken.append(rowid)                   # (only a crafted file's overlapping cells)
+            cost = 2 + (end - off) + page * len(chain)
+            if kept + cost > size:
+                out.incomplete += 1
                 continue
             kept += cost
+            taken[off:end] = b"\x01" * (end - off)
             flat.extend((rowid, no, i, local, first, p_size))
     cells = np.frombuffer(flat, np.int64).reshape(-1, 6) if len(flat) else np.zeros((0, 6), np.int64)
     if len(broken):
         out.incomplete += int((~np.isin(np.frombuffer(broken, np.int64), cells[:, 0])).sum())
     return cells, np.argsort(cells[:, 0], kind="stable")
+
+
+def _freelist(fh, size: int, page: int, head: bytes) -> set:
+    """The pages of the freelist the header names (its first trunk page at byte 32, its page count
+    at 36; each trunk page: the next trunk's number, a count, the freed pages' numbers), as far as
+    they are readable; an empty set when the header names none or the list is damaged (a page
+    number outside the file, a trunk met twice, more pages than the header says)."""
+    n_pages = size // page
+    trunk, total = struct.unpack_from(">II", head, 32)
+    free: set = set()
+    seen = set()
+    while trunk and total:
+        if not 1 < trunk <= n_pages or trunk in seen:
+            return set()
+        seen.add(trunk)
+        b = _read_page(fh, page, n_pages, trunk)
+        if b is None:
+            return free                              # (the cut: what was read is sure)
+        nxt, n = struct.unpack_from(">II", b, 0)
+        if n > page // 4 - 2 or len(free) + 1 + n > total:
+            return set()
+        leaves = struct.unpack_from(f">{n}I", b, 8)
+        if any(x <= 1 for x in leaves):                # (page 1 is the schema's; past the cut is no damage)
+            return set()
+        free.add(trunk)
+        free.update(leaves)
+        trunk = nxt
+    return free
 
 
 def _columns(b: bytes, i: int, end: int) -> int:
