@@ -441,6 +441,51 @@ def test_sqlite_pages_of_a_database_with_updates_and_deletes_are_sqlites_rows(tm
     assert got.rows == want and got.incomplete == 0
 
 
+def test_sqlite_freelist_read_as_far_as_it_goes_and_held_as_a_byte_a_page(tmp_path):
+    """The freelist's trunk chain: a trunk past the cut ends it with what was read (the whole
+    list had been dropped); page numbers past the file are no matter and take no memory (a crafted
+    list of 16,382 numbers a trunk had taken 16 times the file); a trunk met twice or a page
+    number under 2 is damage: nothing is taken for free."""
+    import struct
+
+    from sonarkit.io.sqlite_pages import _freelist
+
+    ps = 1024
+
+    def db(trunks, total, n_pages=0):
+        head = bytearray(ps)
+        head[:16] = b"SQLite format 3\x00"
+        struct.pack_into(">II", head, 32, trunks[0][0] if trunks else 0, total)
+        pages = {1: bytes(head)}
+        for k, (no, listed) in enumerate(trunks):
+            b = bytearray(ps)
+            nxt = trunks[k + 1][0] if k + 1 < len(trunks) else 0
+            struct.pack_into(f">II{len(listed)}I", b, 0, nxt, len(listed), *listed)
+            pages[no] = bytes(b)
+        n = max(max(pages), n_pages)
+        return bytes(head[:100]), b"".join(pages.get(i, bytes(ps)) for i in range(1, n + 1))
+
+    head, blob = db([(2, [3, 4]), (6, [7]), (9, [8])], 7)
+    p = tmp_path / "f.db"
+    p.write_bytes(blob[:7 * ps])                                  # the third trunk (page 9) past the cut
+    with p.open("rb") as fh:
+        free = _freelist(fh, 7 * ps, ps, head)
+    assert [i for i, v in enumerate(free) if v] == [2, 3, 4, 6, 7]
+    head, blob = db([(2, [3, 10 ** 9, 5])], 4, n_pages=6)         # a number past the file: left out
+    p.write_bytes(blob)
+    with p.open("rb") as fh:
+        free = _freelist(fh, len(blob), ps, head)
+    assert len(free) == len(blob) // ps + 1 and [i for i, v in enumerate(free) if v] == [2, 3, 5]
+    head, blob = db([(2, [3])], 9, n_pages=4)
+    blob = bytearray(blob)
+    struct.pack_into(">I", blob, ps, 2)                           # the trunk's next trunk: itself
+    cyclic = bytes(blob)
+    for head, blob in ((head, cyclic), db([(2, [1, 3])], 9, n_pages=4)):   # a loop; page 1 listed
+        p.write_bytes(blob)
+        with p.open("rb") as fh:
+            assert not any(_freelist(fh, len(blob), ps, head))
+
+
 def test_sqlite_pages_overlapping_cells_of_a_crafted_page_cost_little(tmp_path):
     """Leaf pages whose 21,800 cell pointers point one byte apart, every one of them a valid cell
     of the table's column count: the cells overlap, which no real page's do, and the later ones are

@@ -569,6 +569,10 @@ def test_pingviewer_one_damaged_stamp_moves_no_later_beam_by_a_day(tmp_path):
     # the log's first stamp damaged: the run after it wins (its first two stamps, not yet
     # confirmed, a day ahead)
     ([0.1, 0.2, 0.3, 0.4, 0.5], {0: 54000.1}, [54000.1, 86400.2, 86400.3, 0.4, 0.5]),
+    # ... and when that run crosses midnight, it stays one run (only its confirming stamp had been
+    # moved to the damaged stamp's day, and every later beam a day early)
+    ([86398.5, 86399.0, 86399.5, 86400.0, 86400.5, 86401.0], {0: 43200.0},
+     [43200.0, 86399.0, 86399.5, 86400.0, 86400.5, 86401.0]),
 ])
 def test_pingviewer_log_clock_wraps_only_at_midnight_and_no_damaged_stamp_moves_the_rest(times, damaged, want):
     """The clock of the QTime stamps (:class:`pingviewer.LogClock`): the day's wrap, late records,

@@ -109,6 +109,17 @@ def test_lowest_mode_background_leaves_a_saturated_bed_out():
     assert np.all(got.mu[:4] > 250)
 
 
+def test_lowest_mode_background_of_a_few_integer_levels_is_no_saturation():
+    """Rows of a few integer levels (raw counts, unsmoothed) hold a fifth of their values at the
+    top level: that is no saturation, and the spread stays the rows' own (a tenth had been enough to
+    drop the top level and double the spread)."""
+    rng = np.random.default_rng(3)
+    img = np.rint(10 + 0.6 * rng.standard_normal((200, 300))).astype(np.float32)
+    got = fit_background_robust([img], bearings=np.linspace(-0.8, 0.8, 200), smoothed=True,
+                                params=BackgroundParams(robust_level="lowest_mode", bearing_window=1))
+    assert np.median(got.sigma) < 0.8 and np.all(np.abs(got.mu - 10) < 0.5)
+
+
 def test_random_seabeds_vary():
     rng = np.random.default_rng(0)
     scenes = [random_seabed(rng) for _ in range(30)]

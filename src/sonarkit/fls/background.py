@@ -526,7 +526,7 @@ def _lowest_mode_rows(per, min_sigma, n_hist=32, frac=0.2, n_fine=1024):
     ``frac`` of the highest; sigma 1.4826 x the median distance below it of the values under it;
     then the median of the values within 2 sigma of it and the sigma again about that, and at least
     1.4826 x the values' median distance from it within 3 of those sigmas (speckle's upper tail).
-    Values clipped at the row's top (a tenth of them or more within a thousandth of its span of
+    Values clipped at the row's top (a quarter of them or more within a thousandth of its span of
     its maximum: a saturated bed) are left out when 20 or more others remain (since 2026-12-25:
     a bearing four fifths saturated had taken the saturation for its water). NaN for a row
     without values."""
@@ -555,17 +555,18 @@ def _lowest_mode_rows(per, min_sigma, n_hist=32, frac=0.2, n_fine=1024):
             mu[i] = vmin
             sigma[i] = min_sigma
             continue
-        # values clipped at the row's maximum (a saturated bed: a tenth of the row or more within a
-        # thousandth of the span of its top) say only "at least this bright", never the water's
-        # level, and as the row's highest mode they would squeeze the water's under the 20 %
-        # floor: the mode is looked for among the other values, when enough of them are left
+        # values clipped at the row's maximum (a saturated bed: a quarter of the row or more within
+        # a thousandth of the span of its top; a row of a few integer levels holds a fifth at its
+        # top) say only "at least this bright", never the water's level, and as the row's highest
+        # mode they would squeeze the water's under the 20 % floor: the mode is looked for among
+        # the other values, when enough of them are left
         cap = np.inf
         near = vmax - 1e-3 * (vmax - vmin)
         n_top = 0
         for j in range(n):
             if per[i, j] >= near:
                 n_top += 1
-        if n_top >= 0.1 * m and m - n_top >= 20:
+        if n_top >= 0.25 * m and m - n_top >= 20:
             cap = near
             m -= n_top
             vmax = -np.inf

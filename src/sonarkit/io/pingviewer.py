@@ -169,7 +169,10 @@ class LogClock:
         if self.run >= _CONFIRM:
             got = ahead                # a gap in the recording
         else:
-            got = base + t             # the time before was a damaged stamp: its day kept
+            # the time before was a damaged stamp: the run keeps that time's day, all of it by
+            # the same shift as its first stamp (a run across midnight stays one run)
+            p0 = self.pending[0]
+            got = ahead - (p0 - (base + p0 % 86400.0))
         self.last, self.run, self.pending = got, len(self.pending), []
         return got
 

@@ -140,7 +140,7 @@ def read_table_pages(path, n_cols: int, accept: Callable[[list], bool],
         usable = page - reserved
         if usable < 480:
             return out
-        free = _freelist(fh, size, page, head) if page_size is None else set()
+        free = _freelist(fh, size, page, head) if page_size is None else None
         cells, order = _cells(fh, size, page, usable, max_payload, n_cols, out, free)
     rows = _rows(path, page, usable, cells, order, n_cols, accept)
     out.rows = rows if lazy else list(rows)
@@ -157,7 +157,7 @@ def _read_page(fh, page: int, n_pages: int, no: int, n: Optional[int] = None) ->
 
 
 def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int, out: PageRows,
-           free: frozenset = frozenset()) -> tuple:
+           free: Optional[bytearray] = None) -> tuple:
     """Pass one: every leaf cell whose overflow chain is whole, as rows ``(rowid, leaf, start,
     local, first overflow page, payload size)`` of an int64 array in leaf order, and the order
     that sorts them by rowid (a rowid met twice: in leaf order), the chains walked by their pages' next-page numbers only; ``out``'s
@@ -165,7 +165,7 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
     ``pages`` counted. A cell is kept only when its record's header, in the cell's own bytes,
     holds ``n_cols`` columns, and when its bytes overlap no cell kept before it on its page (a
     real page's cells never do). The pages of the freelist (``free``: freed pages, whose cells
-    are deleted rows' and old copies') are not read. Each kept cell's bytes in the file (its
+    are deleted rows' and old copies'; a byte a page, see :func:`_freelist`) are not read. Each kept cell's bytes in the file (its
     pointer, its own bytes, its overflow pages) count against a budget of the file's size, which
     a real file's cells cannot exceed; the rows are kept as 48 bytes each."""
     from array import array
@@ -179,7 +179,7 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
     for no in range(1, n_pages + 1):
         b = _read_page(fh, page, n_pages, no, 101)
         hdr = 100 if no == 1 else 0
-        if b is not None and b[hdr] == _LEAF and no not in free:
+        if b is not None and b[hdr] == _LEAF and not (free is not None and free[no]):
             leaves.append(no)
     leaf_set = set(leaves)
     flat = array("q")              # the kept cells' six numbers, one after another
@@ -246,30 +246,38 @@ def _cells(fh, size: int, page: int, usable: int, max_payload: int, n_cols: int,
     return cells, np.argsort(cells[:, 0], kind="stable")
 
 
-def _freelist(fh, size: int, page: int, head: bytes) -> set:
+def _freelist(fh, size: int, page: int, head: bytes) -> bytearray:
     """The pages of the freelist the header names (its first trunk page at byte 32, its page count
     at 36; each trunk page: the next trunk's number, a count, the freed pages' numbers), as far as
-    they are readable; an empty set when the header names none or the list is damaged (a page
-    number outside the file, a trunk met twice, more pages than the header says)."""
+    they are readable: a byte a page of the file, 1 on a freed one (pages past the file's end are
+    no matter). All 0 when the header names none or the list is damaged (a page number under 2,
+    a trunk met twice, more pages than the header says); a trunk past the file's end (the cut)
+    ends the list where it is."""
     n_pages = size // page
+    free = bytearray(n_pages + 1)
     trunk, total = struct.unpack_from(">II", head, 32)
-    free: set = set()
     seen = set()
+    listed = 0
     while trunk and total:
-        if not 1 < trunk <= n_pages or trunk in seen:
-            return set()
+        if trunk < 2 or trunk in seen:
+            return bytearray(n_pages + 1)
+        if trunk > n_pages:
+            return free                              # (the cut: what was read is sure)
         seen.add(trunk)
         b = _read_page(fh, page, n_pages, trunk)
         if b is None:
-            return free                              # (the cut: what was read is sure)
+            return free
         nxt, n = struct.unpack_from(">II", b, 0)
-        if n > page // 4 - 2 or len(free) + 1 + n > total:
-            return set()
+        listed += 1 + n
+        if n > page // 4 - 2 or listed > total:
+            return bytearray(n_pages + 1)
         leaves = struct.unpack_from(f">{n}I", b, 8)
-        if any(x <= 1 for x in leaves):                # (page 1 is the schema's; past the cut is no damage)
-            return set()
-        free.add(trunk)
-        free.update(leaves)
+        if any(x < 2 for x in leaves):               # (page 1 is the schema's)
+            return bytearray(n_pages + 1)
+        free[trunk] = 1
+        for x in leaves:
+            if x <= n_pages:
+                free[x] = 1
         trunk = nxt
     return free
 
