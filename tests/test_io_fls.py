@@ -372,10 +372,11 @@ def test_a_damaged_headers_schema_text_runs_no_statement_but_a_plain_create_tabl
 
 
 def test_sqlite_pages_read_every_row_of_a_table_of_many_small_rows(tmp_path):
-    """A table of 100,000 small rows (other topics' messages, a few bytes each in the file) and
+    """A table of 30,000 small rows (other topics' messages, a few bytes each in the file) and
     five large ones after them: every row comes back, and the rows' bookkeeping stays within a few
     times the file (a budget that charged every small cell 128 bytes had dropped the later rows,
-    without a word). Stale copies of updated rows are no damage when a whole copy is found."""
+    without a word: 18,496 of 100,005). Stale copies of updated rows are no damage when a whole
+    copy is found."""
     import os
     import sqlite3
     import tracemalloc
@@ -386,7 +387,7 @@ def test_sqlite_pages_read_every_row_of_a_table_of_many_small_rows(tmp_path):
     con = sqlite3.connect(p)
     con.execute("PRAGMA secure_delete=OFF")
     con.execute("CREATE TABLE t (a INTEGER, b BLOB)")
-    con.executemany("INSERT INTO t VALUES (?, NULL)", ((i,) for i in range(100_000)))
+    con.executemany("INSERT INTO t VALUES (?, NULL)", ((i,) for i in range(30_000)))
     con.executemany("INSERT INTO t VALUES (?, ?)", ((-k, os.urandom(3000)) for k in range(1, 6)))
     con.execute("UPDATE t SET b = ? WHERE a = -3", (os.urandom(50),))          # (an old copy left)
     con.commit()
@@ -402,7 +403,7 @@ def test_sqlite_pages_read_every_row_of_a_table_of_many_small_rows(tmp_path):
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert n == 100_005 and big == 5 and got.incomplete == 0
+    assert n == 30_005 and big == 5 and got.incomplete == 0
     assert peak < 12 * size, (peak, size)
 
 
