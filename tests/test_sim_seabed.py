@@ -117,7 +117,10 @@ def test_lowest_mode_background_of_a_few_integer_levels_is_no_saturation():
     img = np.rint(10 + 0.6 * rng.standard_normal((200, 300))).astype(np.float32)
     got = fit_background_robust([img], bearings=np.linspace(-0.8, 0.8, 200), smoothed=True,
                                 params=BackgroundParams(robust_level="lowest_mode", bearing_window=1))
-    assert np.median(got.sigma) < 0.8 and np.all(np.abs(got.mu - 10) < 0.5)
+    top = (img == img.max(axis=1, keepdims=True)).mean(axis=1)       # each row's share at its top level
+    fired = top >= 0.1                                                # (what the tenth took for saturation)
+    assert fired.sum() > 10 and np.all(got.sigma[fired] < 0.8), got.sigma[fired]
+    assert np.all(np.abs(got.mu - 10) < 0.5)
 
 
 def test_random_seabeds_vary():
