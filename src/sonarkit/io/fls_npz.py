@@ -97,7 +97,7 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
     members' local headers, then one warning; in a file of sonarkit before 2026-12-24's fifth
     session the geometry came after the frames: its whole frames in pixel units (nominal bearings,
     bin numbers), said in the warning."""
-    from .npz import _from_local_headers, _small_array, stored_rows
+    from .npz import _from_local_headers, _small_array, cut_rows, read_rows
 
     size = path.stat().st_size
     with open(path, "rb") as fh:
@@ -124,13 +124,10 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
             except (ValueError, IndexError):
                 meta = {}
         m = members["polar.npy"]
-        try:
-            shape, fortran, dtype, hl, _, k = stored_rows(path, fh, m, 3, "f", "the frames (polar)")
-        except FormatError:
-            if m.avail >= min(m.csize, 4096):
-                raise
-            raise FormatError(f"{path}: a truncated .npz archive, cut inside the frames' header at byte "
-                              f"{m.start + m.avail}: no frame is readable") from None
+        shape, fortran, dtype, hl, _, k = cut_rows(
+            path, fh, m, 3, "f", "the frames (polar)",
+            f"{path}: a truncated .npz archive, cut inside the frames' header at byte {m.start + m.avail}: "
+            "no frame is readable")
         if no_geometry and min(shape[1:]) >= 1:
             from .fls_image import NOMINAL_FOV_DEG
 
@@ -141,11 +138,8 @@ def _read_truncated(path: Path) -> Iterator[FLSFrame]:
             raise FormatError(f"{path}: polar {dtype} {shape} does not fit bearings "
                               f"{None if bearings is None else bearings.shape} and ranges "
                               f"{None if ranges is None else ranges.shape}")
-        fbytes = shape[1] * shape[2] * dtype.itemsize
-        k = k if fbytes else 0
-        fh.seek(m.start + hl)
-        polar = np.frombuffer(fh.read(k * fbytes), dtype=dtype).reshape((k,) + shape[1:]) if k else \
-            np.zeros((0,) + shape[1:], dtype)
+        polar = read_rows(fh, m, hl, k, shape, dtype)
+        k = len(polar)
     if not isinstance(meta, dict):
         meta = {}
     if no_geometry:

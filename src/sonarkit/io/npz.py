@@ -295,6 +295,29 @@ def stored_rows(path: Path, fh, m: _Member, ndim: int, kinds: str, what: str) ->
     return shape, fortran, dtype, hl, head, rows
 
 
+def cut_rows(path: Path, fh, m: _Member, ndim: int, kinds: str, what: str, cut_message: str) -> tuple:
+    """:func:`stored_rows` of a member of a cut-short archive: a header the file's end cuts off
+    is ``cut_message`` (a one-line :class:`FormatError`), any other fault the header's own."""
+    try:
+        return stored_rows(path, fh, m, ndim, kinds, what)
+    except FormatError:
+        if m.avail >= min(m.csize, 4096):
+            raise
+        raise FormatError(cut_message) from None
+
+
+def read_rows(fh, m: _Member, header_length: int, rows: int, shape: tuple, dtype) -> np.ndarray:
+    """The first ``rows`` whole slices along the first axis of the stored, row-major member ``m``
+    (its header ``header_length`` bytes long), read into a new writable array; none when a slice
+    holds no bytes."""
+    row = math.prod(shape[1:]) * dtype.itemsize
+    rows = rows if row else 0
+    buf = bytearray(rows * row)
+    fh.seek(m.start + header_length)
+    fh.readinto(buf)
+    return np.frombuffer(buf, dtype=dtype).reshape((rows,) + tuple(shape[1:]))
+
+
 def _intensities(path: Path, fh, m: _Member, size: int):
     """The intensities member: memory-mapped when stored (rows cut off by the end of the file
     are left out), read whole when compressed. Returns (array, complete rows, full rows)."""

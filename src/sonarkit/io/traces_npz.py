@@ -70,8 +70,9 @@ def read_traces(path) -> EchoTraces:
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except (ValueError, KeyError, json.JSONDecodeError, zipfile.BadZipFile, EOFError, OSError, RuntimeError,
-            NotImplementedError, TypeError, OverflowError, MemoryError) as exc:
-        # (OSError: a member's offset the archive's damage sends before the file's start)
+            TypeError, OverflowError, MemoryError) as exc:
+        # (OSError: a member's offset the archive's damage sends before the file's start;
+        # RuntimeError: zipfile's unsupported compression method among them)
         raise FormatError(f"{path}: a damaged sonarkit traces file ({exc.__class__.__name__})") from None
     return _traces(path, samples, vec, meta)
 
@@ -91,7 +92,7 @@ def _read_truncated(path: Path) -> EchoTraces:
     import warnings
 
     from ..core.errors import TruncatedDataWarning
-    from .npz import _from_local_headers, _small_array, stored_rows
+    from .npz import _from_local_headers, _small_array, cut_rows, read_rows
 
     size = path.stat().st_size
     with open(path, "rb") as fh:
@@ -114,19 +115,13 @@ def _read_truncated(path: Path) -> EchoTraces:
                               "fields after the samples, lost with the cut): no ping is readable")
         vec = {k: _small_array(path, fh, members[f"{k}.npy"], "fiub") for k in _VEC}
         m = members["samples.npy"]
-        try:
-            shape, fortran, dtype, hl, _, k = stored_rows(path, fh, m, 2, "fiu", "samples")
-        except FormatError:
-            if m.avail >= min(m.csize, 4096):
-                raise
-            raise FormatError(f"{path}: a truncated sonarkit traces file, cut inside the samples' header: "
-                              "no ping is readable") from None
+        shape, fortran, dtype, hl, _, k = cut_rows(
+            path, fh, m, 2, "fiu", "samples",
+            f"{path}: a truncated sonarkit traces file, cut inside the samples' header: no ping is readable")
         if fortran:
             raise FormatError(f"{path}: samples {dtype} {shape} are not a (row-major) pings x samples matrix")
-        row = shape[1] * dtype.itemsize
-        k = k if row else 0
-        fh.seek(m.start + hl)
-        samples = np.frombuffer(fh.read(k * row), dtype=dtype).reshape(k, shape[1]).copy()
+        samples = read_rows(fh, m, hl, k, shape, dtype)
+        k = len(samples)
     for key, a in vec.items():
         if a.shape != (shape[0],):
             raise FormatError(f"{path}: {key} has shape {a.shape}, not ({shape[0]},)")
