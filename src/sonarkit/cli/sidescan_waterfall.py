@@ -173,12 +173,6 @@ def _dumps(doc: dict) -> str:
     return text
 
 
-def _imwrite(path: Path, img) -> None:
-    from ..io.image import write_image
-
-    write_image(path, img)
-
-
 def run_waterfall(input: Path, out: Path, pings: Optional[str] = None, ground_range: bool = True,
                   normalise: str = "gain", square: bool = True, pixel: Optional[float] = None,
                   say=echo, progress=progress_bar) -> dict:
@@ -246,9 +240,11 @@ def run_waterfall(input: Path, out: Path, pings: Optional[str] = None, ground_ra
             "params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(params).items()},
         }
         with Staged(out, replace=()) as stage:
-            _imwrite(stage / "waterfall.png", u8)
-            _imwrite(stage / "waterfall.tif", u16)
-            _imwrite(stage / "nadir_mask.png", (wf.nadir_mask.astype(np.uint8) * 255))
+            from ..io.image import write_image
+
+            write_image(stage / "waterfall.png", u8)
+            write_image(stage / "waterfall.tif", u16)
+            write_image(stage / "nadir_mask.png", (wf.nadir_mask.astype(np.uint8) * 255))
             (stage / "waterfall.json").write_text(_dumps(doc) + "\n")
             title = (f"{input.name}: pings {int(fpi[0])}..{int(fpi[-1])}, "
                      f"{'ground' if wf.ground_range else 'slant'} range, "

@@ -323,34 +323,27 @@ class _ScannedDb3Reader(_Scanned):
         self.connections, self.incomplete = [], 0
         seen = {}
         for f in files:
-            for rid, v in self._rows(f, "topics", lambda v, at: isinstance(v[at["name"]], str)
-                                     and isinstance(v[at["type"]], str)):
+            for rid, v in self._rows(f, "topics", lambda w: isinstance(w[0], str) and isinstance(w[1], str)):
                 seen.setdefault(rid, _Topic(rid, v[0], v[1]))
         self.connections = list(seen.values())
 
     def _rows(self, f, table: str, accept):
-        from .sqlite_pages import column_order, read_table_pages, table_columns
+        from .sqlite_pages import read_columns, table_columns
 
         cols = table_columns(f, table)
-        if cols is None:
-            return []
-        names, key = column_order(cols)
         want = {"topics": ("name", "type"), "messages": ("topic_id", "timestamp", "data")}[table]
-        if not set(want) <= set(names):
-            return []
-        at = {n: names.index(n) for n in want}
         # (lazy: a message read when it is taken, so a bag of gigabytes is not held whole)
-        got = read_table_pages(f, len(names), lambda v: accept(v, at), 1 << 30, lazy=True)
+        got = None if cols is None else read_columns(f, cols, want, accept, 1 << 30)
+        if got is None:
+            return []
         self.incomplete += got.incomplete if table == "messages" else 0
-        return ((rid if key is None or v[names.index(key)] is None else v[names.index(key)],
-                 [v[at[n]] for n in want]) for rid, v in got.rows)
+        return got.rows
 
     def messages(self, connections):
         by_id = {c.id: c for c in connections}
         n = 0
         for f in self.files:
-            ok = (lambda v, at: isinstance(v[at["topic_id"]], int) and isinstance(v[at["timestamp"]], int)
-                  and isinstance(v[at["data"]], bytes))
+            ok = (lambda w: isinstance(w[0], int) and isinstance(w[1], int) and isinstance(w[2], bytes))
             for _, (tid, t_ns, raw) in self._rows(f, "messages", ok):
                 if tid in by_id:
                     n += 1

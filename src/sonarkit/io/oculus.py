@@ -556,21 +556,17 @@ def _page_rows(path: Path, info, acc: "_Acc", page_size: Optional[int] = None) -
     """``(entry, timestamp, type, payload)`` of the ``data`` rows read from the database's leaf
     pages (:mod:`sonarkit.io.sqlite_pages`), in entry order; rows whose payload runs past the
     file's end are reported as damage."""
-    from .sqlite_pages import column_order, read_table_pages
+    from .sqlite_pages import read_columns
 
-    names, key = column_order(info)
-    at = {n: names.index(n) for n in ("timestamp", "type", "payload")}
-
-    def accept(v):
-        return isinstance(v[at["type"]], int) and isinstance(v[at["payload"]], bytes)
-
-    found = read_table_pages(path, len(names), accept, MAX_RECORD + 16, page_size=page_size, lazy=True)
+    found = read_columns(path, info, ("timestamp", "type", "payload"),
+                         lambda w: isinstance(w[1], int) and isinstance(w[2], bytes), MAX_RECORD + 16, page_size)
+    if found is None:
+        return
     if found.incomplete:
         what = f"{found.incomplete} row(s) whose payload runs past the file's end or is damaged"
         acc.problem = what if acc.problem is None else f"{acc.problem}; {what}"
-    for rowid, v in found.rows:
-        rid = rowid if key is None or v[names.index(key)] is None else v[names.index(key)]
-        yield rid, v[at["timestamp"]], v[at["type"]], v[at["payload"]]
+    for rid, (ts, typ, payload) in found.rows:
+        yield rid, ts, typ, payload
 
 
 def _qcompressed(data: bytes) -> Optional[bytes]:

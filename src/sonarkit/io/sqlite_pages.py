@@ -34,8 +34,8 @@ from typing import Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["PageRows", "read_table_pages", "table_columns", "cut_short", "guess_page_size", "schema_from_pages",
-           "header_ok"]
+__all__ = ["PageRows", "read_table_pages", "read_columns", "table_columns", "cut_short", "guess_page_size",
+           "schema_from_pages", "header_ok"]
 
 _LEAF = 0x0D
 
@@ -473,3 +473,21 @@ def column_order(cols: Sequence[tuple[str, str, int]]) -> tuple[list[str], Optio
     pk = [c for c in cols if c[2]]
     key = pk[0][0] if len(pk) == 1 and pk[0][1].strip().upper() == "INTEGER" else None
     return names, key
+
+
+def read_columns(path, cols: Sequence[tuple[str, str, int]], want: Sequence[str], accept: Callable[[list], bool],
+                 max_payload: int, page_size: Optional[int] = None) -> Optional[PageRows]:
+    """:func:`read_table_pages` (lazily) of a table whose columns are ``cols`` (``PRAGMA
+    table_info`` rows ``(name, type, pk)``), its rows as ``(key, [the values of want])``: ``key``
+    the INTEGER PRIMARY KEY's value, or the rowid; ``accept`` judges the wanted values. None when
+    the table lacks a wanted column."""
+    names, key = column_order(cols)
+    if not set(want) <= set(names):
+        return None
+    at = [names.index(n) for n in want]
+    k = None if key is None else names.index(key)
+    got = read_table_pages(path, len(names), lambda v: accept([v[i] for i in at]), max_payload,
+                           page_size=page_size, lazy=True)
+    got.rows = ((rid if k is None or v[k] is None else v[k], [v[i] for i in at]) for rid, v in got.rows)
+    return got
+
