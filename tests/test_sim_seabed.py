@@ -207,3 +207,66 @@ def test_lowest_mode_of_a_bearing_of_water_alone_is_not_biased_low():
     m, s = _lowest_mode_rows(np.ascontiguousarray(rng.normal(100.0, 10.0, (300, 461))), 0.5)
     assert abs(np.median(m) - 100.0) < 1.0 and np.percentile(m, 5) > 96.0
     assert abs(np.median(s) - 10.0) < 1.0
+
+
+def test_log_display_onset_floor_leaves_out_floor_clipped_and_bed_dominated_bearings():
+    """A log display's onset level is floored by the background's sigma, one spread on every
+    bearing (additive speckle). The median over the bearings had been inflated by bearings that are
+    mostly bed (a sonar 2.1 m over it: the bed's mode taken for the water's) and would be squeezed by
+    bearings clipped at the display's floor: the 25th percentile over the unclipped bearings. On
+    the second simulator's seed 1 frame 7 the ground fit goes from poor to good against the
+    annotator's outline (the median: e 621; the new floor: 437)."""
+    from dataclasses import replace
+
+    from sonarkit.eval.fls import SimSet, evaluate_set
+    from sonarkit.eval.fls_seabed import make_seabed_set
+    from sonarkit.fls.ground import EdgeParams, _log_floor_sigma
+    from sonarkit.fls.model import default_model
+    from sonarkit.fls.pipeline import ClassifyParams, background_params_for
+    from sonarkit.fls.background import floor_clipped_rows, smooth
+
+    ss = make_seabed_set(8, 1)
+    i = 7
+    f = ss.frames[i]
+    assert ss.truth[i]["display"] == "log" and ss.truth[i]["altitude_m"] < 3
+    model, P = default_model(), ClassifyParams()
+    s = smooth(f.polar)
+    bg = fit_background_robust([s], bearings=f.bearings, smoothed=True, params=background_params_for(model, f, P))
+    new = _log_floor_sigma(f.polar, bg.sigma, EdgeParams())
+    assert new < 0.9 * np.median(bg.sigma)                                          # (9.1 against 11.1)
+    one = SimSet([f], ss.labels[i:i + 1], ss.ids[i:i + 1], [ss.truth[i]], None)
+    e_new = evaluate_set(one, model, P)["rows"][0]["ground_e"]
+    old = replace(P, edge=EdgeParams(log_sigma_quantile=50.0, floor_share=2.0))    # the median of all
+    assert _log_floor_sigma(f.polar, bg.sigma, old.edge) == pytest.approx(np.median(bg.sigma))
+    e_old = evaluate_set(one, model, old)["rows"][0]["ground_e"]
+    assert e_new < 500 <= e_old, (e_new, e_old)
+    # floor-clipped bearings are left out; with too few left, the median of all
+    raw = f.polar.copy()
+    raw[:800] = np.where(raw[:800] > 0, np.minimum(raw[:800], 1.0), 0)              # 800 bearings at the floor
+    assert floor_clipped_rows(raw)[:800].all()
+    sg = np.asarray(bg.sigma, float).copy()
+    sg[:800] = 0.5
+    assert _log_floor_sigma(raw, sg, EdgeParams()) == pytest.approx(np.median(sg))
+    sg2 = np.asarray(bg.sigma, float).copy()
+    sg2[:200] = 0.5                                                                  # squeezed, and clipped
+    raw2 = f.polar.copy()
+    raw2[:200] = np.where(raw2[:200] > 0, 1.0, 0)
+    assert _log_floor_sigma(raw2, sg2, EdgeParams()) == pytest.approx(np.percentile(sg2[200:], 25))
+
+
+def test_floor_clipped_rows_of_linear_speckle_and_of_no_data():
+    """Rayleigh speckle on a linear display, even a dark one, leaves well under a tenth of a
+    bearing at its lowest count: not flagged. Cells outside the fan (0) are not counted."""
+    from sonarkit.fls.background import floor_clipped_rows
+
+    rng = np.random.default_rng(8)
+    a = np.sqrt(rng.exponential(1.0, (64, 400)))
+    raw = np.clip(np.rint(15 * a / 0.886), 1, 255).astype(np.float32)
+    raw[:, :40] = 0                                                      # outside the fan
+    assert not floor_clipped_rows(raw).any()
+    raw[:8, 40:] = 1                                                     # eight bearings at the floor
+    got = floor_clipped_rows(raw)
+    assert got[:8].all() and not got[8:].any()
+    assert not floor_clipped_rows(np.zeros((5, 10), np.float32)).any()
+    with pytest.raises(ValueError):
+        floor_clipped_rows(np.zeros((2, 3, 4)))

@@ -48,7 +48,7 @@ import numpy as np
 from ..core.jit import njit
 
 __all__ = ["BackgroundParams", "BackgroundModel", "smooth", "fit_background", "fit_background_robust",
-           "background_score", "background_inside", "background_explained", "background_roc", "compare_histogram_fits"]
+           "floor_clipped_rows", "background_score", "background_inside", "background_explained", "background_roc", "compare_histogram_fits"]
 
 
 @dataclass(frozen=True)
@@ -843,6 +843,46 @@ def compare_histogram_fits(frames_smoothed, masks=None, every: int = 16, hist_bi
     out = {k: float(np.mean(v)) if v else float("nan") for k, v in rms.items()}
     out["peak"] = float(np.mean(peaks)) if peaks else float("nan")
     out["n_histograms"] = len(peaks)
+    return out
+
+
+def floor_clipped_rows(raw: np.ndarray, share: float = 0.1) -> np.ndarray:
+    """Per bearing (row) of one unsmoothed frame, whether its display clips the water at a floor
+    (ours, issue 9): ``share`` or more of the row's non-zero cells hold the frame's lowest non-zero
+    value. A log display whose zero lies above the water's level (the second simulator's dark log
+    frames: up to two thirds of the water at count 1) squeezes the water's lower side against it,
+    and a lowest mode read from that side comes out a fraction of the water's spread; speckle on a
+    linear display leaves under 1 % of its cells at the lowest level. All False for a frame
+    without non-zero cells."""
+    r = np.asarray(raw)
+    if r.ndim != 2:
+        raise ValueError(f"floor_clipped_rows: one 2-D frame, not shape {r.shape}")
+    return _floor_rows_nb(np.ascontiguousarray(r, dtype=np.float32), float(share)).view(np.bool_)
+
+
+@njit(cache=True)
+def _floor_rows_nb(r, share):
+    nb, nr = r.shape
+    lo = np.inf
+    for i in range(nb):
+        for j in range(nr):
+            x = r[i, j]
+            if x > 0 and x < lo:
+                lo = x
+    out = np.zeros(nb, np.uint8)
+    if lo == np.inf:
+        return out
+    for i in range(nb):
+        n_pos = 0
+        n_lo = 0
+        for j in range(nr):
+            x = r[i, j]
+            if x > 0:
+                n_pos += 1
+                if x <= lo:
+                    n_lo += 1
+        if n_pos > 0 and n_lo >= share * n_pos:
+            out[i] = 1
     return out
 
 

@@ -60,7 +60,7 @@ import numpy as np
 
 from ..core.jit import njit
 from ..core.model import CartesianImage
-from .background import order_stats, smooth
+from .background import floor_clipped_rows, order_stats, smooth
 
 __all__ = ["GroundParams", "GroundTemplate", "GroundFit", "learn_ground_template", "ground_seeds", "nadir_line",
            "fit_ground", "ground_mask_polar", "ground_top_edge", "ground_fit_terms", "ground_fit_score",
@@ -858,6 +858,23 @@ class EdgeParams:
         / 97.4 / 100.0 / 93.9 / 99.5 / 97.4 / 88.7 -> 96.4 / 99.5 / 97.9 / 99.5 / 97.0 / 99.5 / 96.9 /
         95.9 %; with the anchoring seeds 44 / 47 95.9 / 94.9 %; the second simulator 81 / 87 % (80 /
         87 % before the anchoring).
+    log_sigma_quantile, floor_share: (ours, issue 9, fifteenth session of 2026-12-25) on a log
+        display the onset level's floor is ``k_sigma`` times the ``log_sigma_quantile`` percentile
+        of the background's per-bearing sigmas (25; the median before), taken over the bearings
+        that are not clipped at the display's floor (:func:`~sonarkit.fls.background.floor_clipped_rows`:
+        ``floor_share`` of their cells at the frame's lowest non-zero value; the median of all of
+        them when fewer than a quarter are left). A log display's speckle is additive, one spread
+        on every bearing, but two faults pull the per-bearing estimate apart: a bearing whose
+        water is clipped at the floor reads a squeezed spread (the second simulator's dark frames:
+        0.5-0.7 counts against the water's 4), and a bearing that is mostly bed (a sonar 2-6 m
+        over it: the water 14-30 % of the bearing) takes the bed's mode for the water's and an
+        inflated one (3 sigma of 32-56 counts, where the offset that best separates the truth's
+        ground from its water is 10-25 counts on every log frame of a seed). On the second
+        simulator, ground good or excellent, seeds 1-5 (100 frames each): 83 / 87 / 84 / 81 / 79 ->
+        87 / 86 / 89 / 85 / 82 %, unacceptable 23 -> 20 frames of 500; the 25th percentile of all
+        bearings (floor-clipped ones kept) 85 / 84 / 87 / 83 / 82 % with 14 frames newly
+        unacceptable; our simulator's seeds 60-63 and the obstacles unchanged. A linear display
+        (``mu (1 + k cv)``) is unchanged: its spread grows with the level.
     model: "flatbed": a robust fit of the flat bed's onset ``1 / r_on(b) = c1 cos b + c2 sin b +
         c3`` (a tilted, rolled sonar over a flat bed; ``h / sin(d0 + roll sin b)`` to first order),
         plus the measured residual's running median over ``median_bearings`` bearings, kept within
@@ -982,6 +999,8 @@ class EdgeParams:
     nadir_rise_bins: int = 2
     nadir_block_k: float = 4.0
     model_profile: bool = True
+    log_sigma_quantile: float = 25.0
+    floor_share: float = 0.1
 
 
 def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
@@ -1017,6 +1036,7 @@ class FrameStats:
         self.smoothed = smoothed
         self.raw = raw
         self._log = None
+        self._floor = {}                  # share -> floor_clipped_rows
         self._prof = []                   # (open_bins, mu, sigma, profile)
         self._blocks = []                 # (key, mu, sigma, profile, blocks)
 
@@ -1029,6 +1049,16 @@ class FrameStats:
         if self._log is None:
             self._log = _display_is_log(raw, s)
         return self._log
+
+    def floor_rows(self, raw, share: float) -> np.ndarray:
+        """:func:`~sonarkit.fls.background.floor_clipped_rows` ``(raw, share)`` (shared: not to
+        be written to)."""
+        if raw is not self.raw:
+            return floor_clipped_rows(raw, share)
+        key = float(share)
+        if key not in self._floor:
+            self._floor[key] = floor_clipped_rows(raw, share)
+        return self._floor[key]
 
     def range_profile(self, s, raw, mu, valid, sg, open_bins: int) -> np.ndarray:
         """:func:`_range_profile` ``(s, mu, valid, sg, open_bins=open_bins)``, ``valid`` being
@@ -1317,7 +1347,7 @@ def _above(s, raw, valid, mu, sg, p, info=None, model_prof=None, stats=None):
         sd = _local_sd(raw, s, mu_sub, step, subsampled=True)
         c = p.k_log * sd
         if p.background_floor:
-            c = max(c, p.k_sigma * float(np.median(sg)))
+            c = max(c, p.k_sigma * _log_floor_sigma(raw, sg, p, stats))
         above = _above_nb(s32, mu32, prof32, v8, np.float32(c), 0).view(bool)
         f = sd
     elif p.level in ("cv", "auto"):
@@ -1334,6 +1364,21 @@ def _above(s, raw, valid, mu, sg, p, info=None, model_prof=None, stats=None):
         above &= valid
     return above, f
 
+
+
+def _log_floor_sigma(raw, sg, p: "EdgeParams", stats=None) -> float:
+    """The background's sigma that floors a log display's onset level (see :class:`EdgeParams`
+    ``log_sigma_quantile``): the ``log_sigma_quantile`` percentile of the per-bearing sigmas ``sg``
+    over the bearings not clipped at the display's floor (:func:`floor_clipped_rows` at
+    ``floor_share``), or the median of all of them when fewer than a quarter are left."""
+    sg = np.asarray(sg, dtype=np.float64)
+    fl = stats.floor_rows(raw, p.floor_share) if stats is not None else floor_clipped_rows(raw, p.floor_share)
+    if fl.shape != sg.shape:
+        fl = np.zeros(sg.shape, dtype=bool)
+    keep = sg[~fl]
+    if len(keep) == 0 or len(keep) < 0.25 * len(sg):
+        return float(np.median(sg))
+    return float(np.percentile(keep, p.log_sigma_quantile))
 
 
 def _open_bearings(above, n):
