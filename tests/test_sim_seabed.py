@@ -209,6 +209,46 @@ def test_lowest_mode_of_a_bearing_of_water_alone_is_not_biased_low():
     assert abs(np.median(s) - 10.0) < 1.0
 
 
+def test_water_clipped_at_a_log_displays_floor_is_told_by_the_floor():
+    """A log display whose zero lies above the water's level leaves most of the water at its floor
+    (the second simulator's development seed 3, frame 3: two thirds of the water at count 1). The
+    lowest mode's sigma, read below the mode, is squeezed against the floor (0.69 counts), and the
+    bed's edge was found in the water (61 % of the water taken for ground). The cells whose
+    neighbourhood is a quarter at the floor are the water; their upper spread floors the sigma."""
+    from sonarkit.eval.fls_seabed import make_seabed_set
+    from sonarkit.fls.background import floor_clipped_rows, floor_water_spread, smooth
+    from sonarkit.fls.model import default_model
+    from sonarkit.fls.pipeline import ClassifyParams, classify_frame
+
+    ss = make_seabed_set(4, 3)
+    f, lab = ss.frames[3], ss.labels[3]
+    water = lab == LABELS["background"]
+    assert ss.truth[3]["display"] == "log" and np.mean(f.polar[water] == 1) > 0.5
+    assert floor_clipped_rows(f.polar).mean() > 0.9
+    s = smooth(f.polar)
+    up = np.percentile(s[water], 84) - np.percentile(s[water], 50)       # the water's upper spread
+    got = floor_water_spread([f.polar], [s])
+    assert got is not None and 0.7 * up < got < 1.3 * up, (got, up)
+    p = BackgroundParams(robust_level="lowest_mode")
+    with_raw = fit_background_robust([s], bearings=f.bearings, smoothed=True, params=p, raw=[f.polar])
+    without = fit_background_robust([s], bearings=f.bearings, smoothed=True, params=p)
+    assert np.median(without.sigma) < 0.3 * up <= 0.7 * up < np.median(with_raw.sigma)
+    assert np.array_equal(with_raw.mu, without.mu)                       # the level stays the mode's
+    # the chain (the frame's own background): the water is no longer taken for ground
+    r = classify_frame(f, default_model(), ClassifyParams())
+    g = r.ground_mask
+    assert g[water].mean() < 0.1 and g[lab == LABELS["ground"]].mean() > 0.9
+    # the set's other frames (linear displays) are not floor-clipped: their estimates unchanged
+    for f2 in ss.frames[:3]:
+        s2 = smooth(f2.polar)
+        assert floor_water_spread([f2.polar], [s2]) is None
+        a = fit_background_robust([s2], bearings=f2.bearings, smoothed=True, params=p, raw=[f2.polar])
+        c = fit_background_robust([s2], bearings=f2.bearings, smoothed=True, params=p)
+        assert np.array_equal(a.sigma, c.sigma) and np.array_equal(a.mu, c.mu)
+    with pytest.raises(ValueError):
+        fit_background_robust([s], bearings=f.bearings, smoothed=True, params=p, raw=[f.polar[:, :100]])
+
+
 def test_log_display_onset_floor_leaves_out_floor_clipped_and_bed_dominated_bearings():
     """A log display's onset level is floored by the background's sigma, one spread on every
     bearing (additive speckle). The median over the bearings had been inflated by bearings that are

@@ -266,7 +266,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         elif model.background is not None:
             bgm = model.background.for_bearings(f.bearings, f.ranges)
         else:
-            bgm = fit_background_robust([s], bearings=f.bearings, smoothed=True,
+            bgm = fit_background_robust([s], bearings=f.bearings, smoothed=True, raw=[f.polar],
                                         params=background_params_for(model, f, params))
         import time as _t
         t0 = _t.perf_counter()

@@ -428,7 +428,7 @@ def frame_background(frames, params: BackgroundParams = BackgroundParams()):
     see :func:`background_params_for`)."""
     frames = list(frames)
     return fit_background_robust([smooth(f.polar) for f in frames], bearings=frames[0].bearings,
-                                 params=params, smoothed=True)
+                                 params=params, smoothed=True, raw=[f.polar for f in frames])
 
 
 def background_params_for(model, frame, params: "ClassifyParams") -> BackgroundParams:
@@ -503,7 +503,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     bg = background if background is not None else (model.background if applies else None)
     if bg is None:
         bg = fit_background_robust([s], bearings=frame.bearings, params=background_params_for(model, frame, params),
-                                   smoothed=True)
+                                   smoothed=True, raw=[frame.polar])
     else:
         bg = bg.for_bearings(frame.bearings, frame.ranges)
     m_bg = background_inside(s, bg, params.background)          # background_score > 0
