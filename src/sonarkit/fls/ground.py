@@ -873,7 +873,10 @@ class EdgeParams:
         simulator, ground good or excellent, seeds 1-5 (100 frames each): 83 / 87 / 84 / 81 / 79 ->
         87 / 86 / 89 / 85 / 82 %, unacceptable 23 -> 20 frames of 500; the 25th percentile of all
         bearings (floor-clipped ones kept) 85 / 84 / 87 / 83 / 82 % with 14 frames newly
-        unacceptable; our simulator's seeds 60-63 and the obstacles unchanged. A linear display
+        unacceptable; our simulator's seeds 60-63 and the obstacles unchanged. With the
+        floor-clipped frames' water spread that followed
+        (:func:`~sonarkit.fls.background.floor_water_spread`) 90 / 86 / 89 / 86 / 83 %, 12
+        unacceptable; that spread with the median here instead, 86 / 87 / 84 / 82 / 80 %. A linear display
         (``mu (1 + k cv)``) is unchanged: its spread grows with the level.
     model: "flatbed": a robust fit of the flat bed's onset ``1 / r_on(b) = c1 cos b + c2 sin b +
         c3`` (a tilted, rolled sonar over a flat bed; ``h / sin(d0 + roll sin b)`` to first order),
