@@ -216,7 +216,7 @@ def test_water_clipped_at_a_log_displays_floor_is_told_by_the_floor():
     bed's edge was found in the water (61 % of the water taken for ground). The cells whose
     neighbourhood is a quarter at the floor are the water; their upper spread floors the sigma."""
     from sonarkit.eval.fls_seabed import make_seabed_set
-    from sonarkit.fls.background import floor_clipped_rows, floor_water_spread, smooth
+    from sonarkit.fls.background import display_floor, floor_clipped_rows, floor_water_spread, smooth
     from sonarkit.fls.model import default_model
     from sonarkit.fls.pipeline import ClassifyParams, classify_frame
 
@@ -234,10 +234,28 @@ def test_water_clipped_at_a_log_displays_floor_is_told_by_the_floor():
     without = fit_background_robust([s], bearings=f.bearings, smoothed=True, params=p)
     assert np.median(without.sigma) < 0.3 * up <= 0.7 * up < np.median(with_raw.sigma)
     assert np.array_equal(with_raw.mu, without.mu)                       # the level stays the mode's
-    # the chain (the frame's own background): the water is no longer taken for ground
+    # the range profile is fitted on the lowest mode's own spread; the profiled test's is floored
+    assert np.array_equal(with_raw.profile, without.profile)
+    assert np.all(with_raw.sigma_p >= without.sigma_p) and np.median(with_raw.sigma_p) > 2 * np.median(without.sigma_p)
+    # the chain (the frame's own background): the water is no longer taken for ground, and most of
+    # the bed is not labelled water (a first version fitted the range profile on the floored
+    # spread: 79 % of the bed became background, against 7 % before; now 18.5 %)
     r = classify_frame(f, default_model(), ClassifyParams())
     g = r.ground_mask
-    assert g[water].mean() < 0.1 and g[lab == LABELS["ground"]].mean() > 0.9
+    bed = lab == LABELS["ground"]
+    assert g[water].mean() < 0.1 and g[bed].mean() > 0.9
+    assert (r.labels[bed] == LABELS["background"]).mean() < 0.25
+    # one NaN cell (a float TIFF) leaves the spread finite, and the whole background with it
+    y = f.polar.copy()
+    y[0, -1] = np.nan
+    m = fit_background_robust([smooth(y)], bearings=f.bearings, smoothed=True, params=p, raw=y)
+    assert np.isfinite(m.sigma).all() and abs(np.median(m.sigma) - np.median(with_raw.sigma)) < 0.5
+    # a few stray cells under the floor (a fan picture's blended edges) do not hide it
+    y2 = np.where(f.polar > 0, f.polar + 1, 0).astype(np.float32)    # the floor at count 2
+    y2[500, 200] = 1.0
+    y2[10, 5:40] = 0.5
+    assert display_floor(y2) == 2.0 and floor_clipped_rows(y2).mean() > 0.9
+    assert floor_water_spread([y2], [smooth(y2)]) is not None
     # the set's other frames (linear displays) are not floor-clipped: their estimates unchanged
     for f2 in ss.frames[:3]:
         s2 = smooth(f2.polar)
@@ -298,6 +316,7 @@ def test_floor_clipped_rows_of_linear_speckle_and_of_no_data():
     """Rayleigh speckle on a linear display, even a dark one, leaves well under a tenth of a
     bearing at its lowest count: not flagged. Cells outside the fan (0) are not counted."""
     from sonarkit.fls.background import floor_clipped_rows
+    from sonarkit.fls.ground import EdgeParams
 
     rng = np.random.default_rng(8)
     a = np.sqrt(rng.exponential(1.0, (64, 400)))
@@ -310,3 +329,7 @@ def test_floor_clipped_rows_of_linear_speckle_and_of_no_data():
     assert not floor_clipped_rows(np.zeros((5, 10), np.float32)).any()
     with pytest.raises(ValueError):
         floor_clipped_rows(np.zeros((2, 3, 4)))
+    with pytest.raises(ValueError):
+        EdgeParams(log_sigma_quantile=101.0)
+    with pytest.raises(ValueError):
+        EdgeParams(floor_share=float("nan"))

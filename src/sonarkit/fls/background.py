@@ -39,6 +39,7 @@ True
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Optional, Sequence
@@ -48,7 +49,7 @@ import numpy as np
 from ..core.jit import njit
 
 __all__ = ["BackgroundParams", "BackgroundModel", "smooth", "fit_background", "fit_background_robust",
-           "floor_clipped_rows", "floor_water_spread", "background_score", "background_inside", "background_explained", "background_roc", "compare_histogram_fits"]
+           "display_floor", "floor_clipped_rows", "floor_water_spread", "background_score", "background_inside", "background_explained", "background_roc", "compare_histogram_fits"]
 
 
 @dataclass(frozen=True)
@@ -403,40 +404,42 @@ def floor_water_spread(raw_frames, smoothed_frames, share: float = 0.1, frame_sh
     clipped at their frame's floor (:func:`floor_clipped_rows` at ``share``), the water is told
     by the floor itself, not by a level: the cells whose ``window`` x ``window`` neighbourhood of
     the raw frame holds ``local_share`` or more cells at the floor (on the second simulator's
-    floor-clipped frames 99.1-100 % water; bright bed holds none). Their smoothed values' upper
-    spread, the 84th percentile less the median, is returned (at least ``min_cells`` of them;
-    None with fewer; evenly thinned to about 100,000 a frame). The lowest mode of a floor-clipped bearing sits at the floor and its lower
-    side is squeezed against it (a sigma of 0.5-0.7 counts against the water's 4): the ground's
-    onset was then found in the water, and the nadir echo's blocks on its near range. On the
-    second simulator (seeds 1-5, 100 frames each, fifteenth session of 2026-12-25) ground good or
-    excellent 429 -> 434 of 500 frames, unacceptable 20 -> 12 (each of the eight dark-water
-    frames that had been unacceptable, e 2,515-21,652, now poor or better), detections 6,505 ->
-    6,380 (758 of them correct, 759 before) at the same obstacles found; our simulator's seeds 60-63 unchanged to the figure."""
+    floor-clipped frames 99.1-100 % water; bright bed holds none). Per frame with ``min_cells`` of
+    them or more, their smoothed values' upper spread (the 84th percentile less the median, over
+    at most 20,000 of them evenly thinned; non-finite values left out); the median over such
+    frames (None without any). The lowest mode of a floor-clipped bearing sits at the floor and its
+    lower side is squeezed against it (a sigma of 0.5-0.7 counts against the water's 4): the
+    ground's onset was then found in the water, and the nadir echo's blocks on its near range. On
+    the second simulator (seeds 1-5, 100 frames each, fifteenth session of 2026-12-25) ground good
+    or excellent 429 -> 434 of 500 frames, unacceptable 20 -> 12 (each of the eight dark-water
+    frames that had been unacceptable, e 2,515-21,652, now poor or better), at the same obstacles
+    found; our simulator's seeds 60-63 unchanged to the figure."""
     import cv2
 
-    flagged, n_rows = 0, 0
-    for r in raw_frames:
-        fl = floor_clipped_rows(r, share)
-        flagged += int(fl.sum())
-        n_rows += len(fl)
-    if n_rows == 0 or flagged < frame_share * n_rows:
-        return None
-    vals = []
+    flagged, n_rows, frames = 0, 0, []
     for r, sm in zip(raw_frames, smoothed_frames):
         r = np.asarray(r, dtype=np.float32)
+        lo = display_floor(r)
+        fl = floor_clipped_rows(r, share, lo)
+        flagged += int(fl.sum())
+        n_rows += len(fl)
+        if math.isfinite(lo):
+            frames.append((r, sm, lo))
+    if n_rows == 0 or flagged < frame_share * n_rows:
+        return None
+    spreads = []
+    for r, sm, lo in frames:
         pos = r > 0
-        if not pos.any():
-            continue
-        lo = r[pos].min()
         near = cv2.blur(((r <= lo) & pos).astype(np.float32), (int(window), int(window)),
                         borderType=cv2.BORDER_REPLICATE)
         v = np.asarray(sm, dtype=np.float32)[(near >= local_share) & pos]
-        vals.append(v[::max(1, len(v) // 100_000)])          # at most about 100,000 a frame
-    v = np.concatenate(vals) if vals else np.zeros(0, np.float32)
-    if len(v) < min_cells:
-        return None
-    q50, q84 = np.percentile(v, [50, 84])
-    return float(q84 - q50)
+        v = v[np.isfinite(v)]
+        if len(v) < min_cells:
+            continue
+        v = v[::-(-len(v) // 20_000)]
+        q50, q84 = np.percentile(v, [50, 84])
+        spreads.append(float(q84 - q50))
+    return float(np.median(spreads)) if spreads else None
 
 
 def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
@@ -446,9 +449,11 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
     and interference (one frame is enough). Per bearing, the level and sigma of its non-zero
     pixels' lowest mode (``params.robust_level``: see :class:`BackgroundParams`; or their median
     and MAD clipped at 3 sigma), then a running median over ``bearing_window`` bearings. The lowest
-    mode's sigma is at least :func:`floor_water_spread` of the frames where their water is clipped
-    at the display's floor (``raw``: the unsmoothed frames when ``frames`` are smoothed; without
-    it, unsmoothed ``frames`` serve, smoothed ones get no such floor)."""
+    mode's sigmas (``sigma`` and ``sigma_p``) are at least :func:`floor_water_spread` of the frames
+    where their water is clipped at the display's floor; the range profile is fitted on the lowest
+    mode's own (``raw``:
+    the unsmoothed frames, a list or one 2-D frame, when ``frames`` are smoothed; without it,
+    unsmoothed ``frames`` serve, smoothed ones get no such floor)."""
     from scipy.ndimage import median_filter
 
     stack = _stack(frames)
@@ -458,13 +463,15 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
     if bearings is None:
         bearings = np.linspace(-0.5, 0.5, nb)
     raw_stack = None
-    if params.robust_level == "lowest_mode":
-        raw_stack = _stack(raw) if raw is not None else (None if smoothed else stack)
-        if raw_stack is not None and raw_stack.shape != stack.shape:
-            raise ValueError(f"fit_background_robust: raw frames of shape {raw_stack.shape[1:]} for frames of {stack.shape[1:]}")
+    if raw is not None:
+        raw_stack = _stack([raw] if isinstance(raw, np.ndarray) and raw.ndim == 2 else raw)
+        if raw_stack.shape != stack.shape:
+            raise ValueError(f"fit_background_robust: raw frames of shape {raw_stack.shape} for frames of shape {stack.shape}")
+    elif not smoothed:
+        raw_stack = stack
     if not smoothed:
         stack = np.stack([smooth(s) for s in stack])
-    spread = floor_water_spread(raw_stack, stack) if raw_stack is not None else None
+    spread = floor_water_spread(raw_stack, stack) if raw_stack is not None and params.robust_level == "lowest_mode" else None
     per = np.ascontiguousarray(stack.transpose(1, 0, 2).reshape(nb, -1), dtype=np.float64)
     def per_bearing(rows):
         if params.robust_level == "lowest_mode":
@@ -475,12 +482,16 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
         if params.bearing_window > 1 and nb >= params.bearing_window:
             m = median_filter(m, size=params.bearing_window, mode="nearest")
             sg = median_filter(sg, size=params.bearing_window, mode="nearest")
-        if spread is not None:
-            sg = np.maximum(sg, spread)
         return m, sg
 
     mu, sigma = per_bearing(per)
-    model = BackgroundModel(mu, sigma, np.asarray(bearings, dtype=float), F, "robust")
+    # the floor-clipped water's spread floors the per-bearing sigma (the ground's edge and the nadir
+    # blocks read it) and the profiled test's sigma_p (the pixel labels); the range profile is
+    # fitted on the lowest mode's own spread: its water cells are those under mu + 6 sigma, and
+    # with the floored spread they took in the bed (78.6 % of the bed labelled background on a
+    # dark frame, against 7.1 % before; now 18.5 %)
+    sigma_out = sigma if spread is None else np.maximum(sigma, spread)
+    model = BackgroundModel(mu, sigma_out, np.asarray(bearings, dtype=float), F, "robust")
     if (params.robust_level == "lowest_mode" or params.median_profile) and params.range_profile and nr >= 8:
         # the water's level along the range (a ring-down near the sonar, a range gain), from the
         # pixels near the water's level only (the bed and the objects lie far above it)
@@ -488,7 +499,9 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
         if prof is not None:
             rows = np.ascontiguousarray((stack / prof[None, None, :]).transpose(1, 0, 2).reshape(nb, -1), dtype=np.float64)
             mp, sp = per_bearing(rows)
-            model = BackgroundModel(mu, sigma, model.bearings, F, "robust", prof, None, mp, sp)
+            if spread is not None:
+                sp = np.maximum(sp, spread)
+            model = BackgroundModel(mu, sigma_out, model.bearings, F, "robust", prof, None, mp, sp)
     return model
 
 
@@ -901,32 +914,43 @@ def compare_histogram_fits(frames_smoothed, masks=None, every: int = 16, hist_bi
     return out
 
 
-def floor_clipped_rows(raw: np.ndarray, share: float = 0.1) -> np.ndarray:
+def display_floor(raw: np.ndarray) -> float:
+    """The display's floor of one unsmoothed frame (ours, issue 9): the 0.5th percentile of its
+    positive cells (on every 4th row and column; all of them in a frame too small for that), so
+    that a few stray cells under the floor (a fan picture's blended edges) do not hide it. NaN
+    for a frame without positive cells."""
+    r = np.asarray(raw, dtype=np.float32)
+    sub = r[::4, ::4]
+    sub = sub[sub > 0]
+    if sub.size < 100:
+        sub = r[r > 0]
+    if sub.size == 0:
+        return math.nan
+    k = int(0.005 * (sub.size - 1))
+    return float(np.partition(sub, k)[k])
+
+
+def floor_clipped_rows(raw: np.ndarray, share: float = 0.1, floor: Optional[float] = None) -> np.ndarray:
     """Per bearing (row) of one unsmoothed frame, whether its display clips the water at a floor
-    (ours, issue 9): ``share`` or more of the row's non-zero cells hold the frame's lowest non-zero
-    value. A log display whose zero lies above the water's level (the second simulator's dark log
-    frames: up to two thirds of the water at count 1) squeezes the water's lower side against it,
-    and a lowest mode read from that side comes out a fraction of the water's spread; speckle on a
-    linear display leaves under 1 % of its cells at the lowest level. All False for a frame
-    without non-zero cells."""
+    (ours, issue 9): ``share`` or more of the row's positive cells lie at or under the display's
+    floor (``floor``, or :func:`display_floor`). A log display whose zero lies above the water's
+    level (the second simulator's dark log frames: up to two thirds of the water at count 1)
+    squeezes the water's lower side against it, and a lowest mode read from that side comes out a
+    fraction of the water's spread; speckle on a linear display leaves under 1 % of its cells at
+    its lowest level. All False for a frame without positive cells."""
     r = np.asarray(raw)
     if r.ndim != 2:
         raise ValueError(f"floor_clipped_rows: one 2-D frame, not shape {r.shape}")
-    return _floor_rows_nb(np.ascontiguousarray(r, dtype=np.float32), float(share)).view(np.bool_)
+    lo = display_floor(r) if floor is None else float(floor)
+    if not math.isfinite(lo):
+        return np.zeros(r.shape[0], dtype=bool)
+    return _floor_rows_nb(np.ascontiguousarray(r, dtype=np.float32), float(share), lo).view(np.bool_)
 
 
 @njit(cache=True)
-def _floor_rows_nb(r, share):
+def _floor_rows_nb(r, share, lo):
     nb, nr = r.shape
-    lo = np.inf
-    for i in range(nb):
-        for j in range(nr):
-            x = r[i, j]
-            if x > 0 and x < lo:
-                lo = x
     out = np.zeros(nb, np.uint8)
-    if lo == np.inf:
-        return out
     for i in range(nb):
         n_pos = 0
         n_lo = 0

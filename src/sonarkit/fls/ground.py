@@ -1005,6 +1005,12 @@ class EdgeParams:
     log_sigma_quantile: float = 25.0
     floor_share: float = 0.1
 
+    def __post_init__(self):
+        if not 0.0 <= float(self.log_sigma_quantile) <= 100.0:
+            raise ValueError(f"EdgeParams.log_sigma_quantile must lie in 0..100, not {self.log_sigma_quantile!r}")
+        if not float(self.floor_share) >= 0.0:
+            raise ValueError(f"EdgeParams.floor_share must be 0 or more, not {self.floor_share!r}")
+
 
 def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
     """The spread of the unsmoothed background pixels over the smoothed ones' sigma (one number a
