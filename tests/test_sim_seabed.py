@@ -256,6 +256,29 @@ def test_water_clipped_at_a_log_displays_floor_is_told_by_the_floor():
     y2[10, 5:40] = 0.5
     assert display_floor(y2) == 2.0 and floor_clipped_rows(y2).mean() > 0.9
     assert floor_water_spread([y2], [smooth(y2)]) is not None
+    # nor do a fan picture's blended edges (the frame drawn as an 8-bit fan picture with its floor at
+    # 2 and read back through its geometry: 0.28 % of the cells under the floor, most of them on
+    # the outermost bearings and bins, which the floor's sample had read four times too often)
+    import math
+
+    from sonarkit.core.fls import fan_to_cartesian
+    from sonarkit.io.fls_image import _fan_frame, parse_sidecar
+
+    ci = fan_to_cartesian(f, polar=np.where(f.polar > 0, f.polar + 1, 0).astype(np.float32), height_px=333)
+    img = np.clip(np.round(ci.image), 0, 255).astype(np.uint8)
+    h, w = img.shape
+    fov = math.degrees(f.bearings[-1] - f.bearings[0] + np.median(np.diff(f.bearings)))
+    rmax = float(f.ranges[-1] + (f.ranges[1] - f.ranges[0]) / 2)
+    fan = _fan_frame(img, parse_sidecar({"layout": "fan", "fov_deg": fov, "range_min_m": 0.0, "range_max_m": rmax,
+                                         "apex_px": [w / 2, h], "px_per_m": h / rmax}), "fan.png").polar
+    assert 0.1 < np.mean(fan[fan > 0] < 2) * 100 < 1.0
+    assert display_floor(fan) == 2.0 and floor_clipped_rows(fan).mean() > 0.75
+    assert floor_water_spread([fan], [smooth(fan)]) is not None
+    # frames without data (a recording's blank pings) count no bearing for or against the rule
+    z = np.zeros_like(f.polar)
+    assert floor_water_spread([f.polar] + [z] * 6, [s] + [z] * 6) == pytest.approx(got)
+    with pytest.raises(ValueError):
+        floor_water_spread([f.polar, f.polar], [s])
     # the set's other frames (linear displays) are not floor-clipped: their estimates unchanged
     for f2 in ss.frames[:3]:
         s2 = smooth(f2.polar)

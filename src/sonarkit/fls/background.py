@@ -416,15 +416,26 @@ def floor_water_spread(raw_frames, smoothed_frames, share: float = 0.1, frame_sh
     found; our simulator's seeds 60-63 unchanged to the figure."""
     import cv2
 
+    def frames_of(x):
+        x = getattr(x, "polar", x)
+        return [x] if isinstance(x, np.ndarray) and x.ndim == 2 else list(x)
+
+    raws, sms = frames_of(raw_frames), frames_of(smoothed_frames)
+    if len(raws) != len(sms):
+        raise ValueError(f"floor_water_spread: {len(raws)} raw frames for {len(sms)} smoothed ones")
     flagged, n_rows, frames = 0, 0, []
-    for r, sm in zip(raw_frames, smoothed_frames):
-        r = np.asarray(r, dtype=np.float32)
+    for r, sm in zip(raws, sms):
+        r = np.asarray(getattr(r, "polar", r), dtype=np.float32)
+        sm = np.asarray(getattr(sm, "polar", sm), dtype=np.float32)
+        if r.shape != sm.shape:
+            raise ValueError(f"floor_water_spread: a raw frame of shape {r.shape} for a smoothed one of {sm.shape}")
         lo = display_floor(r)
+        if not math.isfinite(lo):
+            continue                      # a frame without data counts no bearing either way
         fl = floor_clipped_rows(r, share, lo)
         flagged += int(fl.sum())
         n_rows += len(fl)
-        if math.isfinite(lo):
-            frames.append((r, sm, lo))
+        frames.append((r, sm, lo))
     if n_rows == 0 or flagged < frame_share * n_rows:
         return None
     spreads = []
@@ -464,6 +475,7 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
         bearings = np.linspace(-0.5, 0.5, nb)
     raw_stack = None
     if raw is not None:
+        raw = getattr(raw, "polar", raw)                 # one FLSFrame
         raw_stack = _stack([raw] if isinstance(raw, np.ndarray) and raw.ndim == 2 else raw)
         if raw_stack.shape != stack.shape:
             raise ValueError(f"fit_background_robust: raw frames of shape {raw_stack.shape} for frames of shape {stack.shape}")
@@ -915,18 +927,22 @@ def compare_histogram_fits(frames_smoothed, masks=None, every: int = 16, hist_bi
 
 
 def display_floor(raw: np.ndarray) -> float:
-    """The display's floor of one unsmoothed frame (ours, issue 9): the 0.5th percentile of its
-    positive cells (on every 4th row and column; all of them in a frame too small for that), so
-    that a few stray cells under the floor (a fan picture's blended edges) do not hide it. NaN
-    for a frame without positive cells."""
+    """The display's floor of one unsmoothed frame (ours, issue 9): the 1st percentile of its
+    positive cells (on every 4th row and column from the third, away from the outermost bearings
+    and bins where a fan picture's blending is worst; all of them in a frame too small for that),
+    so that a few stray cells under the floor (a fan picture's blended edges: 0.3-0.5 % of an
+    8-bit picture's cells) do not hide it. A frame whose floor holds a tenth of a bearing's cells
+    or more keeps its floor at that percentile. NaN for a frame without positive cells."""
     r = np.asarray(raw, dtype=np.float32)
-    sub = r[::4, ::4]
+    if r.ndim != 2:
+        raise ValueError(f"display_floor: one 2-D frame, not shape {r.shape}")
+    sub = r[2::4, 2::4]
     sub = sub[sub > 0]
-    if sub.size < 100:
+    if sub.size < 400:
         sub = r[r > 0]
     if sub.size == 0:
         return math.nan
-    k = int(0.005 * (sub.size - 1))
+    k = int(0.01 * (sub.size - 1))
     return float(np.partition(sub, k)[k])
 
 
@@ -936,8 +952,10 @@ def floor_clipped_rows(raw: np.ndarray, share: float = 0.1, floor: Optional[floa
     floor (``floor``, or :func:`display_floor`). A log display whose zero lies above the water's
     level (the second simulator's dark log frames: up to two thirds of the water at count 1)
     squeezes the water's lower side against it, and a lowest mode read from that side comes out a
-    fraction of the water's spread; speckle on a linear display leaves under 1 % of its cells at
-    its lowest level. All False for a frame without positive cells."""
+    fraction of the water's spread. Float speckle on a linear display flags no bearing; a dark
+    8-bit one (a mean of 3-5 counts) can flag most of them, which is why the flags serve only the
+    log display's onset floor and :func:`floor_water_spread`'s frame-level rule. All False for a
+    frame without positive cells."""
     r = np.asarray(raw)
     if r.ndim != 2:
         raise ValueError(f"floor_clipped_rows: one 2-D frame, not shape {r.shape}")

@@ -862,8 +862,9 @@ class EdgeParams:
         display the onset level's floor is ``k_sigma`` times the ``log_sigma_quantile`` percentile
         of the background's per-bearing sigmas (25; the median before), taken over the bearings
         that are not clipped at the display's floor (:func:`~sonarkit.fls.background.floor_clipped_rows`:
-        ``floor_share`` of their cells at the frame's lowest non-zero value; the median of all of
-        them when fewer than a quarter are left). A log display's speckle is additive, one spread
+        ``floor_share`` of their cells at or under the frame's floor,
+        :func:`~sonarkit.fls.background.display_floor`; the median of all of them when fewer than
+        a quarter are left). A log display's speckle is additive, one spread
         on every bearing, but two faults pull the per-bearing estimate apart: a bearing whose
         water is clipped at the floor reads a squeezed spread (the second simulator's dark frames:
         0.5-0.7 counts against the water's 4), and a bearing that is mostly bed (a sonar 2-6 m
