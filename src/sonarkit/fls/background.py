@@ -462,9 +462,9 @@ def fit_background_robust(frames, bearings: Optional[np.ndarray] = None,
     and MAD clipped at 3 sigma), then a running median over ``bearing_window`` bearings. The lowest
     mode's sigmas (``sigma`` and ``sigma_p``) are at least :func:`floor_water_spread` of the frames
     where their water is clipped at the display's floor; the range profile is fitted on the lowest
-    mode's own (``raw``:
-    the unsmoothed frames, a list or one 2-D frame, when ``frames`` are smoothed; without it,
-    unsmoothed ``frames`` serve, smoothed ones get no such floor)."""
+    mode's own. ``raw``: the unsmoothed frames (a list, one 2-D frame or one FLS frame) when
+    ``frames`` are smoothed; without it, unsmoothed ``frames`` serve, and smoothed ones get no such
+    floor."""
     from scipy.ndimage import median_filter
 
     stack = _stack(frames)
@@ -930,9 +930,10 @@ def display_floor(raw: np.ndarray) -> float:
     """The display's floor of one unsmoothed frame (ours, issue 9): the 1st percentile of its
     positive cells (on every 4th row and column from the third, away from the outermost bearings
     and bins where a fan picture's blending is worst; all of them in a frame too small for that),
-    so that a few stray cells under the floor (a fan picture's blended edges: 0.3-0.5 % of an
-    8-bit picture's cells) do not hide it. A frame whose floor holds a tenth of a bearing's cells
-    or more keeps its floor at that percentile. NaN for a frame without positive cells."""
+    so that a few stray cells under the floor (a fan picture's blended edges: 0.2-0.5 % of an
+    8-bit picture's cells) do not hide it; on a floor-clipped frame (a tenth of a bearing's cells
+    or more at the floor) the 1st percentile is the floor itself. NaN for a frame without
+    positive cells."""
     r = np.asarray(raw, dtype=np.float32)
     if r.ndim != 2:
         raise ValueError(f"display_floor: one 2-D frame, not shape {r.shape}")
