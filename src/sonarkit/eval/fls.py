@@ -231,9 +231,9 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
     Returns the summary dict (the issue's ``summary.json`` keys, shares 0 to 1, plus details) and
     the per-frame rows under ``"rows"``, ROC inputs under ``"roc"``."""
     from ..core.fls import fan_to_cartesian
-    from ..fls.background import background_explained, background_roc, fit_background_robust, smooth
+    from ..fls.background import background_explained, background_roc, smooth
     from ..fls.ground import fit_class, ground_fit_score, silhouette
-    from ..fls.pipeline import ClassifyParams, background_params_for, classify_frame, model_applies
+    from ..fls.pipeline import ClassifyParams, classify_frame, model_applies, own_background
     from ..fls.train import frame_scores
 
     params = params or ClassifyParams()
@@ -266,8 +266,7 @@ def evaluate_set(ss: SimSet, model, params=None, progress: Optional[Callable[[in
         elif model.background is not None:
             bgm = model.background.for_bearings(f.bearings, f.ranges)
         else:
-            bgm = fit_background_robust([s], bearings=f.bearings, smoothed=True, raw=[f.polar],
-                                        params=background_params_for(model, f, params))
+            bgm = own_background(f, s, model, params)
         import time as _t
         t0 = _t.perf_counter()
         res = classify_frame(f, model, params, background=bgm)

@@ -447,7 +447,7 @@ def floor_water_spread(raw_frames, smoothed_frames, share: float = 0.1, frame_sh
         v = v[np.isfinite(v)]
         if len(v) < min_cells:
             continue
-        v = v[::-(-len(v) // 20_000)]
+        v = v[::max(1, math.ceil(len(v) / 20_000))]
         q50, q84 = np.percentile(v, [50, 84])
         spreads.append(float(q84 - q50))
     return float(np.median(spreads)) if spreads else None

@@ -1383,10 +1383,8 @@ def _log_floor_sigma(raw, sg, p: "EdgeParams", stats=None) -> float:
     ``floor_share``), or the median of all of them when fewer than a quarter are left."""
     sg = np.asarray(sg, dtype=np.float64)
     fl = stats.floor_rows(raw, p.floor_share) if stats is not None else floor_clipped_rows(raw, p.floor_share)
-    if fl.shape != sg.shape:
-        fl = np.zeros(sg.shape, dtype=bool)
-    keep = sg[~fl]
-    if len(keep) == 0 or len(keep) < 0.25 * len(sg):
+    keep = sg[~fl] if fl.shape == sg.shape else sg
+    if len(keep) < max(1.0, 0.25 * len(sg)):
         return float(np.median(sg))
     return float(np.percentile(keep, p.log_sigma_quantile))
 

@@ -50,7 +50,7 @@ from .ground import EdgeParams, GroundParams
 from .obstacles import LocalParams, ObstacleParams, obstacle_stage
 from .interference import DestripeParams
 
-__all__ = ["ClassifyParams", "FrameResult", "classify_frame", "mixture", "frame_background", "background_params_for",
+__all__ = ["ClassifyParams", "FrameResult", "classify_frame", "mixture", "frame_background", "own_background", "background_params_for",
            "row_median_iqr", "model_applies", "observed_outline"]
 
 
@@ -431,6 +431,15 @@ def frame_background(frames, params: BackgroundParams = BackgroundParams()):
                                  params=params, smoothed=True, raw=[f.polar for f in frames])
 
 
+def own_background(frame: FLSFrame, smoothed: np.ndarray, model, params: "ClassifyParams"):
+    """The frame's own background, as :func:`classify_frame` estimates it when neither a
+    background nor the model's applies: :func:`~sonarkit.fls.background.fit_background_robust` of
+    the frame's ``smoothed`` image, its raw one for the display's floor, at
+    :func:`background_params_for`'s level."""
+    return fit_background_robust([smoothed], bearings=frame.bearings, params=background_params_for(model, frame, params),
+                                 smoothed=True, raw=[frame.polar])
+
+
 def background_params_for(model, frame, params: "ClassifyParams") -> BackgroundParams:
     """The background parameters of a frame's own background estimate: ``params.background`` at
     ``params.ground_background``'s level where the model's ground applies to the frame."""
@@ -502,8 +511,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     # a model's background is its sonar's: for a frame of another sonar, the frame's own
     bg = background if background is not None else (model.background if applies else None)
     if bg is None:
-        bg = fit_background_robust([s], bearings=frame.bearings, params=background_params_for(model, frame, params),
-                                   smoothed=True, raw=[frame.polar])
+        bg = own_background(frame, s, model, params)
     else:
         bg = bg.for_bearings(frame.bearings, frame.ranges)
     m_bg = background_inside(s, bg, params.background)          # background_score > 0
