@@ -105,8 +105,14 @@ def test_linking_finds_the_far_wall_of_a_tank_scene_it_missed():
     from sonarkit.eval.msis_tanks import tank_cells, tank_scene
     from sonarkit.msis.pipeline import MsisParams, process_scan
 
+    import numpy as np
+
+    from sonarkit.sim.tank import random_tank
+
     assert tank_cells()[5] == {"material": "smooth", "glint": "absent", "step_grad": 2}
-    scans, truth = tank_scene(3, 5, 28)
+    # the scene as drawn when the rule was made, 2-5 counts a dB (now 1-5: the same uniform draw)
+    cpd = random_tank(np.random.default_rng([3, 5, 28]), "smooth", "absent", 2).counts_per_db
+    scans, truth = tank_scene(3, 5, 28, overrides={"counts_per_db": 2.0 + 3.0 * (cpd - 1.0) / 4.0})
     scan = scans[0]
 
     def hits(params):

@@ -1,5 +1,6 @@
 """The second MSIS simulator (sonarkit.sim.tank), its evaluation and the noise spread it motivated."""
 
+import dataclasses
 import json
 import math
 
@@ -7,9 +8,9 @@ import numpy as np
 import pytest
 
 from clihelp import one_line_error, run
-from sonarkit.eval.msis_tanks import evaluate_tanks, tank_cells
+from sonarkit.eval.msis_tanks import evaluate_tanks, tank_cells, tanks_table
 from sonarkit.io import ping360
-from sonarkit.msis.segment import SegmentParams, noise_levels
+from sonarkit.msis.segment import SegmentParams, average_image, noise_levels, segment_beams
 from sonarkit.sim.tank import TankScene, _cast, backscatter, random_tank, render_tank, tank_bytes, tank_corners
 
 
@@ -211,3 +212,163 @@ def test_floor_rule_keeps_walls_at_one_range_on_every_beam(sector_deg, nb):
     f1, t1 = noise_levels(scan, SegmentParams(dering=False))
     f2, t2 = noise_levels(scan, SegmentParams(dering=False, dering_rings=False))
     assert np.array_equal(t1, t2)
+
+
+# --- the sixteenth session: an echo's first peak, and the smallest noise spread --------------------
+
+def _beam_scan(rows: np.ndarray, bin_m: float = 0.02):
+    from sonarkit.core.model import PolarImage
+
+    nb, nr = rows.shape
+    return PolarImage(intensities=np.clip(np.rint(rows), 0, 255).astype(np.uint8),
+                      bearings=np.linspace(0, 2 * np.pi, nb, endpoint=False), ranges=(np.arange(nr) + 0.5) * bin_m,
+                      times=np.arange(nb) * 0.1)
+
+
+def test_first_peak_of_a_trailing_echo_hand_drawn():
+    """A face at bin 100 (70 counts over a floor of 10), trailing off behind it, with a brighter
+    speckle at bin 130: the highest bin is 130, the echo's first peak the face."""
+    from sonarkit.msis.segment import first_peaks
+
+    row = np.full(300, 10.0)
+    row[100:200] = 10 + 70 * np.exp(-np.arange(100) / 200.0)     # 60 counts 30 bins on
+    row[101] = 82.0                      # the face's own peak: 85 % of the excess is 10 + 0.85 * 80 = 78
+    row[130] = 90.0                      # the trail's brightest speckle, the beam's highest bin
+    img = row[None, :].repeat(4, axis=0)
+    got = first_peaks(img, np.arange(4), np.full(4, 130), np.full(4, 10.0), 20, SegmentParams())
+    assert got.tolist() == [101] * 4
+    # the document's highest bin with the share at 0
+    assert first_peaks(img, np.arange(4), np.full(4, 130), 10.0, 20, SegmentParams(first_peak_share=0.0)).tolist() == [130] * 4
+    # through segment_beams: every beam's return at the face (bin 101), 2.03 m
+    scan = _beam_scan(img)
+    ret = segment_beams(scan, SegmentParams(link_k=0.0, ring_filter=False), (np.full(4, 40.0), 0.2), floor=np.full(4, 10.0))
+    assert ret.bin.tolist() == [101] * 4
+    assert np.all(np.abs(ret.range - 2.03) < 0.02)
+
+
+def test_first_peak_keeps_a_symmetric_echo_and_a_separate_earlier_one_apart():
+    from sonarkit.msis.segment import first_peaks
+
+    j = np.arange(300)
+    row = 10 + 70 * np.exp(-0.5 * ((j - 150) / 2.5) ** 2)       # a thin echo: its peak is its first
+    got = first_peaks(row[None, :], [0], [150], 10.0, 20, SegmentParams())
+    assert got.tolist() == [150]
+    # a speckle peak on its rising flank, 2 bins (4 cm) before the highest: the highest bin stays
+    # (first_peak_min_m 5 cm); without the bins' length the flank's peak is taken
+    flank = row.copy()
+    flank[148] = flank[150] - 2.0
+    assert first_peaks(flank[None, :], [0], [150], 10.0, 20, SegmentParams(), bin_m=0.02).tolist() == [150]
+    assert first_peaks(flank[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [148]
+    # an earlier echo as bright (bin 100) behind 40 bins of floor is another echo, not this one's start
+    row2 = row.copy()
+    row2[98:103] = [40, 70, 79, 70, 40]
+    assert first_peaks(row2[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [150]
+    # joined to it by bins at half the excess (45 counts) it is one echo: its first peak is bin 100
+    row3 = row2.copy()
+    row3[103:146] = 48.0
+    assert first_peaks(row3[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [100]
+    # a gap of three bins under half the excess ends the echo (echo_gap_bins 2)
+    row4 = row3.copy()
+    row4[120:123] = 20.0
+    assert first_peaks(row4[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [150]
+
+
+def test_thick_echoes_keep_the_walls_where_their_faces_are():
+    """Trails of 0.4 m behind every wall face (a long pulse): the highest bins scatter along the
+    trail, the echoes' first peaks stay at the faces (no floor echo, which the floor rule would
+    take thick wall echoes for; see README, *A second simulator*)."""
+    from sonarkit.msis.pipeline import MsisParams, scan_points
+
+    errs = {}
+    for share in (0.85, 0.0):
+        e = []
+        for k in range(3):
+            rng = np.random.default_rng([16, k])
+            sc = random_tank(rng, "rough", "absent", 1)
+            sc = dataclasses.replace(sc, trail_m=0.4, floor_m=0.0, ghost_factor=0.0)
+            data = tank_bytes(sc, rng)
+            scan = _read_tank(data)
+            ret = scan_points(scan, MsisParams(segment=SegmentParams(first_peak_share=share)))[0]
+            face = _cast(sc, sc.heading_rad + ret.bearing)[0]
+            e.append(ret.range - face)
+        errs[share] = np.abs(np.concatenate(e))
+    assert np.median(errs[0.85]) < 0.06 and np.percentile(errs[0.85], 75) < 0.1
+    assert np.percentile(errs[0.0], 75) > 1.5 * np.percentile(errs[0.85], 75)
+
+
+def _read_tank(data: bytes):
+    import os
+    import tempfile
+
+    from sonarkit.msis.scans import assemble_scans
+
+    fd, path = tempfile.mkstemp(suffix=".ping360")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        scans = list(assemble_scans(ping360.read(path)))
+    finally:
+        os.unlink(path)
+    assert len(scans) == 1
+    return scans[0]
+
+
+def test_one_count_a_db_gets_the_level_of_three_counts_a_db():
+    """The same scene stored at 1 and at 3 counts a dB: the object level stands as many dB over the
+    noise floor on both (the smallest spread, 1.5 counts, does not bind at one count a dB; at 4
+    counts, the floor before, it did)."""
+    from sonarkit.msis.pipeline import DEFAULT_AVERAGE
+
+    margins = {}
+    for cpd in (1.0, 3.0):
+        rng = np.random.default_rng(5)
+        sc = dataclasses.replace(random_tank(rng, "smooth", "absent", 1), counts_per_db=cpd, floor_m=0.0, ghost_factor=0.0,
+                                 floor_counts=10.0)
+        scan = _read_tank(tank_bytes(sc, rng))
+        scan = dataclasses.replace(scan, intensities=average_image(scan.intensities, DEFAULT_AVERAGE["walls"]))
+        for ms in (0.006, 0.015):
+            f, t = noise_levels(scan, SegmentParams(min_spread=ms))
+            margins[cpd, ms] = float(np.median(t - f)) / cpd
+    assert abs(margins[1.0, 0.006] - margins[3.0, 0.006]) < 2.0
+    assert margins[1.0, 0.015] > margins[3.0, 0.015] + 4.0          # the old floor: 15 against 8 dB
+
+
+def test_scene_overrides_parse_and_refuse():
+    from sonarkit.eval.msis_tanks import scene_overrides
+
+    assert scene_overrides("trail_m=0.4, floor_m=0,step_grad=2") == {"trail_m": 0.4, "floor_m": 0.0, "step_grad": 2}
+    assert scene_overrides("") == {}
+    for bad in ("trail_m", "length_m=3", "trail_m=x", "step_grad=0", "snr_db=inf"):
+        with pytest.raises(ValueError):
+            scene_overrides(bad)
+    res = evaluate_tanks(1, seed=3, cells=tank_cells()[:2], overrides={"trail_m": 0.3, "floor_m": 0.0})
+    assert res["overrides"] == {"trail_m": 0.3, "floor_m": 0.0}
+    assert "trail_m=0.3" in tanks_table(res)
+
+
+def test_cli_peak_option(tmp_path, capsys):
+    """``--peak`` chooses the return of each beam; ``--level fixed`` alone is document A's highest bin."""
+    from sonarkit.cli.msis import msis_params
+
+    assert msis_params(None, None, "auto")[0].segment.first_peak_share > 0
+    assert msis_params(None, None, "auto", peak="highest")[0].segment.first_peak_share == 0
+    assert msis_params(None, None, "auto", level="fixed")[0].segment.first_peak_share == 0
+    assert msis_params(None, None, "auto", level="fixed", peak="first")[0].segment.first_peak_share > 0
+    rng = np.random.default_rng([16, 3])        # trails of 0.6 m: 4 of 4 corners on first peaks, 2 on the highest bins
+    sc = dataclasses.replace(random_tank(rng, "rough", "absent", 2), trail_m=0.6, floor_m=0.0, ghost_factor=0.0)
+    p = tmp_path / "t.ping360"
+    p.write_bytes(tank_bytes(sc, rng))
+    docs = {}
+    for peak in ("first", "highest"):
+        code, out, err = run(["msis", "corners", str(p), "--out", str(tmp_path / peak), "--plots", "0", "--peak", peak], capsys)
+        assert code in (0, None)
+        docs[peak] = json.loads((tmp_path / peak / "corners.json").read_text())
+        assert docs[peak]["peak"] == peak
+    r = {k: [c for s in d["scans"] for c in s["corners"]] for k, d in docs.items()}
+    truth = [t for t in tank_corners(sc) if t["in_range"]]
+
+    def hits(cs):
+        return sum(any(math.hypot(c["x_m"] - t["x"], c["y_m"] - t["y"]) < 0.3 for c in cs) for t in truth)
+    assert hits(r["first"]) == 4 and hits(r["highest"]) <= 3
+    code, out, err = run(["msis", "corners", str(p), "--out", str(tmp_path / "bad"), "--peak", "top"], capsys)
+    assert one_line_error(code, err)

@@ -102,15 +102,22 @@ def eval_msis_tanks(
     seed: int = typer.Option(1, "--seed", min=0),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
     out: Optional[Path] = typer.Option(None, "--out", help="also write eval_msis_tanks.json here"),
+    scene: str = typer.Option("", "--scene", help="FIELD=NUMBER,... every tank takes instead of its random draw, "
+                              "e.g. trail_m=0.4,floor_m=0 (a sweep outside the simulator's ranges)"),
 ):
     """The corner chain on tank scenes of the second simulator (sonarkit.sim.tank, written apart
     from the first): each scene's full turn as a Ping360 byte stream, read back and put through the
     chain's defaults; per cell of wall material x corner echo x head step, every corner counted."""
-    from ..eval.msis_tanks import evaluate_tanks, tank_cells, tanks_table
+    from ..eval.msis_tanks import evaluate_tanks, scene_overrides, tank_cells, tanks_table
 
     if scenes < 1:
         raise InputError("--scenes must be at least 1")
-    _cross_check(scenes * len(tank_cells()), "tank scenes", lambda prog: evaluate_tanks(scenes, seed, progress=prog),
+    try:
+        ov = scene_overrides(scene)
+    except ValueError as e:
+        raise InputError(f"--scene {e}") from None
+    _cross_check(scenes * len(tank_cells()), "tank scenes",
+                 lambda prog: evaluate_tanks(scenes, seed, progress=prog, overrides=ov),
                  tanks_table, out, "eval_msis_tanks.json", json_out)
 
 

@@ -23,6 +23,7 @@ DEFAULT_PLOTS = 4
 
 SEGMENTS = ("max", "local_maxima", "cfar")
 LEVELS = ("noise", "fixed")
+PEAKS = ("first", "highest")
 SCAN_MODES = ("auto", "full", "sector")
 FRAMES = ("first", "middle", "last")
 
@@ -31,11 +32,13 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
                 object_db: Optional[float] = None, blanking_m: Optional[float] = None,
                 db_per_count: Optional[float] = None, window: Optional[int] = None,
                 max_span_m: Optional[float] = None, angles: Optional[str] = None, level: Optional[str] = None,
-                keep_partial: bool = False):
+                keep_partial: bool = False, peak: Optional[str] = None):
     """The chain's parameters from the options (``None``: the library's default, so that the
     default method, segmentation and levels are defined once, in :mod:`sonarkit.msis`), checked
     with one-line errors. ``object_db`` given without ``level`` means the fixed level (the user
-    asked for a dB threshold). Returns ``(MsisParams, ScanParams)``."""
+    asked for a dB threshold), which also takes each beam's highest bin as document A does unless
+    ``peak`` says otherwise (``"first"``: the echo's first peak, the library's default;
+    ``"highest"``: the highest bin). Returns ``(MsisParams, ScanParams)``."""
     from dataclasses import replace
 
     from ..msis.pipeline import METHODS, MsisParams
@@ -61,9 +64,14 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
         warnings.warn(f"--window and --max-span set the sliding window's corners; with --method {method} "
                       "they change nothing")
     seg = {"method": segment, "db_per_count": db_per_count}
+    if peak is not None:
+        seg["first_peak_share"] = 0.0 if check_choice("--peak", peak, PEAKS) == "highest" \
+            else type(p.segment)().first_peak_share
     if level is not None or object_db is not None:
         if level == "fixed" or (level is None and object_db is not None):
             seg["auto_blanking"] = False          # the document's levels and its fixed blanking
+            if peak is None:
+                seg["first_peak_share"] = 0.0     # and its highest return of each beam
         if hasattr(p.segment, "level"):
             seg["level"] = check_choice("--level", level if level is not None else "fixed", LEVELS)
         elif level is not None:
@@ -106,7 +114,7 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
                 say: Callable = echo, object_db: Optional[float] = None, blanking_m: Optional[float] = None,
                 db_per_count: Optional[float] = None, window: Optional[int] = None,
                 max_span_m: Optional[float] = None, angles: Optional[str] = None,
-                level: Optional[str] = None, keep_partial: bool = False) -> dict:
+                level: Optional[str] = None, keep_partial: bool = False, peak: Optional[str] = None) -> dict:
     """Corners and walls of every scan of a recording into ``out`` (staged: corners.json,
     corners.csv, the first ``plots`` scans' PNGs and an overview PNG; ``plots`` -1: every scan,
     0: no PNG; ``keep_partial``: partial turns and sweeps too, ``"complete": false``). Returns the
@@ -118,7 +126,7 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
     from ..msis.scans import ScanAssembler
 
     params, scan_params = msis_params(method, segment, scan_mode, frame, object_db, blanking_m, db_per_count,
-                                      window, max_span_m, angles, level, keep_partial=keep_partial)
+                                      window, max_span_m, angles, level, keep_partial=keep_partial, peak=peak)
     _check_plots(plots)
     check_out_dir(out)
     track = PoseTrack.from_csv(pose) if pose is not None else None
@@ -187,6 +195,7 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
             plot_overview(stage / OVERVIEW_PNG, records, title=f"{Path(input).name}: {len(records)} scans")
         doc = {"input": str(input), "method": params.method, "frame": params.frame, "segment": params.segment.method,
                "object_db": params.segment.object_db, "level": getattr(params.segment, "level", "fixed"),
+               "peak": "first" if params.segment.first_peak_share > 0 else "highest",
                "n_beams_read": n_beams,
                "n_partial_scans_dropped": asm.n_partial_dropped, "scans": records}
         write_json(stage / "corners.json", doc)
@@ -202,7 +211,7 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
              segment: Optional[str] = None, scan_mode: str = "auto", max_scans: int = 0,
              idle_timeout_s: float = 10.0, plots: int = DEFAULT_PLOTS, say: Callable = echo,
              queue_chunks: Optional[int] = None, level: Optional[str] = None,
-             object_db: Optional[float] = None) -> int:
+             object_db: Optional[float] = None, peak: Optional[str] = None) -> int:
     """Corners of a live stream, scan by scan: one JSON line per completed scan appended to
     ``out/corners.jsonl`` (each line written whole and flushed; the first scan's replaces an
     earlier run's file), the first ``plots`` scans' PNGs
@@ -216,7 +225,7 @@ def run_live(source: str, out: Path, format: str = "ping360", method: Optional[s
     from ..msis.report import plot_overview, plot_scan, scan_record
     from ..msis.scans import assemble_scans
 
-    params, scan_params = msis_params(method, segment, scan_mode, object_db=object_db, level=level)
+    params, scan_params = msis_params(method, segment, scan_mode, object_db=object_db, level=level, peak=peak)
     check_choice("--format", format, ("ping360", "seanet"))
     check_finite("--idle-timeout", idle_timeout_s, positive=True)
     _check_plots(plots)
@@ -316,6 +325,7 @@ def msis_corners(
     scan_mode: str = typer.Option("auto", "--scan-mode", help="auto | full | sector"),
     level: Optional[str] = typer.Option(None, "--level", help="noise (each scan's own noise floor; the default) | fixed (--object-db)"),
     object_db: Optional[float] = typer.Option(None, "--object-db", help="fixed object threshold, dB (document A: 22; implies --level fixed)"),
+    peak: Optional[str] = typer.Option(None, "--peak", help="first (each beam's strongest echo's first peak; the default) | highest (its highest bin, document A; the default with --level fixed)"),
     blanking: Optional[float] = typer.Option(None, "--blanking", help="fixed blanking range, m (default: where each scan's ringing ends, at most document A's 2 m; never over 20 % of the range)"),
     db_per_count: Optional[float] = typer.Option(None, "--db-per-count", help="dB per stored count (default: the reader's, 80/255)"),
     window: Optional[int] = typer.Option(None, "--window", help="sliding window W, odd (document A: 13)"),
@@ -328,7 +338,7 @@ def msis_corners(
     run_corners(input=input, out=out, format=format, pose=pose, method=method, frame=frame, segment=segment,
                 scan_mode=scan_mode, plots=plots, object_db=object_db, blanking_m=blanking,
                 db_per_count=db_per_count, window=window, max_span_m=max_span, angles=angles, level=level,
-                keep_partial=keep_partial)
+                keep_partial=keep_partial, peak=peak)
 
 
 @msis_app.command("live")
@@ -341,10 +351,12 @@ def msis_live(
     scan_mode: str = typer.Option("auto", "--scan-mode", help="auto | full | sector"),
     level: Optional[str] = typer.Option(None, "--level", help="noise | fixed (default: as msis corners)"),
     object_db: Optional[float] = typer.Option(None, "--object-db", help="fixed object threshold, dB (implies --level fixed)"),
+    peak: Optional[str] = typer.Option(None, "--peak", help="first | highest (default: as msis corners)"),
     max_scans: int = typer.Option(0, "--max-scans", min=0, help="stop after N scans (0: until the stream ends)"),
     idle_timeout: float = typer.Option(10.0, "--idle-timeout", help="end when no byte arrives for this many seconds"),
     plots: int = typer.Option(DEFAULT_PLOTS, "--plots", help="a PNG for each of the first N scans, plus overview.png at the end (-1: every scan; 0: no PNG)"),
 ):
     """Corners of a live MSIS stream, scan by scan, as the head turns (sonarkit only listens)."""
     run_live(source=source, out=out, format=format, method=method, segment=segment, scan_mode=scan_mode,
-             max_scans=max_scans, idle_timeout_s=idle_timeout, plots=plots, level=level, object_db=object_db)
+             max_scans=max_scans, idle_timeout_s=idle_timeout, plots=plots, level=level, object_db=object_db,
+             peak=peak)

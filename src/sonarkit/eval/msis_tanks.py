@@ -24,7 +24,7 @@ import numpy as np
 
 from .harness import pct as _pct
 
-__all__ = ["evaluate_tanks", "tank_cells", "tank_scene", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
+__all__ = ["evaluate_tanks", "scene_overrides", "tank_cells", "tank_scene", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
 
 TOL_M = 0.3
 TOL_TIGHT_M = 0.2
@@ -43,6 +43,8 @@ def _variants() -> dict:
             "walls_no_spread_cap": MsisParams(segment=SegmentParams(spread_segments=1)),
             "walls_no_floor_rule": MsisParams(segment=SegmentParams(dering_rings=False)),
             "walls_no_link": MsisParams(segment=SegmentParams(link_k=0.0)),
+            "walls_highest_bin": MsisParams(segment=SegmentParams(first_peak_share=0.0)),
+            "walls_spread_floor_4": MsisParams(segment=SegmentParams(min_spread=0.015)),
             "walls_before": MsisParams(segment=SegmentParams(spread_segments=1, dering_rings=False, link_k=0.0)),
             "window": MsisParams(method="window")}
 
@@ -51,6 +53,8 @@ VARIANT_NOTES = {"walls": "default",
                  "walls_no_spread_cap": "noise spread over whole beams only (no range-segment cap)",
                  "walls_no_floor_rule": "no floor rule (an echo from one range on every bearing counted as noise)",
                  "walls_no_link": "no returns linked from beam to beam",
+                 "walls_highest_bin": "each beam's highest bin (document A), not its echo's first peak",
+                 "walls_spread_floor_4": "the noise spread floored at 4 counts (1.5 % of 255; 1.5 counts now)",
                  "walls_before": "neither level rule nor linking (the levels before this check)",
                  "window": "document A's sliding window, noise levels"}
 
@@ -63,10 +67,46 @@ def _match(found, truth, tol):
     return m["n_hit"], m["n_false"]
 
 
-def tank_scene(seed: int, ci: int, k: int, cell: Optional[dict] = None):
+def scene_overrides(text: str) -> dict:
+    """``"trail_m=0.4,floor_m=0"`` as ``{"trail_m": 0.4, "floor_m": 0.0}``: numeric fields of
+    :class:`~sonarkit.sim.tank.TankScene` that every scene of an evaluation takes instead of its
+    random draw (a sweep outside the simulator's ranges). ValueError naming the bad entry."""
+    import dataclasses
+
+    from ..sim.tank import TankScene
+
+    kinds = {f.name: f.type for f in dataclasses.fields(TankScene)}
+    # the tank's size stays drawn: the head is placed inside it
+    numeric = {n for n, t in kinds.items() if t in ("float", "int", float, int)} - {"length_m", "width_m"}
+    out: dict = {}
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        name, eq, val = part.partition("=")
+        name = name.strip()
+        if not eq or name not in numeric:
+            raise ValueError(f"{part!r}: expected FIELD=NUMBER with FIELD one of {', '.join(sorted(numeric))}")
+        try:
+            num = float(val)
+        except ValueError:
+            raise ValueError(f"{part!r}: {val.strip()!r} is not a number") from None
+        if not np.isfinite(num):
+            raise ValueError(f"{part!r}: the value must be finite")
+        out[name] = int(num) if kinds[name] in ("int", int) else num
+    try:                                  # the scene's own checks (a step of at least a gradian, ...)
+        dataclasses.replace(TankScene(length_m=5.0, width_m=5.0, sensor_xy=(2.5, 2.5), heading_rad=0.0), **out)
+    except ValueError as e:
+        raise ValueError(f"{text!r}: {e}") from None
+    return out
+
+
+def tank_scene(seed: int, ci: int, k: int, cell: Optional[dict] = None, overrides: Optional[dict] = None):
     """Scene ``k`` of cell ``ci`` (:func:`tank_cells`) as the evaluation draws it: ``(scans,
     truth)``, the scans read back from its Ping360 byte stream and its corners within range
-    (:func:`~sonarkit.sim.tank.tank_corners`)."""
+    (:func:`~sonarkit.sim.tank.tank_corners`). ``overrides``: scene fields set after the draw
+    (:func:`scene_overrides`)."""
+    import dataclasses
+
     from ..io.ping360 import read as read_ping360
     from ..msis.scans import assemble_scans
     from ..sim.tank import random_tank, tank_bytes, tank_corners
@@ -74,6 +114,8 @@ def tank_scene(seed: int, ci: int, k: int, cell: Optional[dict] = None):
     cell = cell if cell is not None else tank_cells()[ci]
     rng = np.random.default_rng([seed, ci, k])
     sc = random_tank(rng, cell["material"], cell["glint"], cell["step_grad"])
+    if overrides:
+        sc = dataclasses.replace(sc, **overrides)
     data, info = tank_bytes(sc, rng, info=True)
     fd, path = tempfile.mkstemp(suffix=".ping360")
     try:
@@ -88,8 +130,8 @@ def tank_scene(seed: int, ci: int, k: int, cell: Optional[dict] = None):
 def _one(job) -> dict:
     from ..msis.pipeline import process_scan
 
-    ci, cell, k, seed = job
-    scans, truth = tank_scene(seed, ci, k, cell)
+    ci, cell, k, seed, overrides = job
+    scans, truth = tank_scene(seed, ci, k, cell, overrides)
     det = [t for t in truth if t["detectable"]]
     out = {"cell": ci, "n_true": len(truth), "n_detectable": len(det), "n_scans": len(scans), "variants": {}}
     for name, p in _variants().items():
@@ -103,11 +145,13 @@ def _one(job) -> dict:
 
 
 def evaluate_tanks(n_per_cell: int = 30, seed: int = 1, progress: Optional[Callable[[int, int], None]] = None,
-                   cells: Optional[list] = None) -> dict:
+                   cells: Optional[list] = None, overrides: Optional[dict] = None) -> dict:
     """Run every cell of :func:`tank_cells` (or ``cells``) on ``n_per_cell`` random tanks; returns
-    per cell and variant the corners, hits and false detections, and the totals."""
+    per cell and variant the corners, hits and false detections, and the totals. ``overrides``:
+    scene fields every tank takes instead of its draw (:func:`scene_overrides`)."""
     cells = cells if cells is not None else tank_cells()
-    jobs = [(ci, c, k, seed) for ci, c in enumerate(cells) for k in range(n_per_cell)]
+    overrides = dict(overrides or {})
+    jobs = [(ci, c, k, seed, overrides) for ci, c in enumerate(cells) for k in range(n_per_cell)]
     names = list(_variants())
     zero = {"n_true": 0, "n_detectable": 0, "hit": 0, "hit_detectable": 0, "false": 0, "found": 0, "hit_tight": 0,
             "false_tight": 0, "scenes": 0, "no_scan": 0}
@@ -140,14 +184,17 @@ def evaluate_tanks(n_per_cell: int = 30, seed: int = 1, progress: Optional[Calla
             for key in t:
                 t[key] += acc[ci][v][key]
         totals[v] = rates(t)
-    return {"simulator": "sonarkit.sim.tank", "n_per_cell": n_per_cell, "seed": seed, "tolerance_m": TOL_M,
+    return {"simulator": "sonarkit.sim.tank", "n_per_cell": n_per_cell, "seed": seed, "overrides": overrides,
+            "tolerance_m": TOL_M,
             "tight_tolerance_m": TOL_TIGHT_M, "cells": out_cells, "totals": totals,
             "variant_notes": VARIANT_NOTES}
 
 
 def tanks_table(res: dict) -> str:
     """The evaluation as Markdown tables: per cell the default, then every variant over all cells."""
-    lines = [f"Tank scenes of the second simulator ({res['n_per_cell']} a cell, seed {res['seed']}); "
+    ov = res.get("overrides") or {}
+    lines = [f"Tank scenes of the second simulator ({res['n_per_cell']} a cell, seed {res['seed']}"
+             + (", every scene with " + ", ".join(f"{k}={v}" for k, v in ov.items()) if ov else "") + "); "
              f"found within {res['tolerance_m']} m (within {res['tight_tolerance_m']} m beside it); detectable: both "
              "walls echo 10 dB over the noise floor along at least 0.5 m:",
              "", "| cell | corners (detectable) | walls: found, of all | of detectable | false | within 0.2 m "

@@ -19,9 +19,12 @@ Beyond the document:
   and any head gain: per beam, the median of the bins beyond the blanking (the noise floor of that
   beam) plus ``noise_k`` times the scan's noise spread (the median over beams of the distance
   from a beam's median to its 90th percentile), with a floor of ``min_spread`` (fraction of the
-  full scale) for noise-free or clipped data. Any monotone affine change of the stored values
+  full scale) for noise-free or clipped data. Any increasing affine change of the stored values
   (a gain in dB, another dB-per-count scale, an offset) moves the levels with the data, so the
   same bins are kept. ``level="fixed"`` is the document's 13 / 22 dB.
+* ``first_peak_share``: a beam's return is the first peak of its strongest echo, not that echo's
+  highest bin: an echo trailing far behind a wall's face (a long pulse, a rough face) has its
+  highest speckle anywhere along the trail.
 * ``method="local_maxima"`` keeps up to ``max_returns`` local maxima per beam (Ribas 2008 keeps
   the local maxima of each beam), separated by at least ``min_separation_m``;
 * :func:`cfar_mask` -- cell-averaging CFAR along each beam, an adaptive threshold that follows
@@ -73,8 +76,12 @@ class SegmentParams:
         msis`` across echo models and gains: for Rayleigh speckle on the 0..80 dB scale one spread
         is about 5 dB, so 4 spreads is about 20 dB above the floor's median, close to the document's
         22 dB against its 13 dB noise threshold at the nominal gain).
-    min_spread: the smallest spread, as a fraction of the data's full scale (1.5 %: 4 counts
-        of 255), so that noise-free or zero-clipped data still need a real echo.
+    min_spread: the smallest spread, as a fraction of the data's full scale (0.6 %: 1.5 counts
+        of 255), so that noise-free or zero-clipped data still need a real echo. It had been 1.5 %
+        (4 counts): a head storing one count a dB (an uncalibrated Ping360 at a low gain setting)
+        shows a noise spread of 2 counts after the 5-bin average, so the floor, not the noise, set
+        its level, 15 dB over the noise instead of 8, and the second simulator's tanks at one count
+        a dB lost a quarter of their corners (ours, issue 5; README, *A second simulator*).
     spread_segments, spread_segment_factor: (ours, issue 5's cross-check) the spread is at most
         ``spread_segment_factor`` (1.5) times the median over beams and ``spread_segments`` (8)
         range segments of each segment's own 90th percentile less its median (1 segment: no cap).
@@ -95,6 +102,20 @@ class SegmentParams:
     subbin: refine each return's range by a parabola through its bin and the two neighbours
         (beyond the document: the 1.7 cm bins of a 10 m / 600-bin scan otherwise quantise the
         range, which the window test's angles feel at the innermost pairs).
+    first_peak_share, echo_share, echo_gap_bins, first_peak_min_m: (ours, issue 5; ``method``
+        "max" and "cfar"; ``first_peak_share`` 0: the document's highest bin) a beam's return is the
+        first local maximum, from the sonar, of the echo holding its highest bin that reaches
+        ``first_peak_share`` (0.85) of that bin's excess over the beam's noise floor (over its object
+        level with ``level="fixed"``), when it lies at least ``first_peak_min_m`` (5 cm) before that
+        bin (a thin echo keeps its highest bin). The echo is the run of bins towards the sonar from
+        the highest one at ``echo_share`` (0.5) of that excess or more, across at most
+        ``echo_gap_bins`` (2) bins under it at a time. The document keeps the highest bin; where the echo trails far behind
+        the wall's face (a long pulse, a rough face: an exponential trail of 0.4 m on the second
+        simulator) the speckle puts that bin anywhere along the trail, the returns scatter over
+        half a metre and the walls are lost. On the second simulator's tanks with trails of 0.25 /
+        0.4 / 0.6 m (120 scenes each, no floor echo) 96.3 / 87.3 / 78.7 % of the corners were
+        found instead of 95.2 / 84.4 / 65.0 %; on its ordinary scenes (trails of 2-15 cm) and our
+        own simulator the figures stay within a few corners (README, *Accuracy*).
     dering, dering_k, dering_min_beams: (beyond the document, the default with ``level="noise"``
         and ``auto_blanking``) look inside the ringing as well (:func:`dering`): the ringing is the
         same in every beam at a range, a wall is not, so inside the blanking each bin is compared
@@ -142,7 +163,7 @@ class SegmentParams:
     ring_smile_r2: float = 0.5
     level: str = "noise"
     noise_k: float = 4.0
-    min_spread: float = 0.015
+    min_spread: float = 0.006
     spread_segments: int = 8
     spread_segment_factor: float = 1.5
     noise_db: float = 13.0
@@ -152,6 +173,10 @@ class SegmentParams:
     max_returns: int = 3
     min_separation_m: float = 0.3
     subbin: bool = True
+    first_peak_share: float = 0.85
+    echo_share: float = 0.5
+    echo_gap_bins: int = 2
+    first_peak_min_m: float = 0.05
     cfar_train: int = 48
     cfar_guard: int = 12
     cfar_pfa: float = 1e-3
@@ -1101,6 +1126,8 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
     thr, blank = levels if levels is not None else scan_levels(scan, params)
     fb = first_bin(scan.ranges, blank)
     img = scan.intensities
+    if floor is None and params.level == "noise" and params.first_peak_share > 0 and params.method != "local_maxima":
+        floor = noise_levels(scan, params)[0]
     if params.method == "max":
         cols = _max_per_beam(img, fb, thr)
         if link and links_apply(params):
@@ -1118,7 +1145,58 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
         cols = cols[rows]
     else:
         raise ValueError(f"SegmentParams.method must be max, local_maxima or cfar, not {params.method!r}")
+    if params.method != "local_maxima":
+        cols = first_peaks(img, rows, cols, floor if floor is not None else thr, fb, params, float(scan.bin_length))
     return _returns(scan, params, rows, cols, blank)
+
+
+@njit(cache=True)
+def _first_peaks_nb(img, rows, cols, base, first_bin, gap, share_echo, share_peak, min_shift):
+    out = cols.copy()
+    m = img.shape[1]
+    for n in range(len(rows)):
+        i = rows[n]
+        j = cols[n]
+        v = float(img[i, j])
+        if not v > base[n]:
+            continue
+        lo_v = base[n] + share_echo * (v - base[n])
+        hi_v = base[n] + share_peak * (v - base[n])
+        start = j                     # the echo's nearest bin at lo_v or more
+        k = j
+        g = 0
+        while k - 1 >= first_bin:
+            k -= 1
+            if float(img[i, k]) >= lo_v:
+                start = k
+                g = 0
+            else:
+                g += 1
+                if g > gap:
+                    break
+        for kk in range(start, j - min_shift + 1):
+            c = float(img[i, kk])
+            if c >= hi_v and c >= float(img[i, kk + 1]) and (kk == 0 or c >= float(img[i, kk - 1])):
+                out[n] = kk
+                break
+    return out
+
+
+def first_peaks(img: np.ndarray, rows, cols, base, first_bin_: int, params: SegmentParams = SegmentParams(),
+                bin_m: float = 0.0) -> np.ndarray:
+    """The bins of the returns (``rows``, peak bins ``cols``) moved to the first peak of their echo
+    (``SegmentParams.first_peak_share``; ``base``: each beam's noise floor, or object level, a value
+    or one per row of ``img``; ``bin_m``: the bins' length, which ``first_peak_min_m`` needs, 0: a
+    move of any length). ``cols`` itself when the share is 0."""
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    if not params.first_peak_share > 0 or len(rows) == 0 or img.ndim != 2:
+        return cols
+    b = np.asarray(base, dtype=np.float64)
+    b = np.broadcast_to(b, (img.shape[0],))[rows] if b.ndim == 0 or b.shape == (img.shape[0],) else np.full(len(rows), float(np.median(b)))
+    shift = max(1, int(math.ceil(params.first_peak_min_m / bin_m - 1e-9))) if bin_m > 0 else 1
+    return _first_peaks_nb(np.ascontiguousarray(img), rows, cols, np.ascontiguousarray(b), int(first_bin_),
+                           int(params.echo_gap_bins), float(params.echo_share), float(params.first_peak_share), shift)
 
 
 def _returns(scan: PolarImage, params: SegmentParams, rows, cols, blank: float) -> Returns:
@@ -1144,6 +1222,11 @@ def link_returns(scan: PolarImage, ret: Returns, params: SegmentParams = Segment
     new = _linked_cols(scan, params, cols, first_bin(scan.ranges, ret.blanking_m), thr, floor)
     if np.array_equal(new, cols):
         return ret
+    # the added returns' bins moved to their echo's first peak (the others have been)
+    added = np.nonzero((new >= 0) & (cols < 0))[0]
+    if len(added) and params.method != "local_maxima":
+        new[added] = first_peaks(scan.intensities, added, new[added], floor if floor is not None else thr,
+                                 first_bin(scan.ranges, ret.blanking_m), params, float(scan.bin_length))
     rows = np.nonzero(new >= 0)[0]
     return _returns(scan, params, rows, new[rows], ret.blanking_m)
 

@@ -22,7 +22,9 @@ with :mod:`sonarkit.sim.msis`, and it draws its physics differently on purpose:
 * **receiver**: spherical spreading partly compensated by a range gain (``tvg`` share of the
   40 log r), the head's gain in dB, speckle as exponential power on echoes and noise, a transmit
   ring over the first decimetres, and the Ping360's uncalibrated 8-bit counts (``counts_per_db``
-  counts a dB above a noise floor of ``floor_counts`` counts).
+  counts a dB above a noise floor of ``floor_counts`` counts; :func:`random_tank` draws 1-5 counts
+  a dB, 2-5 before the sixteenth session of 2026-12-25 found the chain's smallest noise spread set
+  in counts, which at one count a dB outgrew the noise's).
 
 Angles as the Ping360 gives them: gradians from the head's ahead mark, clockwise seen from above;
 the truth is in the sensor frame (x ahead, y starboard, metres), as the chain reports corners.
@@ -313,7 +315,7 @@ def random_tank(rng: np.random.Generator, material: str = "mixed", glint: str = 
                      reflectivity_db=tuple(float(v) for v in rng.uniform(-6, 0, 4)), glint=g,
                      step_grad=int(step_grad or rng.choice([1, 2])), n_samples=600, range_m=range_m,
                      gain_db=float(rng.uniform(-6, 6)) if math.isnan(gain_db) else float(gain_db),
-                     tvg=float(rng.uniform(0.6, 1.0)), counts_per_db=float(rng.uniform(2.0, 5.0)),
+                     tvg=float(rng.uniform(0.6, 1.0)), counts_per_db=float(rng.uniform(1.0, 5.0)),
                      floor_counts=float(rng.uniform(5, 30)), snr_db=float(rng.uniform(25, 40)),
                      trail_m=float(rng.uniform(0.02, 0.15)), ring_m=float(rng.uniform(0.3, 0.8)),
                      floor_m=float(rng.uniform(1.5, 6.0)) if rng.random() < 0.5 else 0.0,
