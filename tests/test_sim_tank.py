@@ -333,14 +333,19 @@ def test_one_count_a_db_gets_the_level_of_three_counts_a_db():
     assert margins[1.0, 0.015] > margins[3.0, 0.015] + 4.0          # the old floor: 15 against 8 dB
 
 
-def test_scene_overrides_parse_and_refuse():
+def test_scene_overrides_parse_and_refuse(capsys):
     from sonarkit.eval.msis_tanks import scene_overrides
 
-    assert scene_overrides("trail_m=0.4, floor_m=0,step_grad=2") == {"trail_m": 0.4, "floor_m": 0.0, "step_grad": 2}
-    assert scene_overrides("") == {}
-    for bad in ("trail_m", "length_m=3", "trail_m=x", "step_grad=0", "snr_db=inf"):
+    assert scene_overrides("trail_m=0.4, floor_m=0,n_rays=3") == {"trail_m": 0.4, "floor_m": 0.0, "n_rays": 3}
+    assert scene_overrides("") == {} == scene_overrides(",,")
+    for bad in ("trail_m", "length_m=3", "trail_m=x", "step_grad=2", "glint=1", "snr_db=inf", "n_rays=1.7",
+                "n_samples=100000", "range_m=1000", "trail_m=-1", "counts_per_db=0", "heading_rad=nan",
+                "trail_m=0.4,trail_m=0.5"):
         with pytest.raises(ValueError):
             scene_overrides(bad)
+    for bad in ("trail_m=x", "n_samples=100000", "step_grad=1e20"):
+        code, out, err = run(["eval", "msis-tanks", "--scenes", "1", "--scene", bad], capsys)
+        assert one_line_error(code, err) and "--scene" in err, (bad, err)
     res = evaluate_tanks(1, seed=3, cells=tank_cells()[:2], overrides={"trail_m": 0.3, "floor_m": 0.0})
     assert res["overrides"] == {"trail_m": 0.3, "floor_m": 0.0}
     assert "trail_m=0.3" in tanks_table(res)
@@ -372,3 +377,51 @@ def test_cli_peak_option(tmp_path, capsys):
     assert hits(r["first"]) == 4 and hits(r["highest"]) <= 3
     code, out, err = run(["msis", "corners", str(p), "--out", str(tmp_path / "bad"), "--peak", "top"], capsys)
     assert one_line_error(code, err)
+
+
+def test_first_peak_is_no_flat_step_and_no_brighter_bin():
+    from sonarkit.msis.segment import first_peaks
+
+    row = np.full(300, 10.0)
+    row[100:111] = [90, 90, 92, 93, 94, 95, 96, 97, 98, 99, 100]     # rising to its highest bin, flat at first
+    row[111:140] = 60.0
+    assert first_peaks(row[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [110]
+    # a flat top is a peak at its first bin
+    top = row.copy()
+    top[100:106] = [90, 99, 99, 99, 97, 95]
+    assert first_peaks(top[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [101]
+    # a return that is not its beam's highest bin (a linked or CFAR return) keeps off a brighter echo
+    bright = row.copy()
+    bright[95:100] = 200.0
+    assert first_peaks(bright[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [110]
+    # the bin at the blanking's edge has no nearer neighbour to compare with
+    edge = np.full(60, 10.0)
+    edge[:20] = 200.0                      # ringing inside the blanking (bins 0-19)
+    edge[20:40] = [95, 90, 85, 85, 100] + [60.0] * 15
+    assert first_peaks(edge[None, :], [0], [24], 10.0, 20, SegmentParams()).tolist() == [20]
+    with pytest.raises(ValueError):
+        first_peaks(row[None, :], [0], [110], np.ones(3), 20, SegmentParams())
+
+
+def test_linked_returns_move_alike_on_both_paths():
+    """segment_beams with linking, and without it then link_returns (the pipeline takes either,
+    as rings are found or not), give the same returns; link_returns finds the floor itself."""
+    from sonarkit.eval.msis_tanks import tank_scene
+    from sonarkit.msis.pipeline import DEFAULT_AVERAGE
+    from sonarkit.msis.segment import dering, link_returns, scan_levels
+
+    p = SegmentParams()
+    n_linked = 0
+    for k in range(3):
+        scans, _ = tank_scene(1, 0, k, overrides={"trail_m": 0.4, "floor_m": 0.0})
+        scan = dataclasses.replace(scans[0], intensities=average_image(scans[0].intensities, DEFAULT_AVERAGE["walls"]))
+        nl = noise_levels(scan, p)
+        s2, lv = dering(scan, scan_levels(scan, p, noise=nl), p, noise=nl)
+        one = segment_beams(s2, p, lv, floor=nl[0], link=True)
+        base = segment_beams(s2, p, lv, floor=nl[0], link=False)
+        two = link_returns(s2, base, p, lv, floor=nl[0])
+        three = link_returns(s2, base, p, lv)
+        assert one.beam.tolist() == two.beam.tolist() == three.beam.tolist()
+        assert one.bin.tolist() == two.bin.tolist() == three.bin.tolist()
+        n_linked += len(one) - len(base)
+    assert n_linked > 0

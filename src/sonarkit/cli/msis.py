@@ -64,6 +64,9 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
         warnings.warn(f"--window and --max-span set the sliding window's corners; with --method {method} "
                       "they change nothing")
     seg = {"method": segment, "db_per_count": db_per_count}
+    if peak is not None and segment == "local_maxima":
+        warnings.warn("--peak chooses each beam's one return; with --segment local_maxima (every local maximum) "
+                      "it changes nothing")
     if peak is not None:
         seg["first_peak_share"] = 0.0 if check_choice("--peak", peak, PEAKS) == "highest" \
             else type(p.segment)().first_peak_share
@@ -195,7 +198,8 @@ def run_corners(input: Path, out: Path, format: Optional[str] = None, pose: Opti
             plot_overview(stage / OVERVIEW_PNG, records, title=f"{Path(input).name}: {len(records)} scans")
         doc = {"input": str(input), "method": params.method, "frame": params.frame, "segment": params.segment.method,
                "object_db": params.segment.object_db, "level": getattr(params.segment, "level", "fixed"),
-               "peak": "first" if params.segment.first_peak_share > 0 else "highest",
+               "peak": ("local maxima" if params.segment.method == "local_maxima"
+                        else "first" if params.segment.first_peak_share > 0 else "highest"),
                "n_beams_read": n_beams,
                "n_partial_scans_dropped": asm.n_partial_dropped, "scans": records}
         write_json(stage / "corners.json", doc)

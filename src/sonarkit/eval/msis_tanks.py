@@ -24,7 +24,7 @@ import numpy as np
 
 from .harness import pct as _pct
 
-__all__ = ["evaluate_tanks", "scene_overrides", "tank_cells", "tank_scene", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
+__all__ = ["SCENE_LIMITS", "evaluate_tanks", "scene_overrides", "tank_cells", "tank_scene", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
 
 TOL_M = 0.3
 TOL_TIGHT_M = 0.2
@@ -67,17 +67,29 @@ def _match(found, truth, tol):
     return m["n_hit"], m["n_false"]
 
 
+#: the :class:`~sonarkit.sim.tank.TankScene` fields an evaluation's scenes may be given
+#: (:func:`scene_overrides`) and the values they may take, inclusive: the receiver's and the echoes'
+#: settings (the tank's size, which the head's place depends on, and the cells' own corner echo and
+#: step stay as drawn); a Ping360 stores at most 1200 samples a ping
+SCENE_LIMITS = {"heading_rad": (-10.0, 10.0), "corner_m": (0.0, 2.0), "range_m": (0.5, 50.0), "n_samples": (50, 1200),
+                "gain_db": (-40.0, 40.0), "tvg": (0.0, 1.5), "counts_per_db": (0.1, 20.0), "floor_counts": (0.0, 200.0),
+                "snr_db": (0.0, 80.0), "trail_m": (0.0, 3.0), "beam_deg": (0.2, 20.0), "n_rays": (1, 99),
+                "ring_m": (0.0, 5.0), "ring_db": (0.0, 80.0), "floor_m": (0.0, 50.0), "floor_db": (0.0, 60.0),
+                "floor_decay_m": (0.01, 50.0), "ghost_factor": (0.0, 5.0), "ghost_db": (-80.0, 20.0)}
+
+
 def scene_overrides(text: str) -> dict:
-    """``"trail_m=0.4,floor_m=0"`` as ``{"trail_m": 0.4, "floor_m": 0.0}``: numeric fields of
+    """``"trail_m=0.4,floor_m=0"`` as ``{"trail_m": 0.4, "floor_m": 0.0}``: fields of
     :class:`~sonarkit.sim.tank.TankScene` that every scene of an evaluation takes instead of its
-    random draw (a sweep outside the simulator's ranges). ValueError naming the bad entry."""
+    random draw (a sweep outside the simulator's ranges), within :data:`SCENE_LIMITS`. ValueError
+    naming the bad entry (an unknown or repeated field, not a number, out of its range, a whole
+    number expected)."""
     import dataclasses
 
     from ..sim.tank import TankScene
 
     kinds = {f.name: f.type for f in dataclasses.fields(TankScene)}
-    # the tank's size stays drawn: the head is placed inside it
-    numeric = {n for n, t in kinds.items() if t in ("float", "int", float, int)} - {"length_m", "width_m"}
+    numeric = set(SCENE_LIMITS)
     out: dict = {}
     for part in (p.strip() for p in text.split(",")):
         if not part:
@@ -86,13 +98,19 @@ def scene_overrides(text: str) -> dict:
         name = name.strip()
         if not eq or name not in numeric:
             raise ValueError(f"{part!r}: expected FIELD=NUMBER with FIELD one of {', '.join(sorted(numeric))}")
+        if name in out:
+            raise ValueError(f"{part!r}: {name} is given twice")
         try:
             num = float(val)
         except ValueError:
             raise ValueError(f"{part!r}: {val.strip()!r} is not a number") from None
-        if not np.isfinite(num):
-            raise ValueError(f"{part!r}: the value must be finite")
-        out[name] = int(num) if kinds[name] in ("int", int) else num
+        lo, hi = SCENE_LIMITS[name]
+        if not lo <= num <= hi:
+            raise ValueError(f"{part!r}: {name} must be within {lo:g}..{hi:g}")
+        whole = kinds[name] in ("int", int)
+        if whole and num != int(num):
+            raise ValueError(f"{part!r}: {name} must be a whole number")
+        out[name] = int(num) if whole else num
     try:                                  # the scene's own checks (a step of at least a gradian, ...)
         dataclasses.replace(TankScene(length_m=5.0, width_m=5.0, sensor_xy=(2.5, 2.5), heading_rad=0.0), **out)
     except ValueError as e:

@@ -81,7 +81,8 @@ class SegmentParams:
         (4 counts): a head storing one count a dB (an uncalibrated Ping360 at a low gain setting)
         shows a noise spread of 2 counts after the 5-bin average, so the floor, not the noise, set
         its level, 15 dB over the noise instead of 8, and the second simulator's tanks at one count
-        a dB lost a quarter of their corners (ours, issue 5; README, *A second simulator*).
+        a dB gave 77.3 % of their corners instead of 98.3 % (ours, issue 5; README, *A second
+        simulator*).
     spread_segments, spread_segment_factor: (ours, issue 5's cross-check) the spread is at most
         ``spread_segment_factor`` (1.5) times the median over beams and ``spread_segments`` (8)
         range segments of each segment's own 90th percentile less its median (1 segment: no cap).
@@ -97,7 +98,8 @@ class SegmentParams:
     db_per_count: dB per stored count; ``None`` takes the scan's settings.
     method: ``"max"`` (the document: the highest return of each beam), ``"local_maxima"`` or
         ``"cfar"`` (CA-CFAR detections above the noise threshold, in place of the fixed object
-        threshold, then the highest of them per beam).
+        threshold, then the highest of them per beam); "max" and "cfar" then move each beam's
+        return to its echo's first peak (``first_peak_share``).
     max_returns, min_separation_m: for ``"local_maxima"``.
     subbin: refine each return's range by a parabola through its bin and the two neighbours
         (beyond the document: the 1.7 cm bins of a 10 m / 600-bin scan otherwise quantise the
@@ -113,9 +115,10 @@ class SegmentParams:
         the wall's face (a long pulse, a rough face: an exponential trail of 0.4 m on the second
         simulator) the speckle puts that bin anywhere along the trail, the returns scatter over
         half a metre and the walls are lost. On the second simulator's tanks with trails of 0.25 /
-        0.4 / 0.6 m (120 scenes each, no floor echo) 96.3 / 87.3 / 78.7 % of the corners were
-        found instead of 95.2 / 84.4 / 65.0 %; on its ordinary scenes (trails of 2-15 cm) and our
-        own simulator the figures stay within a few corners (README, *Accuracy*).
+        0.4 / 0.6 m (120 tanks each, no floor echo) 96.7 / 90.4 / 78.1 % of the corners were
+        found instead of 94.0 / 87.7 / 71.0 %; on its ordinary tanks (trails of 2-15 cm) 4 and 10
+        more of 1,440 corners (seeds 1 / 2), on our own simulator 23 and 20 fewer of 7,335 / 7,276
+        (README, *Accuracy* and *A second simulator*).
     dering, dering_k, dering_min_beams: (beyond the document, the default with ``level="noise"``
         and ``auto_blanking``) look inside the ringing as well (:func:`dering`): the ringing is the
         same in every beam at a range, a wall is not, so inside the blanking each bin is compared
@@ -1119,19 +1122,28 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
 
     Document A, "Data segmentation": blanking, the object threshold (the document's 22 dB with
     ``level="fixed"``; each beam's noise floor plus a margin by default), the highest return per
-    beam. ``levels``: the scan's :func:`scan_levels` when already computed; ``floor``: each beam's
-    noise floor (:func:`noise_levels`), for the linked returns' level; ``link``: link returns from
-    beam to beam (``SegmentParams.link_k``, :func:`link_returns`).
+    beam, moved to its echo's first peak (``SegmentParams.first_peak_share``; 0: the highest bin
+    stays). ``levels``: the scan's :func:`scan_levels` when already computed; ``floor``: each
+    beam's noise floor (:func:`noise_levels`; computed when needed and not given), for the linked
+    returns' level and the first peaks; ``link``: link returns from beam to beam
+    (``SegmentParams.link_k``, :func:`link_returns`: ``link=False`` and then :func:`link_returns`
+    give the same returns).
     """
     thr, blank = levels if levels is not None else scan_levels(scan, params)
     fb = first_bin(scan.ranges, blank)
     img = scan.intensities
-    if floor is None and params.level == "noise" and params.first_peak_share > 0 and params.method != "local_maxima":
-        floor = noise_levels(scan, params)[0]
+    base = _peak_base(scan, params, thr, floor)
     if params.method == "max":
         cols = _max_per_beam(img, fb, thr)
+        rows = np.nonzero(cols >= 0)[0]
+        cols[rows] = first_peaks(img, rows, cols[rows], base, fb, params, float(scan.bin_length))
         if link and links_apply(params):
-            cols = _linked_cols(scan, params, cols, fb, thr, floor)
+            if floor is None and params.level == "noise":
+                floor = noise_levels(scan, params)[0]
+            new = _linked_cols(scan, params, cols, fb, thr, floor)
+            added = np.nonzero((new >= 0) & (cols < 0))[0]
+            new[added] = first_peaks(img, added, new[added], base, fb, params, float(scan.bin_length))
+            cols = new
         rows = np.nonzero(cols >= 0)[0]
         cols = cols[rows]
     elif params.method == "local_maxima":
@@ -1145,13 +1157,27 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
         cols = cols[rows]
     else:
         raise ValueError(f"SegmentParams.method must be max, local_maxima or cfar, not {params.method!r}")
-    if params.method != "local_maxima":
-        cols = first_peaks(img, rows, cols, floor if floor is not None else thr, fb, params, float(scan.bin_length))
+    if params.method == "cfar":
+        cols = first_peaks(img, rows, cols, base, fb, params, float(scan.bin_length))
     return _returns(scan, params, rows, cols, blank)
+
+
+def _peak_base(scan: PolarImage, params: SegmentParams, thr, floor):
+    """What :func:`first_peaks` measures an echo's excess from: each beam's noise floor with the
+    noise levels (``floor``, or computed), the document's 13 dB noise threshold with the fixed
+    ones. None when first peaks are off or do not apply (``local_maxima``)."""
+    if not params.first_peak_share > 0 or params.method == "local_maxima":
+        return None
+    if params.level == "noise":
+        return floor if floor is not None else noise_levels(scan, params)[0]
+    return counts_threshold(params.noise_db, _db_per_count(scan, params), _db_offset(scan, params))
 
 
 @njit(cache=True)
 def _first_peaks_nb(img, rows, cols, base, first_bin, gap, share_echo, share_peak, min_shift):
+    """:func:`first_peaks`' loop. A peak is a bin (or the first of a run of equal bins) over its
+    nearer neighbour (or at ``first_bin``) whose run is followed by a lower bin; it is no brighter
+    than the return's own bin (a linked or CFAR return does not jump to a brighter echo)."""
     out = cols.copy()
     m = img.shape[1]
     for n in range(len(rows)):
@@ -1176,7 +1202,12 @@ def _first_peaks_nb(img, rows, cols, base, first_bin, gap, share_echo, share_pea
                     break
         for kk in range(start, j - min_shift + 1):
             c = float(img[i, kk])
-            if c >= hi_v and c >= float(img[i, kk + 1]) and (kk == 0 or c >= float(img[i, kk - 1])):
+            if not (hi_v <= c <= v) or (kk > first_bin and float(img[i, kk - 1]) >= c):
+                continue
+            e = kk                    # the run of equal bins from kk, and the bin after it
+            while e + 1 < m and float(img[i, e + 1]) == c:
+                e += 1
+            if e + 1 >= m or float(img[i, e + 1]) < c:
                 out[n] = kk
                 break
     return out
@@ -1184,16 +1215,19 @@ def _first_peaks_nb(img, rows, cols, base, first_bin, gap, share_echo, share_pea
 
 def first_peaks(img: np.ndarray, rows, cols, base, first_bin_: int, params: SegmentParams = SegmentParams(),
                 bin_m: float = 0.0) -> np.ndarray:
-    """The bins of the returns (``rows``, peak bins ``cols``) moved to the first peak of their echo
-    (``SegmentParams.first_peak_share``; ``base``: each beam's noise floor, or object level, a value
-    or one per row of ``img``; ``bin_m``: the bins' length, which ``first_peak_min_m`` needs, 0: a
-    move of any length). ``cols`` itself when the share is 0."""
+    """The bins of the returns (``rows``, their bins ``cols``) moved to the first peak of their echo
+    (``SegmentParams.first_peak_share``). ``base``: what the echo's excess is measured from, one
+    value or one per row of ``img`` (each beam's noise floor; None: no move); ``bin_m``: the bins'
+    length, which ``first_peak_min_m`` needs (0: a move of any length). ``cols`` itself when the
+    share is 0."""
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
-    if not params.first_peak_share > 0 or len(rows) == 0 or img.ndim != 2:
+    if not params.first_peak_share > 0 or len(rows) == 0 or img.ndim != 2 or base is None:
         return cols
     b = np.asarray(base, dtype=np.float64)
-    b = np.broadcast_to(b, (img.shape[0],))[rows] if b.ndim == 0 or b.shape == (img.shape[0],) else np.full(len(rows), float(np.median(b)))
+    if not (b.ndim == 0 or b.shape == (img.shape[0],)):
+        raise ValueError(f"first_peaks: base must be one value or one per row ({img.shape[0]}), not shape {b.shape}")
+    b = np.broadcast_to(b, (img.shape[0],))[rows]
     shift = max(1, int(math.ceil(params.first_peak_min_m / bin_m - 1e-9))) if bin_m > 0 else 1
     return _first_peaks_nb(np.ascontiguousarray(img), rows, cols, np.ascontiguousarray(b), int(first_bin_),
                            int(params.echo_gap_bins), float(params.echo_share), float(params.first_peak_share), shift)
@@ -1213,20 +1247,23 @@ def _returns(scan: PolarImage, params: SegmentParams, rows, cols, blank: float) 
 def link_returns(scan: PolarImage, ret: Returns, params: SegmentParams = SegmentParams(), levels=None,
                  floor=None) -> Returns:
     """``ret`` (:func:`segment_beams` with ``link=False``, one return a beam) with the returns
-    linked from beam to beam added (``SegmentParams.link_k``); ``ret`` itself when none is."""
+    linked from beam to beam added (``SegmentParams.link_k``), each moved to its echo's first peak
+    as :func:`segment_beams` moves them; ``ret`` itself when none is."""
     if not links_apply(params) or scan.n_beams < 2:
         return ret
     thr = (levels if levels is not None else scan_levels(scan, params))[0]
+    if floor is None:
+        floor = noise_levels(scan, params)[0]
     cols = np.full(scan.n_beams, -1, np.int64)
     cols[ret.beam] = ret.bin
-    new = _linked_cols(scan, params, cols, first_bin(scan.ranges, ret.blanking_m), thr, floor)
+    fb = first_bin(scan.ranges, ret.blanking_m)
+    new = _linked_cols(scan, params, cols, fb, thr, floor)
     if np.array_equal(new, cols):
         return ret
     # the added returns' bins moved to their echo's first peak (the others have been)
     added = np.nonzero((new >= 0) & (cols < 0))[0]
-    if len(added) and params.method != "local_maxima":
-        new[added] = first_peaks(scan.intensities, added, new[added], floor if floor is not None else thr,
-                                 first_bin(scan.ranges, ret.blanking_m), params, float(scan.bin_length))
+    new[added] = first_peaks(scan.intensities, added, new[added], _peak_base(scan, params, thr, floor), fb, params,
+                             float(scan.bin_length))
     rows = np.nonzero(new >= 0)[0]
     return _returns(scan, params, rows, new[rows], ret.blanking_m)
 
