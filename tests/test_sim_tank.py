@@ -394,11 +394,16 @@ def test_first_peak_is_no_flat_step_and_no_brighter_bin():
     bright = row.copy()
     bright[95:100] = 200.0
     assert first_peaks(bright[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [110]
-    # the bin at the blanking's edge has no nearer neighbour to compare with
+    # a ringing tail falling across the blanking's edge (bin 20) is no peak: the wall's bin stays
     edge = np.full(60, 10.0)
     edge[:20] = 200.0                      # ringing inside the blanking (bins 0-19)
     edge[20:40] = [95, 90, 85, 85, 100] + [60.0] * 15
-    assert first_peaks(edge[None, :], [0], [24], 10.0, 20, SegmentParams()).tolist() == [20]
+    assert first_peaks(edge[None, :], [0], [24], 10.0, 20, SegmentParams()).tolist() == [24]
+    # the echo ends before a brighter bin: a bump on a brighter echo's falling flank is not taken
+    flank = np.full(300, 10.0)
+    flank[90:100] = [150, 200, 200, 170, 140, 120, 95, 97, 92, 90]
+    flank[100:111] = [90, 90, 92, 93, 94, 95, 96, 97, 98, 99, 100]
+    assert first_peaks(flank[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [110]
     with pytest.raises(ValueError):
         first_peaks(row[None, :], [0], [110], np.ones(3), 20, SegmentParams())
 

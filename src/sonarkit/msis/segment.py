@@ -107,8 +107,9 @@ class SegmentParams:
     first_peak_share, echo_share, echo_gap_bins, first_peak_min_m: (ours, issue 5; ``method``
         "max" and "cfar"; ``first_peak_share`` 0: the document's highest bin) a beam's return is the
         first local maximum, from the sonar, of the echo holding its highest bin that reaches
-        ``first_peak_share`` (0.85) of that bin's excess over the beam's noise floor (over its object
-        level with ``level="fixed"``), when it lies at least ``first_peak_min_m`` (5 cm) before that
+        ``first_peak_share`` (0.85) of that bin's excess over the beam's noise floor (over the
+        document's 13 dB noise threshold with ``level="fixed"``), when it lies at least
+        ``first_peak_min_m`` (5 cm) before that
         bin (a thin echo keeps its highest bin). The echo is the run of bins towards the sonar from
         the highest one at ``echo_share`` (0.5) of that excess or more, across at most
         ``echo_gap_bins`` (2) bins under it at a time. The document keeps the highest bin; where the echo trails far behind
@@ -1176,8 +1177,9 @@ def _peak_base(scan: PolarImage, params: SegmentParams, thr, floor):
 @njit(cache=True)
 def _first_peaks_nb(img, rows, cols, base, first_bin, gap, share_echo, share_peak, min_shift):
     """:func:`first_peaks`' loop. A peak is a bin (or the first of a run of equal bins) over its
-    nearer neighbour (or at ``first_bin``) whose run is followed by a lower bin; it is no brighter
-    than the return's own bin (a linked or CFAR return does not jump to a brighter echo)."""
+    nearer neighbour (inside the blanking too: a ringing tail falling across the blanking's edge is
+    no peak) whose run is followed by a lower bin or the beam's end. A return whose echo holds a
+    bin brighter than its own (a linked or CFAR return on a brighter echo's flank) stays."""
     out = cols.copy()
     m = img.shape[1]
     for n in range(len(rows)):
@@ -1191,8 +1193,12 @@ def _first_peaks_nb(img, rows, cols, base, first_bin, gap, share_echo, share_pea
         start = j                     # the echo's nearest bin at lo_v or more
         k = j
         g = 0
+        brighter = False
         while k - 1 >= first_bin:
             k -= 1
+            if float(img[i, k]) > v:
+                brighter = True
+                break
             if float(img[i, k]) >= lo_v:
                 start = k
                 g = 0
@@ -1200,9 +1206,11 @@ def _first_peaks_nb(img, rows, cols, base, first_bin, gap, share_echo, share_pea
                 g += 1
                 if g > gap:
                     break
+        if brighter:                  # the return is not its echo's highest bin: it stays
+            continue
         for kk in range(start, j - min_shift + 1):
             c = float(img[i, kk])
-            if not (hi_v <= c <= v) or (kk > first_bin and float(img[i, kk - 1]) >= c):
+            if not (hi_v <= c <= v) or (kk > 0 and float(img[i, kk - 1]) >= c):
                 continue
             e = kk                    # the run of equal bins from kk, and the bin after it
             while e + 1 < m and float(img[i, e + 1]) == c:
