@@ -10,7 +10,7 @@ import pytest
 from clihelp import one_line_error, run
 from sonarkit.eval.msis_tanks import evaluate_tanks, tank_cells, tanks_table
 from sonarkit.io import ping360
-from sonarkit.msis.segment import SegmentParams, average_image, noise_levels, segment_beams
+from sonarkit.msis.segment import FIRST_PEAK_SHARE, SegmentParams, average_image, noise_levels, segment_beams
 from sonarkit.sim.tank import TankScene, _cast, backscatter, random_tank, render_tank, tank_bytes, tank_corners
 
 
@@ -216,6 +216,9 @@ def test_floor_rule_keeps_walls_at_one_range_on_every_beam(sector_deg, nb):
 
 # --- the sixteenth session: an echo's first peak, and the smallest noise spread --------------------
 
+FP = SegmentParams(first_peak_share=FIRST_PEAK_SHARE)       # the option under test (off by default)
+
+
 def _beam_scan(rows: np.ndarray, bin_m: float = 0.02):
     from sonarkit.core.model import PolarImage
 
@@ -235,13 +238,13 @@ def test_first_peak_of_a_trailing_echo_hand_drawn():
     row[101] = 82.0                      # the face's own peak: 85 % of the excess is 10 + 0.85 * 80 = 78
     row[130] = 90.0                      # the trail's brightest speckle, the beam's highest bin
     img = row[None, :].repeat(4, axis=0)
-    got = first_peaks(img, np.arange(4), np.full(4, 130), np.full(4, 10.0), 20, SegmentParams())
+    got = first_peaks(img, np.arange(4), np.full(4, 130), np.full(4, 10.0), 20, FP)
     assert got.tolist() == [101] * 4
-    # the document's highest bin with the share at 0
-    assert first_peaks(img, np.arange(4), np.full(4, 130), 10.0, 20, SegmentParams(first_peak_share=0.0)).tolist() == [130] * 4
+    # the document's highest bin with the share at 0 (the default)
+    assert first_peaks(img, np.arange(4), np.full(4, 130), 10.0, 20, SegmentParams()).tolist() == [130] * 4
     # through segment_beams: every beam's return at the face (bin 101), 2.03 m
     scan = _beam_scan(img)
-    ret = segment_beams(scan, SegmentParams(link_k=0.0, ring_filter=False), (np.full(4, 40.0), 0.2), floor=np.full(4, 10.0))
+    ret = segment_beams(scan, SegmentParams(link_k=0.0, ring_filter=False, first_peak_share=FIRST_PEAK_SHARE), (np.full(4, 40.0), 0.2), floor=np.full(4, 10.0))
     assert ret.bin.tolist() == [101] * 4
     assert np.all(np.abs(ret.range - 2.03) < 0.02)
 
@@ -251,26 +254,26 @@ def test_first_peak_keeps_a_symmetric_echo_and_a_separate_earlier_one_apart():
 
     j = np.arange(300)
     row = 10 + 70 * np.exp(-0.5 * ((j - 150) / 2.5) ** 2)       # a thin echo: its peak is its first
-    got = first_peaks(row[None, :], [0], [150], 10.0, 20, SegmentParams())
+    got = first_peaks(row[None, :], [0], [150], 10.0, 20, FP)
     assert got.tolist() == [150]
     # a speckle peak on its rising flank, 2 bins (4 cm) before the highest: the highest bin stays
     # (first_peak_min_m 5 cm); without the bins' length the flank's peak is taken
     flank = row.copy()
     flank[148] = flank[150] - 2.0
-    assert first_peaks(flank[None, :], [0], [150], 10.0, 20, SegmentParams(), bin_m=0.02).tolist() == [150]
-    assert first_peaks(flank[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [148]
+    assert first_peaks(flank[None, :], [0], [150], 10.0, 20, FP, bin_m=0.02).tolist() == [150]
+    assert first_peaks(flank[None, :], [0], [150], 10.0, 20, FP).tolist() == [148]
     # an earlier echo as bright (bin 100) behind 40 bins of floor is another echo, not this one's start
     row2 = row.copy()
     row2[98:103] = [40, 70, 79, 70, 40]
-    assert first_peaks(row2[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [150]
+    assert first_peaks(row2[None, :], [0], [150], 10.0, 20, FP).tolist() == [150]
     # joined to it by bins at half the excess (45 counts) it is one echo: its first peak is bin 100
     row3 = row2.copy()
     row3[103:146] = 48.0
-    assert first_peaks(row3[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [100]
+    assert first_peaks(row3[None, :], [0], [150], 10.0, 20, FP).tolist() == [100]
     # a gap of three bins under half the excess ends the echo (echo_gap_bins 2)
     row4 = row3.copy()
     row4[120:123] = 20.0
-    assert first_peaks(row4[None, :], [0], [150], 10.0, 20, SegmentParams()).tolist() == [150]
+    assert first_peaks(row4[None, :], [0], [150], 10.0, 20, FP).tolist() == [150]
 
 
 def test_thick_echoes_keep_the_walls_where_their_faces_are():
@@ -280,7 +283,7 @@ def test_thick_echoes_keep_the_walls_where_their_faces_are():
     from sonarkit.msis.pipeline import MsisParams, scan_points
 
     errs = {}
-    for share in (0.85, 0.0):
+    for share in (FIRST_PEAK_SHARE, 0.0):
         e = []
         for k in range(3):
             rng = np.random.default_rng([16, k])
@@ -292,8 +295,9 @@ def test_thick_echoes_keep_the_walls_where_their_faces_are():
             face = _cast(sc, sc.heading_rad + ret.bearing)[0]
             e.append(ret.range - face)
         errs[share] = np.abs(np.concatenate(e))
-    assert np.median(errs[0.85]) < 0.06 and np.percentile(errs[0.85], 75) < 0.1
-    assert np.percentile(errs[0.0], 75) > 1.5 * np.percentile(errs[0.85], 75)
+    f = errs[FIRST_PEAK_SHARE]
+    assert np.median(f) < 0.06 and np.percentile(f, 75) < 0.1
+    assert np.percentile(errs[0.0], 75) > 1.5 * np.percentile(f, 75)
 
 
 def _read_tank(data: bytes):
@@ -355,10 +359,10 @@ def test_cli_peak_option(tmp_path, capsys):
     """``--peak`` chooses the return of each beam; ``--level fixed`` alone is document A's highest bin."""
     from sonarkit.cli.msis import msis_params
 
-    assert msis_params(None, None, "auto")[0].segment.first_peak_share > 0
-    assert msis_params(None, None, "auto", peak="highest")[0].segment.first_peak_share == 0
+    assert msis_params(None, None, "auto")[0].segment.first_peak_share == 0
+    assert msis_params(None, None, "auto", peak="first")[0].segment.first_peak_share == FIRST_PEAK_SHARE
     assert msis_params(None, None, "auto", level="fixed")[0].segment.first_peak_share == 0
-    assert msis_params(None, None, "auto", level="fixed", peak="first")[0].segment.first_peak_share > 0
+    assert msis_params(None, None, "auto", level="fixed", peak="first")[0].segment.first_peak_share == FIRST_PEAK_SHARE
     rng = np.random.default_rng([16, 3])        # trails of 0.6 m: 4 of 4 corners on first peaks, 2 on the highest bins
     sc = dataclasses.replace(random_tank(rng, "rough", "absent", 2), trail_m=0.6, floor_m=0.0, ghost_factor=0.0)
     p = tmp_path / "t.ping360"
@@ -385,27 +389,27 @@ def test_first_peak_is_no_flat_step_and_no_brighter_bin():
     row = np.full(300, 10.0)
     row[100:111] = [90, 90, 92, 93, 94, 95, 96, 97, 98, 99, 100]     # rising to its highest bin, flat at first
     row[111:140] = 60.0
-    assert first_peaks(row[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [110]
+    assert first_peaks(row[None, :], [0], [110], 10.0, 20, FP).tolist() == [110]
     # a flat top is a peak at its first bin
     top = row.copy()
     top[100:106] = [90, 99, 99, 99, 97, 95]
-    assert first_peaks(top[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [101]
+    assert first_peaks(top[None, :], [0], [110], 10.0, 20, FP).tolist() == [101]
     # a return that is not its beam's highest bin (a linked or CFAR return) keeps off a brighter echo
     bright = row.copy()
     bright[95:100] = 200.0
-    assert first_peaks(bright[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [110]
+    assert first_peaks(bright[None, :], [0], [110], 10.0, 20, FP).tolist() == [110]
     # a ringing tail falling across the blanking's edge (bin 20) is no peak: the wall's bin stays
     edge = np.full(60, 10.0)
     edge[:20] = 200.0                      # ringing inside the blanking (bins 0-19)
     edge[20:40] = [95, 90, 85, 85, 100] + [60.0] * 15
-    assert first_peaks(edge[None, :], [0], [24], 10.0, 20, SegmentParams()).tolist() == [24]
+    assert first_peaks(edge[None, :], [0], [24], 10.0, 20, FP).tolist() == [24]
     # the echo ends before a brighter bin: a bump on a brighter echo's falling flank is not taken
     flank = np.full(300, 10.0)
     flank[90:100] = [150, 200, 200, 170, 140, 120, 95, 97, 92, 90]
     flank[100:111] = [90, 90, 92, 93, 94, 95, 96, 97, 98, 99, 100]
-    assert first_peaks(flank[None, :], [0], [110], 10.0, 20, SegmentParams()).tolist() == [110]
+    assert first_peaks(flank[None, :], [0], [110], 10.0, 20, FP).tolist() == [110]
     with pytest.raises(ValueError):
-        first_peaks(row[None, :], [0], [110], np.ones(3), 20, SegmentParams())
+        first_peaks(row[None, :], [0], [110], np.ones(3), 20, FP)
 
 
 def test_linked_returns_move_alike_on_both_paths():
@@ -415,7 +419,7 @@ def test_linked_returns_move_alike_on_both_paths():
     from sonarkit.msis.pipeline import DEFAULT_AVERAGE
     from sonarkit.msis.segment import dering, link_returns, scan_levels
 
-    p = SegmentParams()
+    p = FP
     n_linked = 0
     for k in range(3):
         scans, _ = tank_scene(1, 0, k, overrides={"trail_m": 0.4, "floor_m": 0.0})

@@ -36,12 +36,13 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
     """The chain's parameters from the options (``None``: the library's default, so that the
     default method, segmentation and levels are defined once, in :mod:`sonarkit.msis`), checked
     with one-line errors. ``object_db`` given without ``level`` means the fixed level (the user
-    asked for a dB threshold), which also takes each beam's highest bin as document A does unless
-    ``peak`` says otherwise (``"first"``: the echo's first peak, the library's default;
-    ``"highest"``: the highest bin). Returns ``(MsisParams, ScanParams)``."""
+    asked for a dB threshold). ``peak``: ``"highest"`` (each beam's highest bin, document A and the
+    library's default) or ``"first"`` (its echo's first peak, ``SegmentParams.first_peak_share``).
+    Returns ``(MsisParams, ScanParams)``."""
     from dataclasses import replace
 
     from ..msis.pipeline import METHODS, MsisParams
+    from ..msis.segment import FIRST_PEAK_SHARE
     from ..msis.scans import ScanParams
 
     p = MsisParams()
@@ -68,13 +69,10 @@ def msis_params(method: Optional[str], segment: Optional[str], scan_mode: str, f
         warnings.warn("--peak chooses each beam's one return; with --segment local_maxima (every local maximum) "
                       "it changes nothing")
     if peak is not None:
-        seg["first_peak_share"] = 0.0 if check_choice("--peak", peak, PEAKS) == "highest" \
-            else type(p.segment)().first_peak_share
+        seg["first_peak_share"] = 0.0 if check_choice("--peak", peak, PEAKS) == "highest" else FIRST_PEAK_SHARE
     if level is not None or object_db is not None:
         if level == "fixed" or (level is None and object_db is not None):
             seg["auto_blanking"] = False          # the document's levels and its fixed blanking
-            if peak is None:
-                seg["first_peak_share"] = 0.0     # and its highest return of each beam
         if hasattr(p.segment, "level"):
             seg["level"] = check_choice("--level", level if level is not None else "fixed", LEVELS)
         elif level is not None:
@@ -329,7 +327,7 @@ def msis_corners(
     scan_mode: str = typer.Option("auto", "--scan-mode", help="auto | full | sector"),
     level: Optional[str] = typer.Option(None, "--level", help="noise (each scan's own noise floor; the default) | fixed (--object-db)"),
     object_db: Optional[float] = typer.Option(None, "--object-db", help="fixed object threshold, dB (document A: 22; implies --level fixed)"),
-    peak: Optional[str] = typer.Option(None, "--peak", help="first (each beam's strongest echo's first peak; the default) | highest (its highest bin, document A; the default with --level fixed)"),
+    peak: Optional[str] = typer.Option(None, "--peak", help="highest (each beam's highest bin, document A; the default) | first (its strongest echo's first peak: for echoes trailing far behind the wall)"),
     blanking: Optional[float] = typer.Option(None, "--blanking", help="fixed blanking range, m (default: where each scan's ringing ends, at most document A's 2 m; never over 20 % of the range)"),
     db_per_count: Optional[float] = typer.Option(None, "--db-per-count", help="dB per stored count (default: the reader's, 80/255)"),
     window: Optional[int] = typer.Option(None, "--window", help="sliding window W, odd (document A: 13)"),
@@ -355,7 +353,7 @@ def msis_live(
     scan_mode: str = typer.Option("auto", "--scan-mode", help="auto | full | sector"),
     level: Optional[str] = typer.Option(None, "--level", help="noise | fixed (default: as msis corners)"),
     object_db: Optional[float] = typer.Option(None, "--object-db", help="fixed object threshold, dB (implies --level fixed)"),
-    peak: Optional[str] = typer.Option(None, "--peak", help="first | highest (default: as msis corners)"),
+    peak: Optional[str] = typer.Option(None, "--peak", help="highest | first (default: as msis corners)"),
     max_scans: int = typer.Option(0, "--max-scans", min=0, help="stop after N scans (0: until the stream ends)"),
     idle_timeout: float = typer.Option(10.0, "--idle-timeout", help="end when no byte arrives for this many seconds"),
     plots: int = typer.Option(DEFAULT_PLOTS, "--plots", help="a PNG for each of the first N scans, plus overview.png at the end (-1: every scan; 0: no PNG)"),

@@ -185,11 +185,10 @@ def match_corners(found, truth: list[dict], tol: float = TOL_M) -> dict:
 def _variants():
     from ..msis.corners import CornerParams
     from ..msis.pipeline import MsisParams
-    from ..msis.segment import SegmentParams
+    from ..msis.segment import FIRST_PEAK_SHARE, SegmentParams
     from ..msis.walls import WallParams
 
-    # document A: 13 / 22 dB, 2 m blanking, the highest bin of each beam
-    fixed = SegmentParams(level="fixed", auto_blanking=False, first_peak_share=0.0)
+    fixed = SegmentParams(level="fixed", auto_blanking=False)     # document A: 13 / 22 dB, 2 m blanking
     return {
         # name: (params, compensate with the poses given to the pipeline)
         "walls": MsisParams(),
@@ -198,7 +197,7 @@ def _variants():
         "walls_no_length_rule": MsisParams(walls=WallParams(extend_ratio=0.0)),
         "walls_adjacent": MsisParams(walls=WallParams(adjacent=True)),
         "walls_no_link": MsisParams(segment=SegmentParams(link_k=0.0)),
-        "walls_highest_bin": MsisParams(segment=SegmentParams(first_peak_share=0.0)),
+        "walls_first_peak": MsisParams(segment=SegmentParams(first_peak_share=FIRST_PEAK_SHARE)),
         "walls_spread_floor_4": MsisParams(segment=SegmentParams(min_spread=0.015)),
         "walls_fixed_22db": MsisParams(segment=fixed),
         "walls_fixed_22db_joined_only": MsisParams(segment=fixed, walls=WallParams(extend=False)),
@@ -216,9 +215,9 @@ VARIANT_NOTES = {
     "walls_no_length_rule": "extension only to a corner echo",
     "walls_adjacent": "+ neighbouring walls meet (closed tank)",
     "walls_no_link": "no returns linked from beam to beam",
-    "walls_highest_bin": "each beam's highest bin (document A), not its echo's first peak",
+    "walls_first_peak": "each beam's echo's first peak, not its highest bin (--peak first)",
     "walls_spread_floor_4": "the noise spread floored at 4 counts (1.5 % of 255; 1.5 counts now)",
-    "walls_fixed_22db": "document A's fixed 13/22 dB, the highest bin",
+    "walls_fixed_22db": "document A's fixed 13/22 dB",
     "walls_fixed_22db_joined_only": "issue 2's default",
     "walls_cfar": "CA-CFAR",
     "walls_nocomp": "no motion compensation",

@@ -37,13 +37,13 @@ def tank_cells() -> list[dict]:
 
 def _variants() -> dict:
     from ..msis.pipeline import MsisParams
-    from ..msis.segment import SegmentParams
+    from ..msis.segment import FIRST_PEAK_SHARE, SegmentParams
 
     return {"walls": MsisParams(),
             "walls_no_spread_cap": MsisParams(segment=SegmentParams(spread_segments=1)),
             "walls_no_floor_rule": MsisParams(segment=SegmentParams(dering_rings=False)),
             "walls_no_link": MsisParams(segment=SegmentParams(link_k=0.0)),
-            "walls_highest_bin": MsisParams(segment=SegmentParams(first_peak_share=0.0)),
+            "walls_first_peak": MsisParams(segment=SegmentParams(first_peak_share=FIRST_PEAK_SHARE)),
             "walls_spread_floor_4": MsisParams(segment=SegmentParams(min_spread=0.015)),
             "walls_before": MsisParams(segment=SegmentParams(spread_segments=1, dering_rings=False, link_k=0.0)),
             "window": MsisParams(method="window")}
@@ -53,7 +53,7 @@ VARIANT_NOTES = {"walls": "default",
                  "walls_no_spread_cap": "noise spread over whole beams only (no range-segment cap)",
                  "walls_no_floor_rule": "no floor rule (an echo from one range on every bearing counted as noise)",
                  "walls_no_link": "no returns linked from beam to beam",
-                 "walls_highest_bin": "each beam's highest bin (document A), not its echo's first peak",
+                 "walls_first_peak": "each beam's echo's first peak, not its highest bin (--peak first)",
                  "walls_spread_floor_4": "the noise spread floored at 4 counts (1.5 % of 255; 1.5 counts now)",
                  "walls_before": "neither level rule nor linking (the levels before this check)",
                  "window": "document A's sliding window, noise levels"}

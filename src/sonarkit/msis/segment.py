@@ -22,9 +22,9 @@ Beyond the document:
   full scale) for noise-free or clipped data. Any increasing affine change of the stored values
   (a gain in dB, another dB-per-count scale, an offset) moves the levels with the data, so the
   same bins are kept. ``level="fixed"`` is the document's 13 / 22 dB.
-* ``first_peak_share``: a beam's return is the first peak of its strongest echo, not that echo's
-  highest bin: an echo trailing far behind a wall's face (a long pulse, a rough face) has its
-  highest speckle anywhere along the trail.
+* ``first_peak_share`` (an option, :data:`FIRST_PEAK_SHARE`): a beam's return is the first peak
+  of its strongest echo, not that echo's highest bin: an echo trailing far behind a wall's face (a
+  long pulse, a rough face) has its highest speckle anywhere along the trail.
 * ``method="local_maxima"`` keeps up to ``max_returns`` local maxima per beam (Ribas 2008 keeps
   the local maxima of each beam), separated by at least ``min_separation_m``;
 * :func:`cfar_mask` -- cell-averaging CFAR along each beam, an adaptive threshold that follows
@@ -43,6 +43,10 @@ from ..core.jit import njit
 from ..core.model import PolarImage
 from ..core.geometry import wrap_pi
 from .scans import coverage
+
+
+#: the share ``SegmentParams.first_peak_share`` takes for an echo's first peak (``--peak first``)
+FIRST_PEAK_SHARE = 0.85
 
 
 @dataclass(frozen=True)
@@ -105,9 +109,11 @@ class SegmentParams:
         (beyond the document: the 1.7 cm bins of a 10 m / 600-bin scan otherwise quantise the
         range, which the window test's angles feel at the innermost pairs).
     first_peak_share, echo_share, echo_gap_bins, first_peak_min_m: (ours, issue 5; ``method``
-        "max" and "cfar"; ``first_peak_share`` 0: the document's highest bin) a beam's return is the
-        first local maximum, from the sonar, of the echo holding its highest bin that reaches
-        ``first_peak_share`` (0.85) of that bin's excess over the beam's noise floor (over the
+        "max" and "cfar"; ``first_peak_share`` 0, the default: the document's highest bin; an
+        option, ``msis corners --peak first``, for heads whose echoes trail far behind the wall) a
+        beam's return is the first local maximum, from the sonar, of the echo holding its highest
+        bin that reaches ``first_peak_share`` (:data:`FIRST_PEAK_SHARE`, 0.85) of that bin's excess
+        over the beam's noise floor (over the
         document's 13 dB noise threshold with ``level="fixed"``), when it lies at least
         ``first_peak_min_m`` (5 cm) before that
         bin (a thin echo keeps its highest bin). The echo is the run of bins towards the sonar from
@@ -116,10 +122,13 @@ class SegmentParams:
         the wall's face (a long pulse, a rough face: an exponential trail of 0.4 m on the second
         simulator) the speckle puts that bin anywhere along the trail, the returns scatter over
         half a metre and the walls are lost. On the second simulator's tanks with trails of 0.25 /
-        0.4 / 0.6 m (120 tanks each, no floor echo) 96.7 / 90.4 / 78.1 % of the corners were
-        found instead of 94.0 / 87.7 / 71.0 %; on its ordinary tanks (trails of 2-15 cm) 4 and 10
-        more of 1,440 corners (seeds 1 / 2), on our own simulator 23 and 20 fewer of 7,335 / 7,276
-        (README, *Accuracy* and *A second simulator*).
+        0.4 / 0.6 m (120 tanks each, no floor echo) 96.9 / 90.2 / 79.0 % of the corners were
+        found instead of 94.0 / 87.7 / 71.0 %; on its ordinary tanks (trails of 2-15 cm) 2 and 11
+        more of 1,440 corners (seeds 1 / 2), on our own simulator 21 and 14 fewer of 7,335 / 7,276
+        It is not the default: our own simulator's echoes spread over the beam's footprint on an
+        oblique wall, whose nearer edge the first peak takes at long range (30 m, rough walls: 92.3 %
+        of 183 corners at 13.9 % false against 99.5 % at 5.6 % with the highest bin; README,
+        *Accuracy* and *A second simulator*).
     dering, dering_k, dering_min_beams: (beyond the document, the default with ``level="noise"``
         and ``auto_blanking``) look inside the ringing as well (:func:`dering`): the ringing is the
         same in every beam at a range, a wall is not, so inside the blanking each bin is compared
@@ -177,7 +186,7 @@ class SegmentParams:
     max_returns: int = 3
     min_separation_m: float = 0.3
     subbin: bool = True
-    first_peak_share: float = 0.85
+    first_peak_share: float = 0.0
     echo_share: float = 0.5
     echo_gap_bins: int = 2
     first_peak_min_m: float = 0.05
