@@ -85,7 +85,7 @@ class SegmentParams:
         (4 counts): a head storing one count a dB (an uncalibrated Ping360 at a low gain setting)
         shows a noise spread of 2 counts after the 5-bin average, so the floor, not the noise, set
         its level, 15 dB over the noise instead of 8, and the second simulator's tanks at one count
-        a dB gave 77.3 % of their corners instead of 98.3 % (ours, issue 5; README, *A second
+        a dB gave 77.1 % of their corners instead of 98.3 % (ours, issue 5; README, *A second
         simulator*).
     spread_segments, spread_segment_factor: (ours, issue 5's cross-check) the spread is at most
         ``spread_segment_factor`` (1.5) times the median over beams and ``spread_segments`` (8)
