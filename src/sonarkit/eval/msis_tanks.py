@@ -23,6 +23,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .harness import pct as _pct
+from .msis import VARIANT_NOTES as _MSIS_NOTES    # the variants both evaluations run, said once
 
 __all__ = ["SCENE_LIMITS", "evaluate_tanks", "scene_overrides", "tank_cells", "tank_scene", "tanks_table", "TOL_M", "TOL_TIGHT_M"]
 
@@ -52,11 +53,9 @@ def _variants() -> dict:
 VARIANT_NOTES = {"walls": "default",
                  "walls_no_spread_cap": "noise spread over whole beams only (no range-segment cap)",
                  "walls_no_floor_rule": "no floor rule (an echo from one range on every bearing counted as noise)",
-                 "walls_no_link": "no returns linked from beam to beam",
-                 "walls_first_peak": "each beam's echo's first peak, not its highest bin (--peak first)",
-                 "walls_spread_floor_4": "the noise spread floored at 4 counts (1.5 % of 255; 1.5 counts now)",
+                 **{v: _MSIS_NOTES[v] for v in ("walls_no_link", "walls_first_peak", "walls_spread_floor_4")},
                  "walls_before": "neither level rule nor linking (the levels before this check)",
-                 "window": "document A's sliding window, noise levels"}
+                 "window": _MSIS_NOTES["window"]}
 
 
 def _match(found, truth, tol):
@@ -111,11 +110,7 @@ def scene_overrides(text: str) -> dict:
         if whole and num != int(num):
             raise ValueError(f"{part!r}: {name} must be a whole number")
         out[name] = int(num) if whole else num
-    try:                                  # the scene's own checks (a step of at least a gradian, ...)
-        dataclasses.replace(TankScene(length_m=5.0, width_m=5.0, sensor_xy=(2.5, 2.5), heading_rad=0.0), **out)
-    except ValueError as e:
-        raise ValueError(f"{text!r}: {e}") from None
-    return out
+    return out                            # within the limits, every TankScene check holds
 
 
 def tank_scene(seed: int, ci: int, k: int, cell: Optional[dict] = None, overrides: Optional[dict] = None):

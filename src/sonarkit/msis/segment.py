@@ -102,8 +102,8 @@ class SegmentParams:
     db_per_count: dB per stored count; ``None`` takes the scan's settings.
     method: ``"max"`` (the document: the highest return of each beam), ``"local_maxima"`` or
         ``"cfar"`` (CA-CFAR detections above the noise threshold, in place of the fixed object
-        threshold, then the highest of them per beam); "max" and "cfar" then move each beam's
-        return to its echo's first peak (``first_peak_share``).
+        threshold, then the highest of them per beam); with ``first_peak_share`` above 0, "max"
+        and "cfar" then move each beam's return to its echo's first peak.
     max_returns, min_separation_m: for ``"local_maxima"``.
     subbin: refine each return's range by a parabola through its bin and the two neighbours
         (beyond the document: the 1.7 cm bins of a 10 m / 600-bin scan otherwise quantise the
@@ -113,18 +113,17 @@ class SegmentParams:
         option, ``msis corners --peak first``, for heads whose echoes trail far behind the wall) a
         beam's return is the first local maximum, from the sonar, of the echo holding its highest
         bin that reaches ``first_peak_share`` (:data:`FIRST_PEAK_SHARE`, 0.85) of that bin's excess
-        over the beam's noise floor (over the
-        document's 13 dB noise threshold with ``level="fixed"``), when it lies at least
-        ``first_peak_min_m`` (5 cm) before that
-        bin (a thin echo keeps its highest bin). The echo is the run of bins towards the sonar from
-        the highest one at ``echo_share`` (0.5) of that excess or more, across at most
-        ``echo_gap_bins`` (2) bins under it at a time. The document keeps the highest bin; where the echo trails far behind
-        the wall's face (a long pulse, a rough face: an exponential trail of 0.4 m on the second
+        over the beam's noise floor (over the document's 13 dB noise threshold with
+        ``level="fixed"``), when it lies at least ``first_peak_min_m`` (5 cm) before that bin (a
+        thin echo keeps its highest bin). The echo is the run of bins towards the sonar from the
+        highest one at ``echo_share`` (0.5) of that excess or more, across at most
+        ``echo_gap_bins`` (2) bins under it at a time. The document keeps the highest bin; where
+        the echo trails far behind the wall's face (a long pulse, a rough face: an exponential trail of 0.4 m on the second
         simulator) the speckle puts that bin anywhere along the trail, the returns scatter over
         half a metre and the walls are lost. On the second simulator's tanks with trails of 0.25 /
         0.4 / 0.6 m (120 tanks each, no floor echo) 96.9 / 90.2 / 79.0 % of the corners were
         found instead of 94.0 / 87.7 / 71.0 %; on its ordinary tanks (trails of 2-15 cm) 2 and 11
-        more of 1,440 corners (seeds 1 / 2), on our own simulator 21 and 14 fewer of 7,335 / 7,276
+        more of 1,440 corners (seeds 1 / 2), on our own simulator 21 and 14 fewer of 7,335 / 7,276.
         It is not the default: our own simulator's echoes spread over the beam's footprint on an
         oblique wall, whose nearer edge the first peak takes at long range (30 m, rough walls: 92.3 %
         of 183 corners at 13.9 % false against 99.5 % at 5.6 % with the highest bin; README,
@@ -1142,18 +1141,16 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
     thr, blank = levels if levels is not None else scan_levels(scan, params)
     fb = first_bin(scan.ranges, blank)
     img = scan.intensities
-    base = _peak_base(scan, params, thr, floor)
+    linking = link and params.method == "max" and links_apply(params)
+    if floor is None and params.level == "noise" and (linking or _peak_moves(params)):
+        floor = noise_levels(scan, params)[0]
+    base = _peak_base(scan, params, floor)
     if params.method == "max":
         cols = _max_per_beam(img, fb, thr)
         rows = np.nonzero(cols >= 0)[0]
         cols[rows] = first_peaks(img, rows, cols[rows], base, fb, params, float(scan.bin_length))
-        if link and links_apply(params):
-            if floor is None and params.level == "noise":
-                floor = noise_levels(scan, params)[0]
-            new = _linked_cols(scan, params, cols, fb, thr, floor)
-            added = np.nonzero((new >= 0) & (cols < 0))[0]
-            new[added] = first_peaks(img, added, new[added], base, fb, params, float(scan.bin_length))
-            cols = new
+        if linking:
+            cols = _linked_first_peaks(scan, params, cols, fb, thr, floor, base)
         rows = np.nonzero(cols >= 0)[0]
         cols = cols[rows]
     elif params.method == "local_maxima":
@@ -1172,15 +1169,30 @@ def segment_beams(scan: PolarImage, params: SegmentParams = SegmentParams(), lev
     return _returns(scan, params, rows, cols, blank)
 
 
-def _peak_base(scan: PolarImage, params: SegmentParams, thr, floor):
+def _peak_moves(params: SegmentParams) -> bool:
+    """Whether the returns move to their echo's first peak (``first_peak_share``; not for
+    ``local_maxima``, whose every maximum is a return)."""
+    return params.first_peak_share > 0 and params.method != "local_maxima"
+
+
+def _peak_base(scan: PolarImage, params: SegmentParams, floor):
     """What :func:`first_peaks` measures an echo's excess from: each beam's noise floor with the
     noise levels (``floor``, or computed), the document's 13 dB noise threshold with the fixed
-    ones. None when first peaks are off or do not apply (``local_maxima``)."""
-    if not params.first_peak_share > 0 or params.method == "local_maxima":
+    ones. None when the returns do not move (:func:`_peak_moves`)."""
+    if not _peak_moves(params):
         return None
     if params.level == "noise":
         return floor if floor is not None else noise_levels(scan, params)[0]
     return counts_threshold(params.noise_db, _db_per_count(scan, params), _db_offset(scan, params))
+
+
+def _linked_first_peaks(scan: PolarImage, params: SegmentParams, cols, fb: int, thr, floor, base) -> np.ndarray:
+    """:func:`_linked_cols` on per-beam columns whose returns have moved to their first peaks, the
+    returns it adds moved as well (one way for :func:`segment_beams` and :func:`link_returns`)."""
+    new = _linked_cols(scan, params, cols, fb, thr, floor)
+    added = np.nonzero((new >= 0) & (cols < 0))[0]
+    new[added] = first_peaks(scan.intensities, added, new[added], base, fb, params, float(scan.bin_length))
+    return new
 
 
 @njit(cache=True)
@@ -1274,13 +1286,9 @@ def link_returns(scan: PolarImage, ret: Returns, params: SegmentParams = Segment
     cols = np.full(scan.n_beams, -1, np.int64)
     cols[ret.beam] = ret.bin
     fb = first_bin(scan.ranges, ret.blanking_m)
-    new = _linked_cols(scan, params, cols, fb, thr, floor)
+    new = _linked_first_peaks(scan, params, cols, fb, thr, floor, _peak_base(scan, params, floor))
     if np.array_equal(new, cols):
         return ret
-    # the added returns' bins moved to their echo's first peak (the others have been)
-    added = np.nonzero((new >= 0) & (cols < 0))[0]
-    new[added] = first_peaks(scan.intensities, added, new[added], _peak_base(scan, params, thr, floor), fb, params,
-                             float(scan.bin_length))
     rows = np.nonzero(new >= 0)[0]
     return _returns(scan, params, rows, new[rows], ret.blanking_m)
 
