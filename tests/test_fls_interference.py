@@ -644,3 +644,46 @@ def test_classify_frame_finds_an_object_under_the_modem_pattern():
     assert lab[on].mean() > 0.95 and lab[inside & ~on].mean() < 0.25
     off = classify_frame(fr, default_model(), _rep(ClassifyParams(), modem_destripe=False))
     assert off.modem and not hits(off)
+
+
+def test_the_code_prominence_keeps_a_lone_code_and_drops_a_bed_coherent_at_every_range():
+    # prom_*: the code score less the part's best band elsewhere along range. A code is one band at
+    # one range: its prominence is its code score less a speckle band's. A bed whose patches span
+    # the part's bearings (a bed seen at short range) gives every range the same fine structure on
+    # every row: its best band is no better than the bands beside it, so its prominence is small
+    from sonarkit.fls.interference import _best_elsewhere, pulse_code_scores, score_info
+
+    rng = np.random.default_rng(11)
+    nb, nr = 512, 461
+    sm = lambda a: __import__("cv2").GaussianBlur(a.astype(np.float32), (5, 5), 1.0)
+    clean = 30.0 * rng.gamma(4.0, 0.25, (nb, nr))
+    bits = np.repeat((rng.random(20) < 0.5) * 0.7 + 0.3, 4)[:75]
+    coded = clean.copy()
+    coded[:100, 200:275] += 40.0 * bits
+    s = pulse_code_scores(sm(coded))
+    assert s["code_top"].score > 0.4 and abs(s["code_top"].col - 200) <= 6
+    assert s["prom_top"].col == s["code_top"].col and s["prom_top"].row == 0
+    assert s["code_top"].score - 0.1 < s["prom_top"].score <= s["code_top"].score
+    # patches 8-20 bins long, each spanning the first 170 bearings, at every range
+    bed = clean.copy()
+    j, prof = 0, np.ones(nr)
+    while j < nr:
+        n = int(rng.integers(8, 21))
+        prof[j:j + n] = rng.uniform(0.6, 1.6)
+        j += n
+    bed[:170] *= prof[None, :]
+    b = pulse_code_scores(sm(bed))
+    assert b["code_top"].score > 0.3                                   # the code score takes it for a code
+    assert b["prom_top"].score < b["code_top"].score - 0.15            # its prominence much less
+    assert s["prom_top"].score > b["prom_top"].score + 0.3
+    assert b["prom_bottom"].score <= b["code_bottom"].score
+    assert score_info("prom_top") == ("band", True)
+    # the helper: the best band ending a band's width before, or starting a band's width after
+    j0 = np.arange(0, 100)
+    con = np.zeros(100)
+    con[10], con[40], con[75] = 0.9, 0.7, 0.3                         # best at 40, half width 10
+    assert _best_elsewhere([(j0, 10, con)], 40, 10) == 0.9             # 10 + 10 < 30
+    con[10] = 0.0
+    con[25] = 0.8                                                      # 25 + 10 >= 30: overlaps the gap
+    assert _best_elsewhere([(j0, 10, con)], 40, 10) == 0.3             # 75 > 60
+    assert _best_elsewhere([(j0, 10, -np.ones(100))], 40, 10) == 0.0

@@ -90,6 +90,14 @@ def test_training_learns_every_model(trained, tmp_path):
     m2 = load_model(p)
     np.testing.assert_allclose(m2.background.mu, model.background.mu, atol=1e-3)
     assert m2.detectors == json.loads(json.dumps(model.detectors))
+    # each part's pulse score is chosen at the half budget it is used at: the one detecting the
+    # most training frames there (ties: the lower false-positive rate), from every part score
+    for part in ("top", "bottom"):
+        table = model.trained_on["roc_tables"][f"pulse_{part}_half"]
+        assert {f"code_{part}", f"prom_{part}"} <= set(table)
+        d = model.detectors[f"pulse_{part}"]
+        assert d["fpr"] <= 0.01 + 1e-12
+        assert (d["tpr"], -d["fpr"]) == max((v["tpr"], -v["fpr"]) for v in table.values())
 
 
 def test_classify_frame_on_simulated_frames(trained):

@@ -1098,7 +1098,14 @@ def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6, exc
     bins that hold no evidence of a code, their coherence set to 0 (the seabed's nadir line,
     :func:`~sonarkit.fls.ground.nadir_line`: one range on every bearing, the same fine structure on
     every row). Returns ``{"code_top", "code_bottom"}`` as :class:`Match` and ``code_*_rows`` /
-    ``code_*_width`` for marking."""
+    ``code_*_width`` for marking.
+
+    Also ``prom_top`` / ``prom_bottom`` (ours, issue 9, the seventeenth session): the code score
+    less the part's best band elsewhere along range (the highest over every depth and width of the
+    bands that leave a band's width free on each side of the best one; 0 when none is positive), as
+    a :class:`Match` at the code's place. A code is one band at one range; a textured bed whose
+    patches span tens of bearings (a bed seen at short range) is coherent at many ranges, and its
+    highest band is only the tail of many."""
     params = params or PulseParams()
     pyr = image if isinstance(image, Pyramid) else Pyramid(image)
     img = pyr.image
@@ -1111,6 +1118,7 @@ def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6, exc
     for part in ("top", "bottom"):
         a = img[:third] if part == "top" else img[nb - third:][::-1]
         best, where, rows, width = -math.inf, 0, depths[0], widths[0]
+        profiles = []                                          # (first pair-bin, half width, con)
         for k, C in zip(depths, _code_coherence(a, hp_bins, depths)):
             if exclude_bins is not None:
                 C[max(0, int(exclude_bins[0])):max(0, int(exclude_bins[1]))] = 0.0
@@ -1125,6 +1133,7 @@ def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6, exc
                 mw = _sliding_medians(C, w2)
                 j = np.arange(f2, n2 - w2 - f2 + 1)
                 con = mw[j] - np.maximum(F[j - f2], F[j + w2])
+                profiles.append((j, w2, con))
                 i = int(np.argmax(con))
                 if con[i] > best:
                     best, where, rows, width = float(con[i]), 2 * int(j[i]), int(k), 2 * w2
@@ -1132,7 +1141,22 @@ def pulse_code_scores(image, params: "PulseParams" = None, hp_bins: int = 6, exc
         out[f"code_{part}"] = Match(best if math.isfinite(best) else float("nan"), r0, where)
         out[f"code_{part}_rows"] = rows
         out[f"code_{part}_width"] = width
+        out[f"prom_{part}"] = Match(best - _best_elsewhere(profiles, where // 2, width // 2)
+                                    if math.isfinite(best) else float("nan"), r0, where)
     return out
+
+
+def _best_elsewhere(profiles, jb: int, wb: int) -> float:
+    """The highest band contrast of ``profiles`` (``(first pair-bin, half width, contrast)`` per
+    depth and width) among the bands ending more than ``wb`` pair-bins before ``jb`` or starting
+    more than ``2 wb`` after it (a band's width free on each side of the best band, ``jb`` ..
+    ``jb + wb``); 0 when there is none or none is positive."""
+    top = 0.0
+    for j, w2, con in profiles:
+        m = (j + w2 < jb - wb) | (j > jb + 2 * wb)
+        if m.any():
+            top = max(top, float(con[m].max()))
+    return top
 
 
 def pulse_band_boxes(scores: dict, top_hit: bool, bottom_hit: bool, shape, prefix: Optional[str] = None) -> list:
@@ -1237,7 +1261,7 @@ def score_info(name: str):
         return None, None
     if "band" in parts:
         return "band", True
-    if "code" in parts:
+    if "code" in parts or "prom" in parts:
         return "band", True
     if "peak" in parts:
         return "peak", True

@@ -304,10 +304,13 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
     if "pulse_top" in detectors and "pulse_bottom" in detectors:
         # a frame has pulse noise when either part fires: each part gets half the budget, so that
         # the frame's false-positive rate stays within it (a joint search over both thresholds
-        # fitted the training frames and did not carry to held-out ones)
+        # fitted the training frames and did not carry to held-out ones); the score is chosen
+        # again at that budget, where it is used (at the whole budget the code score and its
+        # prominence tie on the training sets, at half of it the prominence detects more)
         for part, truth in (("top", has_top), ("bottom", has_bot)):
-            name = detectors["pulse_" + part]["score"]
-            d, _ = choose_detector(cols["pulse"], truth, params.max_fpr_pulse / 2, [name], use=part_use[part])
+            names = [k for k in cols["pulse"] if part in k.split("_")]
+            d, tables["pulse_" + part + "_half"] = choose_detector(cols["pulse"], truth, params.max_fpr_pulse / 2,
+                                                                   names, use=part_use[part])
             if d:
                 detectors["pulse_" + part] = d
         pulse_truth = any_pulse
