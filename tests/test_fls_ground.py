@@ -857,3 +857,47 @@ def test_a_ring_with_no_bed_measured_past_it_starts_the_ground():
     assert np.isfinite(on.edge_m).mean() > 0.9 and np.nanmedian(on.edge_m) == pytest.approx(8.0, abs=0.5)
     assert on.polar_mask.sum() > 50 * off.polar_mask.sum()
     assert np.all(np.isnan(off.edge_m)) and off.polar_mask[:, (fr.ranges > 9.5)].sum() == 0
+
+
+def test_the_onset_walks_back_to_where_a_slowly_brightening_bed_first_shows():
+    # a bed whose echo rises over 40 bins (the vertical beam's lower edge): the onset rule finds
+    # it where it stands clear of the speckle; the walk moves it to where the frame, averaged over
+    # neighbouring bearings, first stands walk_k smoothed sigmas over the background, never
+    # further than walk_max_m nor before the rings' end
+    from dataclasses import replace
+
+    from sonarkit.fls.ground import EdgeParams, _walk_back
+
+    rng = np.random.default_rng(4)
+    nb, nr, dr = 64, 300, 0.1
+    ranges = (np.arange(nr) + 0.5) * dr
+    mu, sg = np.full(nb, 30.0), np.full(nb, 3.0)
+    j = np.arange(nr)
+    clean = 30.0 + np.clip(j - 100, 0, None) * 1.5                     # 1.5 counts a bin from bin 100
+    s = (clean[None, :] + rng.normal(0, 3.0, (nb, nr))).astype(np.float32)
+    valid = np.ones((nb, nr), bool)
+    prof = np.ones(nr, np.float32)
+    meas = np.full(nb, ranges[130] - dr / 2)                          # found 30 bins into the rise
+    meas[5] = np.nan                                                   # a bearing without an onset stays so
+    p = EdgeParams()
+    out = _walk_back(s, valid, mu, sg, prof, False, meas, ranges, dr, p, 0)
+    got = np.round((out - (ranges[0] - dr / 2)) / dr)
+    want = 100 + 4 * 3.0 / 1.5                                         # mu + walk_k sigma: bin 108
+    assert np.isnan(out[5])
+    fin = np.isfinite(got)
+    assert abs(np.median(got[fin]) - want) <= 1.5 and np.all(np.abs(got[fin] - want) <= 4)
+    # bounded by walk_max_m (1 m: 10 bins) and by the rings' end
+    short = _walk_back(s, valid, mu, sg, prof, False, meas, ranges, dr, replace(p, walk_max_m=1.0), 0)
+    assert np.allclose(short[fin], ranges[120] - dr / 2)
+    ring = _walk_back(s, valid, mu, sg, prof, False, meas, ranges, dr, p, 124)
+    assert np.allclose(ring[fin], ranges[124] - dr / 2)
+    # a log display: its level is mu + walk_k_log sigma (no range profile on the spread)
+    lg = _walk_back(s, valid, mu, sg, prof, True, meas, ranges, dr, p, 0)
+    got_l = np.round((lg - (ranges[0] - dr / 2)) / dr)
+    assert abs(np.median(got_l[fin]) - (100 + 3 * 3.0 / 1.5)) <= 1.5
+    # water alone is not walked into: the onset on a step edge stays at the step
+    step = (np.where(j >= 130, 90.0, 30.0)[None, :] + rng.normal(0, 3.0, (nb, nr))).astype(np.float32)
+    st = _walk_back(step, valid, mu, sg, prof, False, meas, ranges, dr, p, 0)
+    assert np.allclose(st[fin], meas[fin])
+    with pytest.raises(ValueError, match="walk_beams 1 or more"):
+        EdgeParams(walk_beams=0)

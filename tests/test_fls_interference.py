@@ -678,6 +678,14 @@ def test_the_code_prominence_keeps_a_lone_code_and_drops_a_bed_coherent_at_every
     assert s["prom_top"].score > b["prom_top"].score + 0.3
     assert b["prom_bottom"].score <= b["code_bottom"].score
     assert score_info("prom_top") == ("band", True)
+    # a second code a band's width or more away along range takes the first's prominence; one
+    # nearer (inside the gap left on each side of the best band) does not
+    far, near = coded.copy(), coded.copy()
+    far[:100, 360:435] += 40.0 * bits                                  # 85 bins after the first code's end
+    near[:100, 300:375] += 40.0 * bits                                 # 25 bins after it: in the gap
+    f, n = pulse_code_scores(sm(far)), pulse_code_scores(sm(near))
+    assert f["code_top"].score > 0.4 and f["prom_top"].score < 0.15
+    assert n["prom_top"].score > n["code_top"].score - 0.1
     # the helper: the best band ending a band's width before, or starting a band's width after
     j0 = np.arange(0, 100)
     con = np.zeros(100)
@@ -687,3 +695,7 @@ def test_the_code_prominence_keeps_a_lone_code_and_drops_a_bed_coherent_at_every
     con[25] = 0.8                                                      # 25 + 10 >= 30: overlaps the gap
     assert _best_elsewhere([(j0, 10, con)], 40, 10) == 0.3             # 75 > 60
     assert _best_elsewhere([(j0, 10, -np.ones(100))], 40, 10) == 0.0
+    for j, counted in ((19, True), (20, False), (60, False), (61, True)):   # the rule's edges
+        c = np.zeros(100)
+        c[40], c[j] = 0.9, 0.5
+        assert _best_elsewhere([(j0, 10, c)], 40, 10) == (0.5 if counted else 0.0), j

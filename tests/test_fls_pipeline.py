@@ -166,6 +166,24 @@ def test_model_file_errors(tmp_path):
     (tmp_path / "a_folder").mkdir()
     with pytest.raises(InputError, match="a_folder: is a folder, not a model file"):
         load_model(tmp_path / "a_folder")
+    # a detector naming a score this sonarkit does not compute is refused, not run without it
+    # (a NaN score never fires: the artifact would never be found); version 1 files still read
+    d = json.loads(resources_model_text())
+    assert d["version"] == 2 and d["detectors"]["pulse_top"]["score"] == "prom_top"
+    d["detectors"]["pulse_top"]["score"] = "wavelet_top"
+    p.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="'pulse_top' names the score 'wavelet_top', which this sonarkit does not"):
+        load_model(p)
+    d["detectors"]["pulse_top"]["score"] = "code_top"
+    d["version"] = 1
+    p.write_text(json.dumps(d))
+    assert load_model(p).detectors["pulse_top"]["score"] == "code_top"
+
+
+def resources_model_text() -> str:
+    from importlib import resources
+
+    return resources.files("sonarkit").joinpath("data/fls/default_model.json").read_text()
 
 
 def test_cli_train_and_sidecar_paths_are_checked_before_the_work(tmp_path, capsys):

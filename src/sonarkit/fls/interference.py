@@ -1166,6 +1166,7 @@ def pulse_band_boxes(scores: dict, top_hit: bool, bottom_hit: bool, shape, prefi
     boxes = []
     for part, hit in (("top", top_hit), ("bottom", bottom_hit)):
         pre = prefix or ("code" if scores.get(f"code_{part}") is not None else "band")
+        pre = "code" if pre == "prom" else pre                 # the prominence is the code's band
         m = scores.get(f"{pre}_{part}")
         if not hit or m is None:
             continue

@@ -1,6 +1,6 @@
 """A trained FLS model: what :func:`sonarkit.fls.pipeline.classify_frame` needs, as one JSON file.
 
-``{"format": "sonarkit-fls-model", "version": 1, "background": {...} | null, "interference": {...},
+``{"format": "sonarkit-fls-model", "version": 2, "background": {...} | null, "interference": {...},
 "ground": {...} | null, "detectors": {...}, "trained_on": {...}}``
 
 * ``background``: :class:`~sonarkit.fls.background.BackgroundModel` (per-bearing mean and sigma);
@@ -11,7 +11,12 @@
 * ``detectors``: the frame-level decisions, each a score name and a threshold calibrated by ROC on
   annotated frames: ``{"modem": {"score": "sad", "threshold": t, "greater": false}, "pulse_top":
   {...}, "pulse_bottom": {...}}``. Score names are the keys of
-  :func:`~sonarkit.fls.interference.modem_scores` / ``pulse_scores``.
+  :func:`~sonarkit.fls.interference.modem_scores` / ``pulse_scores``; a name no score of this
+  sonarkit has is refused with one line (a typo, or a model from a newer sonarkit).
+
+Version 2 (2026-12-25): a detector may name the code's prominence (``prom_top`` /
+``prom_bottom``), which sonarkit reading version 1 does not compute: it refuses the file instead
+of running without pulse detection. Version 1 files are read as before.
 
 The package ships one (:func:`default_model`), trained by ``sonarkit fls train`` on simulated
 annotated frames (``sonarkit sim fls``); see ``data/fls/README.md`` for how it was made.
@@ -31,7 +36,7 @@ __all__ = ["FLSModel", "load_model", "save_model", "default_model", "MODEL_FORMA
 
 MODEL_FORMAT = "sonarkit-fls-model"
 #: the model file layout this sonarkit writes and reads (a newer file is refused)
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 
 
 @dataclass
@@ -76,6 +81,11 @@ class FLSModel:
             if not (isinstance(v, dict) and isinstance(v.get("score"), str)
                     and isinstance(v.get("threshold"), (int, float))):
                 raise InputError(f"{where}: detector {k!r} needs a \"score\" name and a numeric \"threshold\"")
+            from .interference import score_info
+
+            if score_info(v["score"])[0] is None:
+                raise InputError(f"{where}: detector {k!r} names the score {v['score'][:40]!r}, which this "
+                                 "sonarkit does not compute (a newer sonarkit's, or a typo)")
         return cls(bg, it, gr, det, dict(d.get("trained_on") or {}))
 
 
