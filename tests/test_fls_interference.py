@@ -699,3 +699,18 @@ def test_the_code_prominence_keeps_a_lone_code_and_drops_a_bed_coherent_at_every
         c = np.zeros(100)
         c[40], c[j] = 0.9, 0.5
         assert _best_elsewhere([(j0, 10, c)], 40, 10) == (0.5 if counted else 0.0), j
+
+
+def test_the_known_score_names_are_the_scores_computed():
+    # a model's detector is refused unless it names a score this sonarkit computes
+    # (fls.model.FLSModel.from_dict): the two sets must be exactly the scores' keys
+    from sonarkit.fls.interference import MODEM_SCORES, PULSE_SCORES, interference_scores, score_info
+    from sonarkit.fls.model import default_model
+
+    it = default_model().interference
+    img = np.random.default_rng(2).gamma(4.0, 8.0, (256, 200)).astype(np.float32)
+    sc = interference_scores(img, it)
+    got_p = {k for k in sc["pulse"] if score_info(k)[0] is not None}
+    got_m = {k for k in sc["modem"] if score_info(k)[0] is not None}
+    assert got_p == PULSE_SCORES
+    assert got_m == MODEM_SCORES - ({"spectral"} if it.modem_spectrum is None else set())

@@ -174,6 +174,13 @@ def test_model_file_errors(tmp_path):
     p.write_text(json.dumps(d))
     with pytest.raises(InputError, match="'pulse_top' names the score 'wavelet_top', which this sonarkit does not"):
         load_model(p)
+    for det, name in (("pulse_top", "peak_top"), ("pulse_top", "prom_middle"), ("modem", "prom_top")):
+        bad = json.loads(json.dumps(d))
+        bad["detectors"]["pulse_top"]["score"] = "prom_top"
+        bad["detectors"][det]["score"] = name                         # a real score's parts, not one computed
+        p.write_text(json.dumps(bad))
+        with pytest.raises(InputError, match=f"'{det}' names the score '{name}'"):
+            load_model(p)
     d["detectors"]["pulse_top"]["score"] = "code_top"
     d["version"] = 1
     p.write_text(json.dumps(d))

@@ -965,21 +965,6 @@ class EdgeParams:
         seeds 40 / 42, 5: s43 99.5 %, 6: 96.4 / 97.4 / 99.0 %, 8: s42 94.9 %; 1.5 finds the side
         lobes' faint bed behind the ring too (93.8 / 85.6 % on seeds 40 / 42). The second simulator
         (no side-lobe floor) unchanged, 81 / 87 %.
-    walk_k, walk_k_log, walk_beams, walk_max_m: (ours, issue 9, seventeenth session of 2026-12-25;
-        0: off) each bearing's onset is moved towards the sonar while the smoothed frame, averaged
-        over ``walk_beams`` neighbouring bearings, stays above the background's level plus
-        ``walk_k`` (a linear display) or ``walk_k_log`` (a log one) of the background's smoothed
-        sigma, by at most ``walk_max_m`` and never before the rings (:func:`_walk_back`). The
-        onset rule (``k_sigma`` of the raw speckle, then "stays above") finds where the bed stands
-        clear of the speckle; where the bed brightens over metres (the vertical beam's lower
-        edge) that lies a few bins past where its echo first shows on the smoothed frame, which
-        is what an annotator outlines (the second simulator's poor fits were such lags, 1-7
-        Cartesian pixels over the middle bearings). Second simulator, ground good or excellent,
-        seeds 1-7 (100 frames each): 90 / 86 / 89 / 86 / 83 / 92 / 86 -> 92 / 88 / 91 / 86 / 89 /
-        92 / 87 % (612 -> 625 of 700); the levels chosen on seeds 1 / 2 among (3, 2), (4, 3), (4,
-        4), (5, 4) and either display alone, seeds 3-7 not looked at before; (3, 2) 89 / 80 / 85 %
-        on seeds 1-3 (the walk runs into the water). Our simulator's seeds 60-63 unchanged to the
-        figure (98.5 / 96.4 / 93.5 / 95.9 %).
     """
 
     k_sigma: float = 3.0
@@ -1020,19 +1005,12 @@ class EdgeParams:
     model_profile: bool = True
     log_sigma_quantile: float = 25.0
     floor_share: float = 0.1
-    walk_k: float = 4.0
-    walk_k_log: float = 3.0
-    walk_beams: int = 15
-    walk_max_m: float = 3.0
 
     def __post_init__(self):
         if not 0.0 <= float(self.log_sigma_quantile) <= 100.0:
             raise ValueError(f"EdgeParams.log_sigma_quantile must lie in 0..100, not {self.log_sigma_quantile!r}")
         if not float(self.floor_share) >= 0.0:
             raise ValueError(f"EdgeParams.floor_share must be 0 or more, not {self.floor_share!r}")
-        if not (float(self.walk_k) >= 0.0 and float(self.walk_k_log) >= 0.0 and float(self.walk_max_m) >= 0.0
-                and int(self.walk_beams) >= 1):
-            raise ValueError("EdgeParams: walk_k, walk_k_log and walk_max_m must be 0 or more, walk_beams 1 or more")
 
 
 def _raw_sigma_factor(raw, s, mu, sg, step: int = 8) -> float:
@@ -1748,9 +1726,6 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
         meas2, share2 = onsets(None)
         if share2 >= params.min_share:
             meas, share = meas2, share2
-    if (params.walk_k_log if info.get("log") else params.walk_k) > 0 and share >= params.min_share:
-        meas = _walk_back(s, valid, mu, sg, info["prof"], bool(info.get("log")), meas, ranges, dr, params,
-                          0 if start is None else int(start))
     edge = np.full(nb, np.nan)
     if share >= params.min_share:
         edge = _regularise(b, meas, params, float(ranges[-1] + dr / 2))
@@ -1775,54 +1750,6 @@ def refine_ground_edge(fit: "GroundFit", frame, smoothed_polar: np.ndarray, back
     else:
         cmask = np.zeros(shape, bool)
     return replace(fit, mask=cmask, accepted=bool(cmask.any()), polar_mask=polar_mask, edge_m=edge)
-
-
-def _walk_back(s, valid, mu, sg, prof, is_log: bool, meas, ranges, dr: float, p: EdgeParams, first_bin: int):
-    """Each bearing's onset moved towards the sonar while the frame, averaged over ``walk_beams``
-    neighbouring bearings (the edge bearings reflected), stays above the background's level plus
-    ``walk_k`` (``walk_k_log`` in a log display) of its smoothed sigma (``mu prof + k sigma prof``;
-    in a log display ``mu prof + k sigma``), at most ``walk_max_m`` and not before ``first_bin``
-    (past the rings). The onset rule's level and its "stays above" test find where the bed stands
-    clear of the speckle, which on a bed that brightens over metres (the vertical beam's edge)
-    is past where its echo first rises over the background as the smoothed frame shows it. Only
-    the cells walked over are averaged (a few per bearing)."""
-    nr = s.shape[1]
-    k = p.walk_k_log if is_log else p.walk_k
-    j0 = np.where(np.isfinite(meas), np.round((meas - (ranges[0] - dr / 2)) / dr), -1).astype(np.int64)
-    j1 = _walk_back_nb(np.ascontiguousarray(s, dtype=np.float32), np.ascontiguousarray(valid, dtype=bool),
-                       np.ascontiguousarray(mu, dtype=np.float32), np.ascontiguousarray(sg, dtype=np.float32),
-                       np.ascontiguousarray(prof, dtype=np.float32), np.float32(k), bool(is_log), j0,
-                       int(max(0, first_bin)), int(round(p.walk_max_m / dr)), max(1, int(p.walk_beams)) // 2)
-    return np.where(j1 >= 0, ranges[np.clip(j1, 0, nr - 1)] - dr / 2, meas)
-
-
-@njit(cache=True)
-def _walk_back_nb(s, valid, mu, sg, prof, k, is_log, j0, first, max_bins, h):
-    nb, nr = s.shape
-    out = j0.copy()
-    inv = np.float32(1.0 / (2 * h + 1))
-    for i in range(nb):
-        j = j0[i]
-        if j <= 0 or j >= nr:
-            continue
-        lo = max(first, j - max_bins)
-        while j - 1 >= lo and valid[i, j - 1]:
-            c = j - 1
-            acc = np.float32(0.0)
-            for d in range(-h, h + 1):
-                r = i + d
-                if r < 0:
-                    r = -r - 1
-                elif r >= nb:
-                    r = 2 * nb - r - 1
-                r = min(max(r, 0), nb - 1)
-                acc += s[r, c]
-            spread = sg[i] if is_log else sg[i] * prof[c]
-            if acc * inv <= mu[i] * prof[c] + k * spread:
-                break
-            j = c
-        out[i] = j
-    return out
 
 
 def _regularise(b, meas, p: EdgeParams, r_max: float) -> np.ndarray:

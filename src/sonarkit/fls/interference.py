@@ -1166,7 +1166,6 @@ def pulse_band_boxes(scores: dict, top_hit: bool, bottom_hit: bool, shape, prefi
     boxes = []
     for part, hit in (("top", top_hit), ("bottom", bottom_hit)):
         pre = prefix or ("code" if scores.get(f"code_{part}") is not None else "band")
-        pre = "code" if pre == "prom" else pre                 # the prominence is the code's band
         m = scores.get(f"{pre}_{part}")
         if not hit or m is None:
             continue
@@ -1250,6 +1249,14 @@ def modem_scores(image, template: Optional[Template], params: ModemParams = Mode
     if "tile" in methods:
         out["tile"] = modem_tile_score(pyr, params)
     return out
+
+
+#: the score keys :func:`pulse_scores` and :func:`modem_scores` (with ``modem_spectral_score``)
+#: compute: a model's detector must name one of them (a name outside them is never computed, and
+#: a detector on a NaN score never fires)
+PULSE_SCORES = frozenset(f"{m}_{part}" for part in ("top", "bottom") for m in ("ncc", "sad", "band", "code", "prom")) \
+    | frozenset(f"{part}_{st}" for part in ("top", "bottom") for st in ("mean", "median"))
+MODEM_SCORES = frozenset(("ncc", "sad", "mean", "median", "top_mean", "bottom_mean", "peak", "tile", "spectral"))
 
 
 def score_info(name: str):

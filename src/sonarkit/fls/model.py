@@ -81,9 +81,10 @@ class FLSModel:
             if not (isinstance(v, dict) and isinstance(v.get("score"), str)
                     and isinstance(v.get("threshold"), (int, float))):
                 raise InputError(f"{where}: detector {k!r} needs a \"score\" name and a numeric \"threshold\"")
-            from .interference import score_info
+            from .interference import MODEM_SCORES, PULSE_SCORES
 
-            if score_info(v["score"])[0] is None:
+            known = MODEM_SCORES if k == "modem" else PULSE_SCORES if k in ("pulse_top", "pulse_bottom") else None
+            if known is not None and v["score"] not in known:
                 raise InputError(f"{where}: detector {k!r} names the score {v['score'][:40]!r}, which this "
                                  "sonarkit does not compute (a newer sonarkit's, or a typo)")
         return cls(bg, it, gr, det, dict(d.get("trained_on") or {}))
