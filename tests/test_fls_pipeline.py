@@ -1057,3 +1057,55 @@ def test_the_path_a_frame_was_read_from_is_not_written_into_an_npz(tmp_path, cap
     assert code == 0, err
     rows = json.loads((tmp_path / "o" / "frames.json").read_text())["frames"]
     assert {r["source"] for r in rows} == {"a.npz"}
+
+
+def test_fuzzed_model_files_are_read_or_refused_with_our_error():
+    # the shipped model file with one or two of its members replaced by a value of another type
+    # (a list, a string, NaN, a huge or negative number, null): loading it and classifying two
+    # simulated frames with it gives a result or our one-line InputError, never another exception
+    # (a list for "interference" had raised AttributeError; a modem "n_sigma" of null, a ground
+    # "centre_xy_m" of [] and a "trained_on" "range_max_m" of "x" had failed inside the chain)
+    import random
+    import warnings
+
+    from sonarkit.fls.pipeline import ClassifyParams
+
+    d0 = json.loads(resources_model_text())
+
+    def members(o, pre=()):
+        if pre:
+            yield pre
+        if isinstance(o, dict):
+            for k, v in o.items():
+                yield from members(v, pre + (k,))
+        elif isinstance(o, list) and o and not isinstance(o[0], (int, float)):
+            for i, v in enumerate(o[:2]):
+                yield from members(v, pre + (i,))
+
+    paths = [p for p in members(d0) if p[0] != "trained_on" or len(p) <= 2]
+    values = [None, "x", -1, 0, 3, 0.5, -5.5, 1e308, float("nan"), True, [], {}, [1, 2, 3], [[1, 2], [3]],
+              [None], {"a": 1}, 10 ** 12]
+    frames, _ = simulate_set(2, seed=3, modem_rate=0.5, pulse_rate=0.5, exact_rates=True)
+    rnd = random.Random(17)
+    outcomes = {"read": 0, "refused": 0}
+    for _ in range(120):
+        d = json.loads(json.dumps(d0))
+        for _ in range(rnd.randint(1, 2)):
+            o, p = d, rnd.choice(paths)
+            for k in p[:-1]:
+                o = o[k] if isinstance(o, (dict, list)) and (k in o if isinstance(o, dict) else k < len(o)) else None
+            if isinstance(o, dict) or (isinstance(o, list) and p[-1] < len(o)):
+                o[p[-1]] = rnd.choice(values)
+        try:
+            m = FLSModel.from_dict(json.loads(json.dumps(d)), "fuzzed.json")
+        except InputError as exc:
+            assert str(exc).startswith("fuzzed.json: ")
+            outcomes["refused"] += 1
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for f in frames:
+                res = classify_frame(f, m, ClassifyParams())
+                assert res.labels.shape == f.polar.shape
+        outcomes["read"] += 1
+    assert outcomes["read"] > 10 and outcomes["refused"] > 10, outcomes

@@ -25,6 +25,7 @@ annotated frames (``sonarkit sim fls``); see ``data/fls/README.md`` for how it w
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -68,26 +69,88 @@ class FLSModel:
         if v > MODEL_VERSION:
             raise InputError(f"{where}: a model of version {v}, made by a newer sonarkit (this one reads version "
                              f"{MODEL_VERSION}): upgrade sonarkit or train the model again")
+        for key in ("background", "interference", "ground", "trained_on"):
+            if d.get(key) is not None and not isinstance(d[key], dict):
+                raise InputError(f"{where}: \"{key}\" must be an object or null")
         try:
             bg = BackgroundModel.from_dict(d["background"]) if d.get("background") else None
             it = InterferenceModel.from_dict(d["interference"]) if d.get("interference") else None
             gr = GroundTemplate.from_dict(d["ground"]) if d.get("ground") else None
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"{where}: a damaged FLS model ({exc.__class__.__name__}: {exc})") from None
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            # a member of the wrong type (a list where an object belongs) fails as it is read
+            raise InputError(f"{where}: a damaged FLS model ({exc.__class__.__name__}: {str(exc)[:80]})") from None
         det = d.get("detectors") or {}
         if not isinstance(det, dict):
             raise InputError(f"{where}: \"detectors\" must be an object")
         for k, v in det.items():
-            if not (isinstance(v, dict) and isinstance(v.get("score"), str)
-                    and isinstance(v.get("threshold"), (int, float))):
-                raise InputError(f"{where}: detector {k!r} needs a \"score\" name and a numeric \"threshold\"")
+            if not (isinstance(v, dict) and isinstance(v.get("score"), str) and _finite_number(v.get("threshold"))
+                    and isinstance(v.get("greater", True), bool)):
+                raise InputError(f"{where}: detector {k!r} needs a \"score\" name, a finite numeric \"threshold\" "
+                                 "and, if given, a true or false \"greater\"")
             from .interference import MODEM_SCORES, PULSE_SCORES
 
             known = MODEM_SCORES if k == "modem" else PULSE_SCORES if k in ("pulse_top", "pulse_bottom") else None
             if known is not None and v["score"] not in known:
                 raise InputError(f"{where}: detector {k!r} names the score {v['score'][:40]!r}, which this "
                                  "sonarkit does not compute (a newer sonarkit's, or a typo)")
+        tr = d.get("trained_on") or {}
+        for key in ("range_max_m", "fov_deg"):                 # read by pipeline.model_applies
+            if tr.get(key) is not None and not _finite_number(tr[key]):
+                raise InputError(f"{where}: \"trained_on\".\"{key}\" must be a finite number, not {str(tr[key])[:40]}")
+        problem = _parameter_problem(it, gr)
+        if problem:
+            raise InputError(f"{where}: a damaged FLS model ({problem})")
         return cls(bg, it, gr, det, dict(d.get("trained_on") or {}))
+
+
+def _finite_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _parameter_problem(it, gr) -> str:
+    """What is wrong with the settings a model file carries (the interference's pulse and modem
+    parameters, the templates' frame shapes, the ground template's geometry), or "": each must
+    have the type of its default and be finite, so that a damaged file is refused as it is read
+    rather than failing inside the chain (a list where a number belongs, NaN)."""
+    from dataclasses import fields
+
+    import numpy as np
+
+    if it is not None:
+        for name in ("pulse_params", "modem_params"):
+            obj = getattr(it, name)
+            ref = type(obj)()
+            for f in fields(obj):
+                v, dv = getattr(obj, f.name), getattr(ref, f.name)
+                if isinstance(dv, bool):
+                    ok = isinstance(v, bool)
+                elif isinstance(dv, int):
+                    ok = isinstance(v, int) and not isinstance(v, bool)
+                elif isinstance(dv, float):
+                    ok = _finite_number(v)
+                elif isinstance(dv, tuple):
+                    ok = isinstance(v, tuple) and len(v) == len(dv) and all(_finite_number(x) for x in v)
+                else:
+                    ok = isinstance(v, type(dv))
+                if not ok:
+                    return f"interference.{name}.{f.name} is {str(v)[:40]}"
+        temps = [it.modem, it.modem_spectrum] + ([it.pulse.top, it.pulse.bottom] if it.pulse is not None else [])
+        for t in temps:
+            if t is None:
+                continue
+            fs = tuple(t.frame_shape)
+            if not (len(fs) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in fs)
+                    and isinstance(t.margin_cols, int) and t.margin_cols >= 0 and t.image.ndim == 2
+                    and t.image.size and np.all(np.isfinite(t.image))):
+                return f"a template of frame shape {str(fs)[:40]} and margin {str(t.margin_cols)[:20]}"
+    if gr is not None:
+        pairs = (gr.centre_xy_m, gr.ground_offset)
+        if not (all(len(p) == 2 and all(_finite_number(x) for x in p) for p in pairs)
+                and _finite_number(gr.width_m) and gr.width_m > 0 and _finite_number(gr.height_m) and gr.height_m > 0
+                and gr.water_side in ("near", "top") and np.all(np.isfinite(gr.intensity))
+                and np.all(np.isfinite(gr.ground))):
+            return "the ground template's geometry"
+    return ""
 
 
 def save_model(model: FLSModel, path) -> None:
