@@ -59,7 +59,7 @@ class FLSModel:
     def from_dict(cls, d: dict, where: str = "model") -> "FLSModel":
         from .background import BackgroundModel
         from .ground import GroundTemplate
-        from .interference import InterferenceModel
+        from .interference import MODEM_SCORES, PULSE_SCORES, InterferenceModel
 
         if not isinstance(d, dict) or d.get("format") != MODEL_FORMAT:
             raise InputError(f"{where}: not a sonarkit FLS model (no \"format\": \"{MODEL_FORMAT}\")")
@@ -87,8 +87,6 @@ class FLSModel:
                     and isinstance(v.get("greater", True), bool)):
                 raise InputError(f"{where}: detector {k!r} needs a \"score\" name, a finite numeric \"threshold\" "
                                  "and, if given, a true or false \"greater\"")
-            from .interference import MODEM_SCORES, PULSE_SCORES
-
             known = MODEM_SCORES if k == "modem" else PULSE_SCORES if k in ("pulse_top", "pulse_bottom") else None
             if known is not None and v["score"] not in known:
                 raise InputError(f"{where}: detector {k!r} names the score {v['score'][:40]!r}, which this "
@@ -100,7 +98,7 @@ class FLSModel:
         problem = _parameter_problem(it, gr)
         if problem:
             raise InputError(f"{where}: a damaged FLS model ({problem})")
-        return cls(bg, it, gr, det, dict(d.get("trained_on") or {}))
+        return cls(bg, it, gr, det, dict(tr))
 
 
 def _finite_number(v) -> bool:

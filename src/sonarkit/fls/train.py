@@ -294,8 +294,9 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
     # false positive of the frame, whose decision is "either part fires"
     any_pulse = np.array([a or b for a, b in zip(has_top, has_bot)], bool)
     part_use = {"top": np.asarray(has_top, bool) | ~any_pulse, "bottom": np.asarray(has_bot, bool) | ~any_pulse}
+    part_names = {part: [k for k in cols["pulse"] if part in k.split("_")] for part in ("top", "bottom")}
     for part, truth in (("top", has_top), ("bottom", has_bot)):
-        names = [k for k in cols["pulse"] if part in k.split("_")]
+        names = part_names[part]
         if names:
             d, tables["pulse_" + part] = choose_detector(cols["pulse"], truth, params.max_fpr_pulse, names,
                                                          use=part_use[part])
@@ -308,9 +309,8 @@ def train_model(frames: Sequence[FLSFrame], labels: Sequence[np.ndarray], params
         # again at that budget, where it is used (at the whole budget the code score and its
         # prominence tie on the training sets, at half of it the prominence detects more)
         for part, truth in (("top", has_top), ("bottom", has_bot)):
-            names = [k for k in cols["pulse"] if part in k.split("_")]
             d, tables["pulse_" + part + "_half"] = choose_detector(cols["pulse"], truth, params.max_fpr_pulse / 2,
-                                                                   names, use=part_use[part])
+                                                                   part_names[part], use=part_use[part])
             if d:
                 detectors["pulse_" + part] = d
         pulse_truth = any_pulse
