@@ -714,3 +714,34 @@ def test_the_known_score_names_are_the_scores_computed():
     got_m = {k for k in sc["modem"] if score_info(k)[0] is not None}
     assert got_p == PULSE_SCORES
     assert got_m == MODEM_SCORES - ({"spectral"} if it.modem_spectrum is None else set())
+
+
+def test_pulse_marks_each_part_by_its_own_detectors_method():
+    # a model may detect the top part by the code's prominence and the bottom by a template (fls
+    # train chooses per part): each part is marked where its own detector put it
+    rng = np.random.default_rng(21)
+    frames, labels = zip(*[_pulse_frame(rng, col) for col in (40, 150, 300)])
+    pt = I.learn_pulse_templates(frames, labels, smoothed=True)
+    M, ctx = I.Match, pt.bottom.margin_cols
+    s = {"code_top": M(0.4, 0, 260), "prom_top": M(0.35, 0, 260), "code_top_rows": 120, "code_top_width": 80,
+         "code_bottom": M(0.1, NB - 120, 30), "prom_bottom": M(0.05, NB - 120, 30), "code_bottom_rows": 120,
+         "code_bottom_width": 60,
+         "band_top": M(5.0, 0, 200), "band_top_rows": 200, "band_top_width": 70,
+         "band_bottom": M(1.0, NB - 200, 10), "band_bottom_rows": 200, "band_bottom_width": 70,
+         "ncc_top": M(0.3, 0, 400 - ctx), "ncc_bottom": M(0.9, NB - 300, 90 - ctx)}
+    shape = (NB, NR)
+    mixed = {"pulse_top": {"score": "prom_top"}, "pulse_bottom": {"score": "ncc_bottom"}}
+    boxes = I.pulse_marks(s, mixed, True, True, shape, pt)
+    # the code's band for the top (its rows and width), the bottom template at its match; the
+    # template method also marks the other part's template at the detected distance (90)
+    assert (0, 120, 260, 340) in boxes
+    assert (NB - 300, NB, 90, 165) in boxes
+    assert not any(b[2] in (200, 30, 400) for b in boxes)    # no other score's band
+    # a part that did not fire is not marked
+    assert I.pulse_marks(s, mixed, True, False, shape, pt) == [(0, 120, 260, 340)]
+    # band_* marks at its own band, not the code's
+    assert I.pulse_marks(s, {"pulse_top": {"score": "band_top"}}, True, False, shape, pt) == [(0, 200, 200, 270)]
+    # the statistics mark at the templates' best match, as the template scores do
+    tm = I.pulse_marks(s, {"pulse_bottom": {"score": "bottom_mean"}}, False, True, shape, pt)
+    assert tm and tm == I.pulse_boxes(pt, s["ncc_top"], s["ncc_bottom"], False, True, shape)
+    assert I.pulse_marks(s, mixed, False, False, shape, pt) == []

@@ -77,7 +77,7 @@ __all__ = [
     "Match", "learn_pulse_templates", "learn_modem_template", "learn_modem_levels", "learn_modem_spectrum", "modem_spectral_score",
     "ncc_score", "sad_score", "pulse_stat_scores", "modem_stat_scores", "pulse_scores", "modem_scores",
     "Pyramid", "interference_scores", "pulse_boxes", "pulse_mask", "modem_mask", "roc", "threshold_at_fpr", "decide", "part_rows", "score_info",
-    "modem_peak_score", "modem_tile_score", "DestripeParams", "modem_pattern", "pattern_mask", "pulse_band_scores", "pulse_band_boxes", "pulse_code_scores",
+    "modem_peak_score", "modem_tile_score", "DestripeParams", "modem_pattern", "pattern_mask", "pulse_band_scores", "pulse_band_boxes", "pulse_marks", "pulse_code_scores",
 ]
 
 MODEM = LABELS["modem"]
@@ -1173,6 +1173,34 @@ def pulse_band_boxes(scores: dict, top_hit: bool, bottom_hit: bool, shape, prefi
         w = int(scores.get(f"{pre}_{part}_width", 0))
         r0, r1 = (0, rows) if part == "top" else (nb - rows, nb)
         boxes.append((max(0, r0), min(nb, r1), max(0, m.col), min(nr, m.col + w)))
+    return boxes
+
+
+def pulse_marks(scores: dict, detectors: dict, top_hit: bool, bottom_hit: bool, shape,
+                templates: Optional["PulseTemplates"] = None) -> list:
+    """The areas marked as pulse noise, each part by the method of its own detector (ours, issue 9):
+    ``detectors`` the model's ``{"pulse_top": {"score": ...}, "pulse_bottom": ...}``. A part whose
+    score is a band score is marked where that score put its band (``band_*`` by
+    :func:`pulse_band_scores`, ``code_*`` and ``prom_*`` by :func:`pulse_code_scores`); a part
+    detected by a template or the statistics at the best template match (``ncc_*`` else ``sad_*``
+    of ``scores``, :func:`pulse_boxes`, which marks the other part's template at the detected
+    distance too, as the document does). A model may choose a different method for each part
+    (``fls train`` chooses per part); marking both by one part's method put the other's band at a
+    position no detector had found. ``[(r0, r1, c0, c1)]``."""
+    boxes, by_template = [], {"top": False, "bottom": False}
+    for part, hit in (("top", top_hit), ("bottom", bottom_hit)):
+        key = (detectors.get(f"pulse_{part}") or {}).get("score") if hit else None
+        if key is None:
+            continue
+        if score_info(key)[0] == "band":
+            pre = "band" if key.startswith("band") else "code"
+            boxes += pulse_band_boxes(scores, part == "top", part == "bottom", shape, prefix=pre)
+        else:
+            by_template[part] = True
+    if templates is not None and (by_template["top"] or by_template["bottom"]):
+        m_top = scores.get("ncc_top") or scores.get("sad_top")
+        m_bot = scores.get("ncc_bottom") or scores.get("sad_bottom")
+        boxes += pulse_boxes(templates, m_top, m_bot, by_template["top"], by_template["bottom"], shape)
     return boxes
 
 

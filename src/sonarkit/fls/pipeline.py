@@ -494,8 +494,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     model's (e.g. :func:`frame_background` of the recording); with neither, the frame's own."""
     from .ground import (FrameStats, fit_class, fit_ground, ground_fit_score, ground_mask_polar, ground_seeds,
                          nadir_line, refine_ground_edge)
-    from .interference import (interference_scores, modem_mask, modem_pattern, pattern_mask, pulse_band_boxes,
-                               pulse_boxes, pulse_mask, score_info)
+    from .interference import (interference_scores, modem_mask, modem_pattern, pattern_mask, pulse_marks,
+                               pulse_mask, score_info)
 
     if min(np.shape(frame.polar)) < 2:
         raise ValueError(f"classify_frame: a frame of at least 2 beams and 2 ranges, not {np.shape(frame.polar)}")
@@ -528,7 +528,7 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
     if it is not None and applies:
         want_m = tuple({score_info(det["modem"]["score"])[0]} - {None}) if "modem" in det else ()
         want_p = tuple({score_info(det[k]["score"])[0] for k in ("pulse_top", "pulse_bottom") if k in det} - {None})
-        if want_p and it.pulse is not None and not {"ncc", "sad", "band"} & set(want_p):
+        if "stats" in want_p and it.pulse is not None and not {"ncc", "sad"} & set(want_p):
             want_p = want_p + ("ncc",)        # the statistics' band is marked where a template matches best
         if want_p and params.pulse_nadir_share > 0:
             pulse_exclude = nadir_line(s, frame.polar, bg, frame.ranges, params.edge, share=params.pulse_nadir_share,
@@ -549,17 +549,8 @@ def classify_frame(frame: FLSFrame, model, params: ClassifyParams = ClassifyPara
             m_cells = pattern_mask(pattern, bg, it.modem_params.n_sigma)
             if not m_cells.any():                   # no periodic pattern found: the document's mask
                 pattern = None
-        if pulse:
-            chosen = {score_info(det[k]["score"])[0] for k in ("pulse_top", "pulse_bottom") if k in det}
-            if "band" in chosen:
-                boxes = pulse_band_boxes(ps, top, bottom, s.shape)
-            elif it.pulse is not None:
-                m_top = ps.get("ncc_top") or ps.get("sad_top")
-                m_bot = ps.get("ncc_bottom") or ps.get("sad_bottom")
-                boxes = pulse_boxes(it.pulse, m_top, m_bot, top, bottom, s.shape)
-            else:
-                boxes = []
-            m_pulse = pulse_mask(s.shape, boxes)
+        if pulse:                               # each part marked by its own detector's method
+            m_pulse = pulse_mask(s.shape, pulse_marks(ps, det, top, bottom, s.shape, it.pulse))
     t["interference"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
