@@ -188,10 +188,30 @@ def test_obstacle_contrast_hand_computed():
     T = 1.4826 * float(np.median(np.abs(sur - L)))
     c2 = obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3))
     assert math.isclose(c2[1], (16.0 - L) / math.sqrt((0.2 * L) ** 2 + T ** 2), rel_tol=1e-5) and c2[1] < c[1]
+    # the display's saturation caps both: at 14 the object shows 4 over the flat 10 (2 sigma), at
+    # 10 (the bed itself saturated) it stands out by nothing
+    A0[5:15, 15:25] = 10.0
+    A0[8:12, 18:22] = 16.0
+    assert math.isclose(obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3), saturation=14.0)[1], 2.0, rel_tol=1e-6)
+    assert obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3), saturation=10.0)[1] == 0.0
+    assert math.isclose(obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3), saturation=99.0)[1], 3.0, rel_tol=1e-6)
     # interference cells are not surroundings; nothing left: no contrast
     labels[:] = LABELS["modem"]
     labels[ids == 1] = LABELS["obstacle"]
     assert obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3)) == {}
+
+
+@pytest.mark.parametrize("display", ["linear", "log"])
+def test_display_saturation_is_where_the_display_reaches_its_top_count(display):
+    from dataclasses import replace
+
+    from sonarkit.sim.fls_render import display_counts, display_saturation
+
+    ss = replace(fls.FLSSimParams().session, display=display, bg_level=30.0, db_scale=3.0)
+    gain = 1.7
+    a = display_saturation(ss, gain)
+    shown = display_counts(np.array([0.9 * a, 0.9999 * a, a, 1.5 * a], np.float32), ss, gain)
+    assert shown[0] < 254 and shown[1] >= 254 and shown[2] == 255 and shown[3] == 255
 
 
 def test_obstacle_truth_carries_contrast():
@@ -242,6 +262,11 @@ def test_pulse_contrast_hand_computed():
     c = pulse_contrast(Ap, A0, 0.2, PulseParams(top_rows=0, bottom_rows=10))
     assert c["top"] is None and math.isclose(c["max"], 0.5, rel_tol=1e-6)
     assert pulse_contrast(Ap, A0, 0.0, pp)["max"] is None
+    # under the display's saturation a pulse counts by what it adds below it: at 13 the top's 6
+    # over 10 shows 3 (1.5 sigma); the bottom's bed (40) is saturated: nothing
+    c = pulse_contrast(Ap, A0, 0.2, pp, saturation=13.0)
+    assert math.isclose(c["top"], 1.5, rel_tol=1e-6) and c["bottom"] == 0.0 and c["max"] == c["top"]
+    assert pulse_contrast(Ap, A0, 0.2, pp, saturation=1e6) == pulse_contrast(Ap, A0, 0.2, pp)
 
 
 def test_pulse_truth_carries_contrast_and_leaves_the_frame_unchanged():
@@ -257,7 +282,9 @@ def test_pulse_truth_carries_contrast_and_leaves_the_frame_unchanged():
     assert pb["contrast_sigma"] == max(v for v in (pb["contrast_top"], pb["contrast_bottom"]) if v is not None)
     strong = replace(p, pulse=replace(p.pulse, level=4 * p.pulse.level))
     f2, t2 = fls.simulate_frame(np.random.default_rng(9), strong)
-    assert math.isclose(t2["pulse_band"]["contrast_sigma"], 4 * pb["contrast_sigma"], rel_tol=1e-3)
+    # four times the amplitude: four times the contrast where the display does not saturate, less
+    # where it does (the contrast counts what the display shows)
+    assert pb["contrast_sigma"] < t2["pulse_band"]["contrast_sigma"] <= 4 * pb["contrast_sigma"] * (1 + 1e-3)
     # the same random draws: outside the pulse's band the two frames are the same
     c0, c1 = pb["bin0"], pb["bin1"]
     assert np.array_equal(f1.polar[:, :max(0, c0 - 3)], f2.polar[:, :max(0, c0 - 3)])

@@ -38,6 +38,7 @@ The echo model (our own, built on the document's description of what the images 
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import numpy as np
 
@@ -431,7 +432,7 @@ def pulse_layer(rng, pp: PulseParams, nb, nr):
 
 # --------------------------------------------------------------------------- truth
 def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: float,
-                      margin: tuple = (6, 12), peak_q: float = 90.0) -> dict:
+                      margin: tuple = (6, 12), peak_q: float = 90.0, saturation: Optional[float] = None) -> dict:
     """Per obstacle id on ``ids``, how far its echo stands out from its surroundings, in the
     surroundings' own standard deviations: ``(a - L) / sqrt((L cv)^2 + T^2)``, ``a`` the ``peak_q``
     percentile of the noise-free amplitude ``A0`` over the obstacle's labelled cells, ``L`` the
@@ -440,6 +441,13 @@ def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: f
     against), ``L cv`` the rendered speckle's sigma there and ``T`` the surroundings' texture (the
     robust sigma, 1.4826 MAD, of ``A0`` over the same cells: a patchy bed hides what a smooth one
     shows).
+
+    ``saturation`` (optional; ours, the eighteenth session): the noise-free amplitude the display
+    shows at its top count (:func:`display_saturation`). Amplitudes are capped there before the
+    contrast is taken, as the display caps them: an obstacle as saturated as the bed around it
+    stands out by nothing on the frame the chain sees (the second simulator's contrast,
+    :func:`sonarkit.sim.seabed.obstacle_contrast`, has had the display's clipping in it). Without
+    it the amplitudes are taken as they are.
 
     This is the truth's detectability (the labels only ask that an obstacle's cells rise above the
     *background*, so an echo no brighter than the bed it lies on is labelled): an evaluation can
@@ -459,7 +467,7 @@ def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: f
         r_, c_ = rs[a:b], cs[a:b]
         i0, i1 = max(0, int(r_.min()) - mb), min(nb, int(r_.max()) + 1 + mb)
         j0, j1 = max(0, int(c_.min()) - mr), min(nr, int(c_.max()) + 1 + mr)
-        win = A0[i0:i1, j0:j1]
+        win = A0[i0:i1, j0:j1] if saturation is None else np.minimum(A0[i0:i1, j0:j1], saturation)
         lab = labels[i0:i1, j0:j1]
         sur = (ids[i0:i1, j0:j1] == 0) & ((lab == 1) | (lab == 4))
         if not sur.any():
@@ -469,17 +477,48 @@ def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: f
         if L <= 0:
             continue
         T = 1.4826 * float(np.median(np.abs(v - L)))
-        pk = float(np.percentile(A0[r_, c_], peak_q))
+        pk = float(np.percentile(A0[r_, c_] if saturation is None else np.minimum(A0[r_, c_], saturation), peak_q))
         out[int(kk)] = (pk - L) / math.sqrt((L * cv) ** 2 + T ** 2)
     return out
 
 
-def pulse_contrast(Ap: np.ndarray, A0_band: np.ndarray, cv: float, pp: PulseParams) -> dict:
+def display_counts(A: np.ndarray, ss, gain: float) -> np.ndarray:
+    """The display of amplitudes ``A`` (float32, changed in place and returned): linear, ``A
+    bg_level gain``; log, ``20 db_scale log10(A) + bg_level + 25 + 20 db_scale log10(gain)``;
+    clipped to 1..255 and rounded. ``ss``: the session's settings."""
+    if ss.display == "log":
+        np.maximum(A, 1e-4, out=A)
+        np.log10(A, out=A)
+        A *= 20 * ss.db_scale
+        A += ss.bg_level + 25 + 20 * ss.db_scale * math.log10(gain)
+    else:
+        A *= ss.bg_level * gain
+    np.clip(A, 1, 255, out=A)
+    np.rint(A, out=A)
+    return A
+
+
+def display_saturation(ss, gain: float) -> float:
+    """The noise-free amplitude that :func:`display_counts` maps to its top count (255): linear,
+    ``255 / (bg_level gain)``; log, where ``20 db_scale log10(a) + bg_level + 25 + 20 db_scale
+    log10(gain)`` reaches 255. ``ss``: the session's settings (``display``, ``bg_level``,
+    ``db_scale``)."""
+    if ss.display == "log":
+        return float(10.0 ** ((255.0 - ss.bg_level - 25.0) / (20.0 * ss.db_scale)) / gain)
+    return float(255.0 / (ss.bg_level * gain))
+
+
+def pulse_contrast(Ap: np.ndarray, A0_band: np.ndarray, cv: float, pp: PulseParams,
+                   saturation: Optional[float] = None) -> dict:
     """How far the pulse stands out, per part of its band (``"top"`` / ``"bottom"``: the bearings
     it fills there; None where it fills none): the median over the part's cells of ``Ap / (A0
     cv)``, the pulse's amplitude in speckle sigmas of what it is seen against (``A0_band``: the
     noise-free amplitude of the background, bed, bodies and surface in the band's bins; the modem,
     when there is one, is left out), and ``"max"`` the stronger part's.
+
+    ``saturation`` (optional; the eighteenth session, as :func:`obstacle_contrast`): the amplitude
+    the display shows at its top count; the pulse then counts by what it adds under it,
+    ``min(A0 + Ap, saturation) - min(A0, saturation)`` (nothing on a bed already saturated).
 
     The labels ask only that a pulse cell rise a few sigmas over what is there, so a code that
     barely lifts a bright bed is still a labelled pulse: an evaluation can report its detection
@@ -495,7 +534,9 @@ def pulse_contrast(Ap: np.ndarray, A0_band: np.ndarray, cv: float, pp: PulsePara
             continue
         rows = slice(0, n) if part == "top" else slice(nb - n, nb)
         base = np.maximum(A0_band[rows], 1e-12) * cv
-        out[part] = float(np.median(Ap[rows] / base))
+        add = Ap[rows] if saturation is None else \
+            np.minimum(A0_band[rows] + Ap[rows], saturation) - np.minimum(A0_band[rows], saturation)
+        out[part] = float(np.median(add / base))
     vals = [v for v in (out["top"], out["bottom"]) if v is not None]
     out["max"] = max(vals) if vals else None
     return out
@@ -579,7 +620,8 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         inter.append((2, (1 + Am / m_bg_amp[sl]) ** 2 - 1, sl))
     if p.kind == "scene" and p.pulse is not None:
         Ap, (c0, c1) = pulse_layer(rng, p.pulse, nb, nr)
-        info["pulse_contrast"] = pulse_contrast(Ap, A0[:, c0:c1], cv_eff, p.pulse)
+        info["pulse_contrast"] = pulse_contrast(Ap, A0[:, c0:c1], cv_eff, p.pulse,
+                                                saturation=display_saturation(ss, p.gain))
         A[:, c0:c1] += Ap
         sl = (slice(None), slice(c0, c1))
         inter.append((3, (1 + Ap / m_bg_amp[sl]) ** 2 - 1, sl))
@@ -591,19 +633,11 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         np.copyto(bsub, rr, where=w)
         if ids is not None:
             np.copyto(ids[sl], np.uint16(0), where=w)
-    info["contrast"] = obstacle_contrast(A0, labels, ids, cv_eff) if ids is not None else {}
+    info["contrast"] = obstacle_contrast(A0, labels, ids, cv_eff, saturation=display_saturation(ss, p.gain)) \
+        if ids is not None else {}
     if ss.psf_sigma > 0:
         A = cv2.GaussianBlur(A, (5, 5), ss.psf_sigma)
-    gain = p.gain
-    if ss.display == "log":
-        np.maximum(A, 1e-4, out=A)
-        np.log10(A, out=A)
-        A *= 20 * ss.db_scale
-        A += ss.bg_level + 25 + 20 * ss.db_scale * math.log10(gain)
-    else:
-        A *= ss.bg_level * gain
-    np.clip(A, 1, 255, out=A)
-    np.rint(A, out=A)
+    display_counts(A, ss, p.gain)
     if visible is not None:
         visible &= labels != 5                      # the obstacles' own cells are not ground
     info.update(cv=cv_eff, label_ratio=q, geom=g, ground_visible=visible)
