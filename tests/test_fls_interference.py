@@ -381,7 +381,7 @@ def test_the_pulse_code_detector_sees_a_faint_code_repeated_on_the_edge_bearings
     # gain and an affine display do not change it
     s2 = pulse_code_scores(sm(img * 3.0 + 10.0))
     assert abs(s2["code_top"].score - s["code_top"].score) < 1e-3
-    assert score_info("code_top") == ("band", True) and score_info("code_top_rows") == (None, None)
+    assert score_info("code_top") == ("code", True) and score_info("code_top_rows") == (None, None)
 
 
 def test_the_nadir_line_leaves_the_code_score_and_a_code_beside_it_stays():
@@ -677,7 +677,7 @@ def test_the_code_prominence_keeps_a_lone_code_and_drops_a_bed_coherent_at_every
     assert b["prom_top"].score < b["code_top"].score - 0.15            # its prominence much less
     assert s["prom_top"].score > b["prom_top"].score + 0.3
     assert b["prom_bottom"].score <= b["code_bottom"].score
-    assert score_info("prom_top") == ("band", True)
+    assert score_info("prom_top") == ("code", True)
     # a second code a band's width or more away along range takes the first's prominence; one
     # nearer (inside the gap left on each side of the best band) does not
     far, near = coded.copy(), coded.copy()
@@ -745,3 +745,15 @@ def test_pulse_marks_each_part_by_its_own_detectors_method():
     tm = I.pulse_marks(s, {"pulse_bottom": {"score": "bottom_mean"}}, False, True, shape, pt)
     assert tm and tm == I.pulse_boxes(pt, s["ncc_top"], s["ncc_bottom"], False, True, shape)
     assert I.pulse_marks(s, mixed, False, False, shape, pt) == []
+
+
+def test_the_code_method_computes_the_code_scores_alone_and_the_same():
+    # the chain asks only for the scores its detectors name: "code" (the shipped model's prominence)
+    # gives the code's scores as "band" does, without the band scores
+    rng = np.random.default_rng(8)
+    img, _ = _pulse_frame(rng, 150)
+    both = I.pulse_scores(img, None, methods=("band",))
+    code = I.pulse_scores(img, None, methods=("code",))
+    assert set(code) == {k for k in both if k.startswith(("code_", "prom_"))}
+    assert all(code[k] == both[k] for k in code)
+    assert not any(k.startswith("band_") for k in code) and any(k.startswith("band_") for k in both)

@@ -1192,7 +1192,7 @@ def pulse_marks(scores: dict, detectors: dict, top_hit: bool, bottom_hit: bool, 
         key = (detectors.get(f"pulse_{part}") or {}).get("score") if hit else None
         if key is None:
             continue
-        if score_info(key)[0] == "band":
+        if score_info(key)[0] in ("band", "code"):
             pre = "band" if key.startswith("band") else "code"
             boxes += pulse_band_boxes(scores, part == "top", part == "bottom", shape, prefix=pre)
         else:
@@ -1230,8 +1230,11 @@ def pulse_scores(image, templates: PulseTemplates, params: PulseParams = PulsePa
 
     image: the smoothed frame or its :class:`Pyramid` (shared with the modem detectors). The
     templates are matched over the first / last ``part_rows`` rows (at least the template's
-    height), all range bins, at the scale reduced ``params.downsample`` times. ``exclude_bins``:
-    passed to :func:`pulse_code_scores`."""
+    height), all range bins, at the scale reduced ``params.downsample`` times. ``methods``
+    ``"band"`` adds :func:`pulse_band_scores` and :func:`pulse_code_scores` (``band_*``,
+    ``code_*``, ``prom_*``), ``"code"`` the latter alone (the chain asks only for what its
+    detectors name: the band scores are 2-3 ms of a frame). ``exclude_bins``: passed to
+    :func:`pulse_code_scores`."""
     pyr = image if isinstance(image, Pyramid) else Pyramid(image)
     nb = pyr.image.shape[0]
     out = {}
@@ -1251,6 +1254,7 @@ def pulse_scores(image, templates: PulseTemplates, params: PulseParams = PulsePa
         out.update(pulse_stat_scores(pyr, params))
     if "band" in methods:
         out.update(pulse_band_scores(pyr, params))
+    if "band" in methods or "code" in methods:
         out.update(pulse_code_scores(pyr, params, exclude_bins=exclude_bins))
     return out
 
@@ -1289,7 +1293,8 @@ MODEM_SCORES = frozenset(("ncc", "sad", "mean", "median", "top_mean", "bottom_me
 
 def score_info(name: str):
     """``(method, greater)`` of a score key of :func:`interference_scores`: the ``methods`` entry
-    that computes it (``ncc``, ``sad``, ``stats``, ``spectral``) and whether a frame fires when the
+    that computes it (``ncc``, ``sad``, ``stats``, ``band``, ``code`` for the code's scores and
+    its prominence, ``spectral``, ``peak``, ``tile``) and whether a frame fires when the
     score is >= its threshold (True) or <= (False, SAD); ``(None, None)`` for keys that are no
     score (the statistics' positions, ``*_col``)."""
     parts = name.split("_")
@@ -1298,7 +1303,7 @@ def score_info(name: str):
     if "band" in parts:
         return "band", True
     if "code" in parts or "prom" in parts:
-        return "band", True
+        return "code", True
     if "peak" in parts:
         return "peak", True
     if "tile" in parts:
