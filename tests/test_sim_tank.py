@@ -177,6 +177,46 @@ def test_floor_echo_on_every_bearing_is_not_noise():
     assert on_wall(MsisParams(), everywhere) >= on_wall(linked_off, everywhere) + 50
 
 
+def test_a_wall_over_the_floor_echo_is_kept_at_floor_k_spreads():
+    """Inside a floor echo's run the bins are kept at ``floor_k`` (2.5) of their range's spreads
+    across beams, not ``dering_k`` (3): a square tank's walls 8 dB over a floor echo 20 dB over
+    the noise (fading over 1.5 m, as the second simulator draws it) are each beam's return on
+    many more beams, while the floor echo alone gives no return."""
+    from sonarkit.core.model import PolarImage
+    from sonarkit.msis.pipeline import MsisParams, scan_points
+    from sonarkit.msis.segment import _ring_zones, floor_min_bins
+
+    rng = np.random.default_rng(3)
+    nb, nr = 400, 600
+    ranges = (np.arange(nr) + 0.5) * 0.01
+    bearings = np.linspace(0, 2 * np.pi, nb, endpoint=False)
+    power = 1 + np.where(ranges >= 2.0, 100 * np.exp(-(ranges - 2.0) / 1.5), 0.0)
+    floor_only = 20 + 3 * 10 * np.log10(rng.exponential(1.0, (nb, nr)) * power[None, :])   # 3 counts a dB
+    wall_r = 2.6 / np.maximum(np.abs(np.cos(bearings)), np.abs(np.sin(bearings)))
+    wall_bin = np.floor(wall_r / 0.01).astype(int)
+    img = floor_only.copy()
+    for i, j in enumerate(wall_bin):
+        img[i, j - 2:j + 3] += 25                     # about 8 dB
+    scans = [PolarImage(intensities=np.clip(np.rint(a), 0, 255).astype(np.uint8), bearings=bearings, ranges=ranges,
+                        times=np.arange(nb) * 0.1) for a in (img, floor_only)]
+    fl, thr = noise_levels(scans[0])
+    zones = _ring_zones(scans[0].intensities, 50, fl, float(np.median(thr - fl)) / SegmentParams().noise_k,
+                        floor_min_bins(scans[0], SegmentParams()))
+    assert zones and zones[0][0] <= 200 and zones[0][1] >= wall_bin.max()     # the walls lie in the floor's run
+
+    def on_off(scan, k):
+        ret, _, _, _ = scan_points(scan, MsisParams(segment=SegmentParams(floor_k=k, link_k=0.0)))
+        got = dict(zip(ret.beam.tolist(), ret.bin.tolist()))
+        on = sum(1 for i in range(nb) if abs(got.get(i, -99) - wall_bin[i]) <= 3)
+        return on, len(got) - on
+
+    assert SegmentParams().floor_k == 2.5
+    on_d, off_d = on_off(scans[0], None)              # None: the ringing's dering_k (3)
+    on_k, off_k = on_off(scans[0], 2.5)
+    assert on_k >= on_d + 40 and off_k == off_d == 0
+    assert on_off(scans[1], 2.5) == (0, 0)            # the floor echo alone is no return
+
+
 def test_bowed_wall_hand_computed():
     """Wall 1 (x = 10) bowed 0.1 m out of the tank: the ray along +x from (5, 5) meets the arc's
     middle at 5.1 m, at normal incidence; the corners stay where they were."""

@@ -147,6 +147,16 @@ class SegmentParams:
         of at least ``floor_min_m`` (0.3 m, at most 5 % of the range): a wall is a thin band even
         where it lies at one range on every beam (a round tank, a narrow sector square on to a
         wall), a floor echo lasts.
+    floor_k: (ours, the eighteenth session) ``dering_k`` for those floor runs (None: ``dering_k``):
+        a bin there is kept at 2.5 of its range's spreads across beams, not 3. A floor echo is
+        speckle as bright as the walls behind it, so a wall standing 7-8 dB over the floor's mean
+        (visible on the scan) sat under 3 of its spreads. On the second simulator's tanks
+        (development seeds 3 / 4, 1,440 corners each) 3 / 2.75 / 2.5 / 2.25 / 2 / 1.5 found 91.1 /
+        92.0 / 93.8 / 94.0 / 94.0 / 90.8 % and 92.5 / 93.6 / 94.6 / 95.5 / 95.1 / 92.4 % at 0.7 /
+        1.0 / 0.8 / 0.9 / 1.3 / 4.2 % and 0.7 / 0.5 / 0.7 / 0.7 / 1.7 / 4.3 % false; 2.5 keeps a
+        half step from where the false detections start to rise. Our own simulator's scans, which
+        seldom hold such a floor, are unchanged to a corner (seed 11, 40 scans a cell: 2,799 ->
+        2,798 of 2,907 at 143 -> 144 false).
     link_k, link_window_m: (ours, issue 5's cross-check; ``method="max"`` with ``level="noise"``;
         ``link_k`` 0: off) a beam with no return over its object level takes one at ``link_k``
         noise spreads over its floor (2.5, against ``noise_k`` 4) where it continues a
@@ -196,6 +206,7 @@ class SegmentParams:
     dering_k: float = 3.0
     dering_min_beams: int = 32
     dering_rings: bool = True
+    floor_k: Optional[float] = 2.5
     floor_min_m: float = 0.3
     link_k: float = 2.5
     link_window_m: float = 0.1
@@ -649,15 +660,17 @@ def _dering_u8(img, lo, hi, floor, k1, k2, spread, kfac):
             img[i, j] = 0 if r < 0 else (255 if r > 255 else np.uint8(r))
 
 
-def _dering_zone(img: np.ndarray, lo: int, hi: int, floor: np.ndarray, spread: float, params: SegmentParams) -> None:
-    """:func:`dering`'s re-expression of the bins ``lo:hi`` of every beam of ``img``, in place."""
+def _dering_zone(img: np.ndarray, lo: int, hi: int, floor: np.ndarray, spread: float, params: SegmentParams,
+                 k: Optional[float] = None) -> None:
+    """:func:`dering`'s re-expression of the bins ``lo:hi`` of every beam of ``img``, in place, a bin
+    kept at ``k`` (default ``params.dering_k``) of its range's spreads across beams."""
     if hi - lo < 1:
         return
     # the spread across beams from the quartile (x 1.9: the 90th percentile's distance for a
     # normal spread), so that a near wall filling up to a quarter of the beams does not widen it
     n = img.shape[0]
     k50, k75 = (n - 1) // 2, (3 * (n - 1)) // 4
-    kfac = params.noise_k / max(params.dering_k, 1e-9)
+    kfac = params.noise_k / max(params.dering_k if k is None else k, 1e-9)
     if img.dtype == np.uint8:                      # by counting, in one compiled pass
         fl = np.broadcast_to(np.asarray(floor, dtype=np.float32), (n,))     # one floor a beam, or says why not
         _dering_u8(img, lo, hi, np.ascontiguousarray(fl), k50, k75, float(spread), float(kfac))
@@ -776,14 +789,16 @@ def dering(scan: PolarImage, levels, params: SegmentParams = SegmentParams(), no
     spread = float(np.median(thr_n - floor)) / max(params.noise_k, 1e-9)
     if not spread > 0:
         return scan, levels
-    zones = [(lo, hi)] if ringing else []
+    zones = [(lo, hi, params.dering_k)] if ringing else []
     if floors:
-        zones += _ring_zones(scan.intensities, max(lo, hi), floor, spread, floor_min_bins(scan, params))
+        fk = params.dering_k if params.floor_k is None else params.floor_k
+        zones += [(a, b, fk) for a, b in _ring_zones(scan.intensities, max(lo, hi), floor, spread,
+                                                     floor_min_bins(scan, params))]
     if not zones:
         return scan, levels
     img = np.array(scan.intensities, copy=True)
-    for a, b in zones:
-        _dering_zone(img, a, b, floor, spread, params)
+    for a, b, k in zones:
+        _dering_zone(img, a, b, floor, spread, params, k)
     return replace(scan, intensities=img), (thr, float(lo_m) if ringing else blank)
 
 
