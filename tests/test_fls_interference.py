@@ -732,11 +732,12 @@ def test_pulse_marks_each_part_by_its_own_detectors_method():
     shape = (NB, NR)
     mixed = {"pulse_top": {"score": "prom_top"}, "pulse_bottom": {"score": "ncc_bottom"}}
     boxes = I.pulse_marks(s, mixed, True, True, shape, pt)
-    # the code's band for the top (its rows and width), the bottom template at its match; the
-    # template method also marks the other part's template at the detected distance (90)
-    assert (0, 120, 260, 340) in boxes
-    assert (NB - 300, NB, 90, 165) in boxes
-    assert not any(b[2] in (200, 30, 400) for b in boxes)    # no other score's band
+    # the code's band for the top (its rows and width), the bottom template at its match, and
+    # nothing else: the top, which the code marked, is not marked again by the bottom's template
+    assert sorted(boxes) == sorted([(0, 120, 260, 340), (NB - 300, NB, 90, 165)])
+    # a template part alone marks the other part at the detected distance, as the document does
+    alone = I.pulse_marks(s, mixed, False, True, shape, pt)
+    assert (NB - 300, NB, 90, 165) in alone and len(alone) == 2 and all(b[2] == 90 for b in alone)
     # a part that did not fire is not marked
     assert I.pulse_marks(s, mixed, True, False, shape, pt) == [(0, 120, 260, 340)]
     # band_* marks at its own band, not the code's

@@ -181,7 +181,16 @@ def test_model_file_errors(tmp_path):
         p.write_text(json.dumps(bad))
         with pytest.raises(InputError, match=f"'{det}' names the score '{name}'"):
             load_model(p)
+    # a part's detector names a score of its own part (the pulse is marked where that score found it)
+    for det, name in (("pulse_top", "prom_bottom"), ("pulse_bottom", "ncc_top"), ("pulse_bottom", "top_mean")):
+        bad = json.loads(json.dumps(d))
+        bad["detectors"]["pulse_top"]["score"] = "prom_top"
+        bad["detectors"][det]["score"] = name
+        p.write_text(json.dumps(bad))
+        with pytest.raises(InputError, match=f"'{det}' names the score '{name}', which is the other part's"):
+            load_model(p)
     d["detectors"]["pulse_top"]["score"] = "code_top"
+    d["detectors"]["pulse_bottom"]["score"] = "bottom_median"
     d["version"] = 1
     p.write_text(json.dumps(d))
     assert load_model(p).detectors["pulse_top"]["score"] == "code_top"
@@ -1109,3 +1118,36 @@ def test_fuzzed_model_files_are_read_or_refused_with_our_error():
                 assert res.labels.shape == f.polar.shape
         outcomes["read"] += 1
     assert outcomes["read"] > 10 and outcomes["refused"] > 10, outcomes
+
+
+@pytest.mark.parametrize("top_score, bottom_score", [("prom_top", "ncc_bottom"), ("prom_top", "bottom_mean"),
+                                                     ("band_top", "bottom_mean")])
+def test_classify_marks_a_mixed_models_pulse_parts_each_by_its_own_method(top_score, bottom_score):
+    """A model whose top pulse detector is the code's prominence and whose bottom one a template (or
+    the statistics) score, both firing: the chain's pulse label is exactly pulse_marks' boxes, the
+    top at the code's band and the bottom at the template's best match (inside the fan)."""
+    from dataclasses import replace
+
+    from sonarkit.fls.background import smooth
+    from sonarkit.fls.interference import interference_scores, pulse_marks, pulse_mask
+    from sonarkit.fls.model import default_model
+
+    m = default_model()
+    det = dict(m.detectors)
+    det["pulse_top"] = {"score": top_score, "threshold": -1e9, "greater": True}
+    det["pulse_bottom"] = {"score": bottom_score, "threshold": -1e9, "greater": True}
+    mixed = replace(m, detectors=det)
+    (f,), _ = simulate_set(1, seed=3, modem_rate=0.0, pulse_rate=1.0, exact_rates=True)
+    r = classify_frame(f, mixed)
+    assert r.pulse
+    ps = interference_scores(smooth(f.polar), mixed.interference, ("band", "stats", "ncc"), (),
+                             exclude_bins=r.pulse_exclude)["pulse"]
+    boxes = pulse_marks(ps, det, True, True, f.polar.shape, mixed.interference.pulse)
+    pre = "band" if top_score.startswith("band") else "code"
+    band = ps[f"{pre}_top"]
+    assert (0, int(ps[f"{pre}_top_rows"]), band.col, band.col + int(ps[f"{pre}_top_width"])) in boxes
+    assert len(boxes) == 2 and any(b[1] == f.polar.shape[0] for b in boxes)
+    expected = pulse_mask(f.polar.shape, boxes) & (f.polar > 0)
+    got = r.labels == LABELS["pulse"]
+    assert got.any() and not (got & ~expected).any()
+    assert (got & expected).sum() >= 0.9 * expected.sum()

@@ -195,6 +195,8 @@ def test_obstacle_contrast_hand_computed():
     assert math.isclose(obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3), saturation=14.0)[1], 2.0, rel_tol=1e-6)
     assert obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3), saturation=10.0)[1] == 0.0
     assert math.isclose(obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3), saturation=99.0)[1], 3.0, rel_tol=1e-6)
+    # a bed above the saturation is capped too: the object shows as the bed does (8 and 8)
+    assert obstacle_contrast(A0, labels, ids, cv=0.2, margin=(3, 3), saturation=8.0)[1] == 0.0
     # interference cells are not surroundings; nothing left: no contrast
     labels[:] = LABELS["modem"]
     labels[ids == 1] = LABELS["obstacle"]
@@ -210,8 +212,33 @@ def test_display_saturation_is_where_the_display_reaches_its_top_count(display):
     ss = replace(fls.FLSSimParams().session, display=display, bg_level=30.0, db_scale=3.0)
     gain = 1.7
     a = display_saturation(ss, gain)
-    shown = display_counts(np.array([0.9 * a, 0.9999 * a, a, 1.5 * a], np.float32), ss, gain)
-    assert shown[0] < 254 and shown[1] >= 254 and shown[2] == 255 and shown[3] == 255
+    below = 0.995 if display == "linear" else 0.975                  # 1.3 / 0.66 counts under the top
+    shown = display_counts(np.array([below * a, 0.9999 * a, a, 1.5 * a], np.float32), ss, gain)
+    assert shown[0] <= 254 and shown[1] >= 254 and shown[2] == 255 and shown[3] == 255
+    assert display_saturation(replace(ss, bg_level=0.0, db_scale=0.0), gain) == math.inf   # no cap
+
+
+def test_the_truths_contrast_is_taken_through_the_display(monkeypatch):
+    """A bright linear display saturates the near-range bed: the obstacles' and the pulse's contrasts
+    (render's truth) are capped there, the frame itself is the same as without the cap."""
+    from dataclasses import replace
+
+    from sonarkit.sim import fls_render
+
+    rng = np.random.default_rng(5)
+    p = draw_params(rng, site="silver_strand", pulse=True, modem=False, sensor=SMALL)
+    p = replace(p, session=replace(p.session, display="linear", bg_level=45.0), gain=2.0, ground_snr_db=25.0,
+                obstacles=tuple(Obstacle("rock", r, b, size_m=3.0, width_m=3.0, height_m=2.0, strength=3.0)
+                                for r, b in ((12.0, -20.0), (15.0, 0.0), (20.0, 25.0), (60.0, 10.0))))
+    f1, t1 = fls.simulate_frame(np.random.default_rng(9), p)
+    monkeypatch.setattr(fls_render, "display_saturation", lambda ss, gain: math.inf)
+    f2, t2 = fls.simulate_frame(np.random.default_rng(9), p)
+    assert np.array_equal(f1.polar, f2.polar)
+    pairs = [(a["contrast_sigma"], b["contrast_sigma"]) for a, b in zip(t1["obstacles"], t2["obstacles"])
+             if a["contrast_sigma"] is not None]                   # (None: no labelled cells)
+    assert len(pairs) >= 2 and all(b is not None and a <= b + 1e-9 for a, b in pairs)
+    assert any(a < 0.5 * b for a, b in pairs)                      # a saturated one stands out far less
+    assert t1["pulse_band"]["contrast_sigma"] < t2["pulse_band"]["contrast_sigma"]
 
 
 def test_obstacle_truth_carries_contrast():

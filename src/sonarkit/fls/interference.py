@@ -1160,8 +1160,10 @@ def _best_elsewhere(profiles, jb: int, wb: int) -> float:
 
 
 def pulse_band_boxes(scores: dict, top_hit: bool, bottom_hit: bool, shape, prefix: Optional[str] = None) -> list:
-    """The areas marked as pulse noise from :func:`pulse_band_scores` (ours): per part that fired,
-    its rows and the detected band; ``[(r0, r1, c0, c1)]``."""
+    """The areas marked as pulse noise from :func:`pulse_band_scores` or :func:`pulse_code_scores`
+    (ours): per part that fired, its rows and the detected band of the scores named ``prefix``
+    (``"band"`` or ``"code"``; None: the code's where ``scores`` hold them, else the band's);
+    ``[(r0, r1, c0, c1)]``."""
     nb, nr = shape
     boxes = []
     for part, hit in (("top", top_hit), ("bottom", bottom_hit)):
@@ -1183,11 +1185,12 @@ def pulse_marks(scores: dict, detectors: dict, top_hit: bool, bottom_hit: bool, 
     score is a band score is marked where that score put its band (``band_*`` by
     :func:`pulse_band_scores`, ``code_*`` and ``prom_*`` by :func:`pulse_code_scores`); a part
     detected by a template or the statistics at the best template match (``ncc_*`` else ``sad_*``
-    of ``scores``, :func:`pulse_boxes`, which marks the other part's template at the detected
-    distance too, as the document does). A model may choose a different method for each part
-    (``fls train`` chooses per part); marking both by one part's method put the other's band at a
-    position no detector had found. ``[(r0, r1, c0, c1)]``."""
-    boxes, by_template = [], {"top": False, "bottom": False}
+    of ``scores``, :func:`pulse_boxes`, which marks a part that did not fire with its template at
+    the detected distance too, as the document does; a part a band score marked is not marked
+    again). A model may choose a different method for each part (``fls train`` chooses per part);
+    marking both by one part's method put the other's band at a position no detector had found.
+    ``[(r0, r1, c0, c1)]``."""
+    boxes, by_template, by_band = [], {"top": False, "bottom": False}, []
     for part, hit in (("top", top_hit), ("bottom", bottom_hit)):
         key = (detectors.get(f"pulse_{part}") or {}).get("score") if hit else None
         if key is None:
@@ -1195,12 +1198,14 @@ def pulse_marks(scores: dict, detectors: dict, top_hit: bool, bottom_hit: bool, 
         if score_info(key)[0] in ("band", "code"):
             pre = "band" if key.startswith("band") else "code"
             boxes += pulse_band_boxes(scores, part == "top", part == "bottom", shape, prefix=pre)
+            by_band.append(part)
         else:
             by_template[part] = True
     if templates is not None and (by_template["top"] or by_template["bottom"]):
         m_top = scores.get("ncc_top") or scores.get("sad_top")
         m_bot = scores.get("ncc_bottom") or scores.get("sad_bottom")
-        boxes += pulse_boxes(templates, m_top, m_bot, by_template["top"], by_template["bottom"], shape)
+        boxes += pulse_boxes(templates, m_top, m_bot, by_template["top"], by_template["bottom"], shape,
+                             skip=tuple(by_band))
     return boxes
 
 
@@ -1338,14 +1343,15 @@ def interference_scores(image, model: "InterferenceModel", pulse_methods=("ncc",
 # ----------------------------------------------------------------------------------------------
 
 def pulse_boxes(templates: PulseTemplates, top: Optional[Match], bottom: Optional[Match],
-                top_hit: bool, bottom_hit: bool, shape) -> list:
+                top_hit: bool, bottom_hit: bool, shape, skip: tuple = ()) -> list:
     """The areas marked as pulse noise, ``[(r0, r1, c0, c1)]`` (document E, Sec. II.B.1: "the pixels
     within the area of the up-pulse and bottom-pulse template at the detected distance").
 
     A part whose detector fired is marked at its own match; when only one part fired, the other
     part's template is marked at its own best rows but at the *detected distance* (the columns of
     the part that fired: the band is one range band across the fan). The templates' context
-    columns are not marked. ``shape``: the frame's (rows, cols)."""
+    columns are not marked. ``shape``: the frame's (rows, cols). ``skip``: parts not to mark here
+    (ours: a part another method has marked, :func:`pulse_marks`)."""
     nb, nr = shape
     parts = {"top": (templates.top, top, top_hit), "bottom": (templates.bottom, bottom, bottom_hit)}
     fired = [p for p, (t, m, hit) in parts.items() if hit and t is not None and m is not None]
@@ -1353,7 +1359,7 @@ def pulse_boxes(templates: PulseTemplates, top: Optional[Match], bottom: Optiona
         return []
     boxes = []
     for p, (t, m, hit) in parts.items():
-        if t is None or m is None:
+        if t is None or m is None or p in skip:
             continue
         t = t.for_shape(shape)
         th, tw = t.image.shape

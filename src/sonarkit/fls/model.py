@@ -91,6 +91,11 @@ class FLSModel:
             if known is not None and v["score"] not in known:
                 raise InputError(f"{where}: detector {k!r} names the score {v['score'][:40]!r}, which this "
                                  "sonarkit does not compute (a newer sonarkit's, or a typo)")
+            if k in ("pulse_top", "pulse_bottom") and k[6:] not in v["score"].split("_"):
+                # (fls train chooses each part's score among that part's; the pulse is marked where
+                # the part's own score found it)
+                raise InputError(f"{where}: detector {k!r} names the score {v['score'][:40]!r}, which is "
+                                 f"the other part's (a {k[6:]} pulse detector names a {k[6:]} score)")
         tr = d.get("trained_on") or {}
         for key in ("range_max_m", "fov_deg"):                 # read by pipeline.model_applies
             if tr.get(key) is not None and not _finite_number(tr[key]):

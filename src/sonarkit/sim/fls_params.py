@@ -123,8 +123,9 @@ class SessionParams:
     ring-down ``1 + ring exp(-(r - r_min) / ring_m)`` (transducer cross-talk, Sec. II). Noise:
     ``noise`` in ``"rayleigh"`` (speckle), ``"gaussian"`` (``1 + noise_cv N``) or ``"k"``
     (Rayleigh with a gamma texture of shape ``k_shape``: heavier tails). Display (Sec. III: 16-bit
-    images converted to 8 bit): ``"linear"`` (the mean background at ``bg_level`` counts) or
-    ``"log"`` (``bg_level + db_scale`` counts a dB about the mean), clipped to 0..255 and rounded.
+    images converted to 8 bit): ``"linear"`` (the mean background at ``bg_level`` counts times the
+    frame's gain) or ``"log"`` (``db_scale`` counts a dB, the mean background about ``bg_level +
+    25`` counts), clipped to 1..255 and rounded (:func:`~sonarkit.sim.fls_render.display_counts`).
     ``psf_sigma`` > 0 blurs with a 5 x 5 Gaussian (the sonar's point spread; 0: off).
     All ranges of these values are our choices."""
 

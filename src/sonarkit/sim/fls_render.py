@@ -502,9 +502,14 @@ def display_saturation(ss, gain: float) -> float:
     """The noise-free amplitude that :func:`display_counts` maps to its top count (255): linear,
     ``255 / (bg_level gain)``; log, where ``20 db_scale log10(a) + bg_level + 25 + 20 db_scale
     log10(gain)`` reaches 255. ``ss``: the session's settings (``display``, ``bg_level``,
-    ``db_scale``)."""
+    ``db_scale``). Settings that map no amplitude to 255 (a scale or gain of 0 or less): ``inf``,
+    no cap."""
     if ss.display == "log":
+        if not (ss.db_scale > 0 and gain > 0):
+            return math.inf
         return float(10.0 ** ((255.0 - ss.bg_level - 25.0) / (20.0 * ss.db_scale)) / gain)
+    if not ss.bg_level * gain > 0:
+        return math.inf
     return float(255.0 / (ss.bg_level * gain))
 
 
