@@ -357,8 +357,9 @@ def test_range_profile_round_trip_and_carried_to_other_ranges():
 
 def _stacked_fit_oracle(frames, masks, params, smoothed):
     """The background fit as it was written before it streamed: every frame stacked, one
-    np.histogram a bearing over all frames (the code it replaced)."""
-    from sonarkit.fls.background import _fill, _gauss_fit_hist, _profile_of_sample
+    np.histogram a bearing over all frames (the code it replaced), each fitted by the same fitter
+    (since the eighteenth session the compiled one, which scipy's curve_fit is checked against)."""
+    from sonarkit.fls.background import _fill, _gauss_fit_rows_nb, _profile_of_sample
 
     stack = np.stack([np.asarray(f, np.float32) for f in frames])
     if not smoothed:
@@ -378,7 +379,8 @@ def _stacked_fit_oracle(frames, masks, params, smoothed):
             if v.size < 3:
                 mu[i] = sg[i] = np.nan
                 continue
-            mu[i], sg[i] = _gauss_fit_hist(np.histogram(v, bins=edges)[0].astype(float), centres)
+            m1, s1 = _gauss_fit_rows_nb(np.histogram(v, bins=edges)[0].astype(float)[None, :], centres)
+            mu[i], sg[i] = m1[0], s1[0]
         return _fill(mu, sg, params)
 
     fs = slice(None, None, max(1, stack.shape[0] // 16))
@@ -444,3 +446,36 @@ def test_the_streamed_fit_takes_masks_as_the_stacked_fit_did():
     np.testing.assert_array_equal(one.mu, fit_background(frames[:1], masks=[masks[0]], smoothed=True).mu)
     with pytest.raises(ValueError):
         fit_background(frames, masks=masks[:, :8], smoothed=True)
+
+
+def test_the_compiled_fit_is_scipys_least_squares_on_every_kind_of_histogram():
+    """_fit_counts fits every bearing in one compiled Levenberg-Marquardt pass (for speed); on
+    seeded histograms of Gaussian, Rayleigh, gamma and two-mode intensities, clipped to 0..255 (a
+    spike at 0), it reaches scipy curve_fit's minimum from the same start: the same sum of squares
+    and the same mean and spread, or both fall back to the moments."""
+    from sonarkit.fls.background import _gauss_fit_hist, _gauss_fit_rows_nb
+
+    rng = np.random.default_rng(12)
+    edges = np.linspace(0, 255, 257)
+    x = 0.5 * (edges[1:] + edges[:-1])
+    rows = []
+    for k in range(120):
+        n = int(rng.integers(20, 20000))
+        v = (rng.normal(rng.uniform(10, 200), rng.uniform(1, 30), n), rng.rayleigh(rng.uniform(5, 60), n),
+             np.concatenate([rng.normal(rng.uniform(10, 80), 5, n), rng.normal(rng.uniform(100, 200), 10, n // 3)]),
+             rng.gamma(rng.uniform(0.5, 4), rng.uniform(2, 30), n))[k % 4]
+        rows.append(np.histogram(np.clip(v, 0, 255), bins=edges)[0])
+    rows.append(np.zeros(256))                                      # no pixel: NaN
+    C = np.array(rows, float)
+    mu, sg = _gauss_fit_rows_nb(C, x)
+    assert np.isnan(mu[-1]) and np.isnan(sg[-1])
+
+    def sse(c, b, s):
+        e = np.exp(-((x - b) / (s * np.sqrt(2))) ** 2)
+        a = (c * e).sum() / (e * e).sum()
+        return ((c - a * e) ** 2).sum()
+
+    for c, m, s in zip(C[:-1], mu[:-1], sg[:-1]):
+        rm, rs = _gauss_fit_hist(c, x)
+        assert abs(m - rm) <= 0.01 and abs(s - rs) <= 0.01, (m, s, rm, rs)
+        assert sse(c, m, s) <= sse(c, rm, rs) * (1 + 1e-6)

@@ -355,17 +355,118 @@ def _hist_rows_nb(s, v, edges, prof, use_prof, counts):
 
 def _fit_counts(counts: np.ndarray, edges: np.ndarray, params: BackgroundParams):
     """The per-bearing Gaussian fitted to each bearing's histogram ``counts[i]`` (fewer than 3
-    pixels: none, filled from the neighbours)."""
+    pixels: none, filled from the neighbours), every bearing in one compiled pass
+    (:func:`_gauss_fit_rows_nb`, the least squares of :func:`_gauss_fit_hist`)."""
     centres = 0.5 * (edges[1:] + edges[:-1])
-    nb = counts.shape[0]
-    mu = np.empty(nb)
-    sigma = np.empty(nb)
-    for i in range(nb):
-        if counts[i].sum() < 3:
-            mu[i] = sigma[i] = np.nan
-            continue
-        mu[i], sigma[i] = _gauss_fit_hist(counts[i].astype(float), centres)
+    mu, sigma = _gauss_fit_rows_nb(np.ascontiguousarray(counts, dtype=np.float64),
+                                   np.ascontiguousarray(centres, dtype=np.float64))
     return _fill(mu, sigma, params)
+
+
+@njit(cache=True)
+def _gauss_fit_rows_nb(counts, x):
+    """:func:`_gauss_fit_hist` for every row of ``counts`` (ours, for speed: scipy's ``curve_fit``
+    took 0.7 s for a frame's 1024 bearings). The same least squares, ``a exp(-((x - b) / c)^2)``
+    from the same start (the row's peak count, its mean and its spread times sqrt 2), by
+    Levenberg-Marquardt with the model's exact Jacobian: at most 100 steps, until the sum of squares
+    changes by under 1.5e-8 of itself, as MINPACK's ``ftol``; then the same checks (``b`` within
+    the bins' span widened by 3 moment spreads, ``c > 0``), else the row's mean and spread. Rows of
+    fewer than 3 pixels: NaN. Returns (mean, sigma = c / sqrt 2) per row."""
+    nb, n = counts.shape
+    mu = np.empty(nb)
+    sg = np.empty(nb)
+    for i in range(nb):
+        y = counts[i]
+        tot = 0.0
+        for j in range(n):
+            tot += y[j]
+        if tot < 3:
+            mu[i] = np.nan
+            sg[i] = np.nan
+            continue
+        m = 0.0
+        ymax = 0.0
+        for j in range(n):
+            m += y[j] * x[j]
+            if y[j] > ymax:
+                ymax = y[j]
+        m /= tot
+        v = 0.0
+        for j in range(n):
+            v += y[j] * (x[j] - m) ** 2
+        s = math.sqrt(max(v / tot, 1e-12))
+        a, b, c = ymax, m, max(s * math.sqrt(2.0), 1e-3)
+        lam = 1e-3
+        sse = 0.0
+        for j in range(n):
+            r = y[j] - a * math.exp(-((x[j] - b) / c) ** 2)
+            sse += r * r
+        ok = False
+        for _ in range(200):
+            # normal equations of the exact Jacobian (f = a E, E = exp(-u^2), u = (x - b) / c)
+            h00 = h01 = h02 = h11 = h12 = h22 = g0 = g1 = g2 = 0.0
+            for j in range(n):
+                u = (x[j] - b) / c
+                e = math.exp(-u * u)
+                r = y[j] - a * e
+                j0 = e
+                j1 = a * e * 2.0 * u / c
+                j2 = a * e * 2.0 * u * u / c
+                h00 += j0 * j0
+                h01 += j0 * j1
+                h02 += j0 * j2
+                h11 += j1 * j1
+                h12 += j1 * j2
+                h22 += j2 * j2
+                g0 += j0 * r
+                g1 += j1 * r
+                g2 += j2 * r
+            improved = False
+            for _t in range(30):
+                d00, d11, d22 = h00 * (1 + lam), h11 * (1 + lam), h22 * (1 + lam)
+                det = (d00 * (d11 * d22 - h12 * h12) - h01 * (h01 * d22 - h12 * h02)
+                       + h02 * (h01 * h12 - d11 * h02))
+                if not (abs(det) > 0.0) or not math.isfinite(det):
+                    lam *= 10.0
+                    continue
+                da = (g0 * (d11 * d22 - h12 * h12) - h01 * (g1 * d22 - h12 * g2) + h02 * (g1 * h12 - d11 * g2)) / det
+                db = (d00 * (g1 * d22 - h12 * g2) - g0 * (h01 * d22 - h12 * h02) + h02 * (h01 * g2 - g1 * h02)) / det
+                dc = (d00 * (d11 * g2 - g1 * h12) - h01 * (h01 * g2 - g1 * h02) + g0 * (h01 * h12 - d11 * h02)) / det
+                a2, b2, c2 = a + da, b + db, c + dc
+                # a trust region, as MINPACK's: a step moves the centre by at most the width, the
+                # width and height by at most half theirs (else more damping); from a start
+                # between two modes an undamped step jumps to a far tail's fit
+                if (abs(db) > abs(c) or abs(dc) > 0.5 * abs(c) or abs(da) > 0.5 * max(abs(a), ymax)
+                        or c2 == 0.0 or not (math.isfinite(a2) and math.isfinite(b2) and math.isfinite(c2))):
+                    lam *= 10.0
+                    continue
+                sse2 = 0.0
+                for j in range(n):
+                    r = y[j] - a2 * math.exp(-((x[j] - b2) / c2) ** 2)
+                    sse2 += r * r
+                if sse2 <= sse:
+                    # converged: a small undamped step changes the sum by under ftol, or the
+                    # parameters by under xtol (a damped step in a flat start is no minimum)
+                    small = abs(da) + abs(db) + abs(dc) <= 1.49012e-8 * (abs(a) + abs(b) + abs(c) + 1e-12)
+                    done = small or (sse - sse2 <= 1.49012e-8 * sse and lam <= 1e-2)
+                    a, b, c, sse = a2, b2, c2, sse2
+                    lam = max(lam * 0.1, 1e-12)
+                    improved = True
+                    if done:
+                        ok = True
+                    break
+                lam *= 10.0
+            if ok or not improved:
+                ok = ok or not improved          # no step lowers the sum: a minimum
+                break
+        cc = abs(c)
+        if ok and math.isfinite(b) and math.isfinite(cc) and cc > 0 and x[0] - 3 * s <= b <= x[n - 1] + 3 * s:
+            mu[i] = b
+            sg[i] = cc / math.sqrt(2.0)
+        else:
+            mu[i] = m
+            sg[i] = s
+    return mu, sg
 
 
 def _profile_of_sample(x: np.ndarray) -> Optional[np.ndarray]:
