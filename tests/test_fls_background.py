@@ -359,7 +359,7 @@ def _stacked_fit_oracle(frames, masks, params, smoothed):
     """The background fit as it was written before it streamed: every frame stacked, one
     np.histogram a bearing over all frames (the code it replaced), each fitted by the same fitter
     (since the eighteenth session the compiled one, which scipy's curve_fit is checked against)."""
-    from sonarkit.fls.background import _fill, _gauss_fit_rows_nb, _profile_of_sample
+    from sonarkit.fls.background import _fill, _fit_rows, _profile_of_sample
 
     stack = np.stack([np.asarray(f, np.float32) for f in frames])
     if not smoothed:
@@ -379,7 +379,7 @@ def _stacked_fit_oracle(frames, masks, params, smoothed):
             if v.size < 3:
                 mu[i] = sg[i] = np.nan
                 continue
-            m1, s1 = _gauss_fit_rows_nb(np.histogram(v, bins=edges)[0].astype(float)[None, :], centres)
+            m1, s1 = _fit_rows(np.histogram(v, bins=edges)[0].astype(float)[None, :], centres)
             mu[i], sg[i] = m1[0], s1[0]
         return _fill(mu, sg, params)
 
@@ -453,7 +453,7 @@ def test_the_compiled_fit_is_scipys_least_squares_on_every_kind_of_histogram():
     seeded histograms of Gaussian, Rayleigh, gamma and two-mode intensities, clipped to 0..255 (a
     spike at 0), it reaches scipy curve_fit's minimum from the same start: the same sum of squares
     and the same mean and spread, or both fall back to the moments."""
-    from sonarkit.fls.background import _gauss_fit_hist, _gauss_fit_rows_nb
+    from sonarkit.fls.background import _fit_rows, _gauss_fit_hist, _gauss_fit_rows_nb
 
     rng = np.random.default_rng(12)
     edges = np.linspace(0, 255, 257)
@@ -467,8 +467,9 @@ def test_the_compiled_fit_is_scipys_least_squares_on_every_kind_of_histogram():
         rows.append(np.histogram(np.clip(v, 0, 255), bins=edges)[0])
     rows.append(np.zeros(256))                                      # no pixel: NaN
     C = np.array(rows, float)
-    mu, sg = _gauss_fit_rows_nb(C, x)
+    mu, sg = _fit_rows(C, x)
     assert np.isnan(mu[-1]) and np.isnan(sg[-1])
+    assert _gauss_fit_rows_nb(C, x)[2][:-1].mean() > 0.9          # the compiled fit vouches for most
 
     def sse(c, b, s):
         e = np.exp(-((x - b) / (s * np.sqrt(2))) ** 2)
@@ -479,3 +480,30 @@ def test_the_compiled_fit_is_scipys_least_squares_on_every_kind_of_histogram():
         rm, rs = _gauss_fit_hist(c, x)
         assert abs(m - rm) <= 0.01 and abs(s - rs) <= 0.01, (m, s, rm, rs)
         assert sse(c, m, s) <= sse(c, rm, rs) * (1 + 1e-6)
+
+
+def test_hard_histograms_get_scipys_fit():
+    """Shapes where the compiled fit cannot vouch for its own answer (a review's reproducers: a
+    one-bin spike at the display's floor beside a wide mode over 1024 bins, a flat histogram with
+    a spike in the last bin, two modes over 64 bins) are fitted again by scipy: _fit_rows gives
+    _gauss_fit_hist's mean and spread, never a fit of sigma 1e8."""
+    from sonarkit.fls.background import _fit_rows, _gauss_fit_hist
+
+    rng = np.random.default_rng(3)
+    cases = []
+    e = np.linspace(0, 255, 1025)
+    cases.append((np.histogram(np.clip(rng.normal(5, 30, 100000), 0, 255), bins=e)[0].astype(float), e))
+    e = np.linspace(0, 255, 257)
+    flat = np.full(256, 10.0)
+    flat[-1] = 1000.0
+    cases.append((flat, e))
+    e = np.linspace(0, 255, 65)
+    xc = 0.5 * (e[1:] + e[:-1])
+    two = np.round(1000 * np.exp(-0.5 * ((xc - 40) / 8) ** 2) + 1000 * np.exp(-0.5 * ((xc - 200) / 10) ** 2))
+    cases.append((two, e))
+    for c, e in cases:
+        x = 0.5 * (e[1:] + e[:-1])
+        (m,), (s,) = _fit_rows(c[None, :], x)
+        rm, rs = _gauss_fit_hist(c, x)
+        assert abs(m - rm) <= 0.01 and abs(s - rs) <= 0.01, (m, s, rm, rs)
+        assert s < 1e4

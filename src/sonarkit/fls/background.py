@@ -358,9 +358,21 @@ def _fit_counts(counts: np.ndarray, edges: np.ndarray, params: BackgroundParams)
     pixels: none, filled from the neighbours), every bearing in one compiled pass
     (:func:`_gauss_fit_rows_nb`, the least squares of :func:`_gauss_fit_hist`)."""
     centres = 0.5 * (edges[1:] + edges[:-1])
-    mu, sigma = _gauss_fit_rows_nb(np.ascontiguousarray(counts, dtype=np.float64),
-                                   np.ascontiguousarray(centres, dtype=np.float64))
+    mu, sigma = _fit_rows(counts, centres)
     return _fill(mu, sigma, params)
+
+
+def _fit_rows(counts: np.ndarray, centres: np.ndarray) -> tuple:
+    """(mean, sigma) per row of ``counts``: :func:`_gauss_fit_rows_nb`, and the rows it did not
+    see converge (a few in a hundred of hard shapes: a one-bin spike beside a wide mode, flat
+    valleys) fitted again by :func:`_gauss_fit_hist` (scipy), so that every row gets scipy's
+    answer where the compiled fit cannot vouch for its own."""
+    c = np.ascontiguousarray(counts, dtype=np.float64)
+    x = np.ascontiguousarray(centres, dtype=np.float64)
+    mu, sigma, conv = _gauss_fit_rows_nb(c, x)
+    for i in np.flatnonzero(~conv):
+        mu[i], sigma[i] = _gauss_fit_hist(c[i], x)
+    return mu, sigma
 
 
 @njit(cache=True)
@@ -368,13 +380,17 @@ def _gauss_fit_rows_nb(counts, x):
     """:func:`_gauss_fit_hist` for every row of ``counts`` (ours, for speed: scipy's ``curve_fit``
     took 0.7 s for a frame's 1024 bearings). The same least squares, ``a exp(-((x - b) / c)^2)``
     from the same start (the row's peak count, its mean and its spread times sqrt 2), by
-    Levenberg-Marquardt with the model's exact Jacobian: at most 100 steps, until the sum of squares
-    changes by under 1.5e-8 of itself, as MINPACK's ``ftol``; then the same checks (``b`` within
-    the bins' span widened by 3 moment spreads, ``c > 0``), else the row's mean and spread. Rows of
-    fewer than 3 pixels: NaN. Returns (mean, sigma = c / sqrt 2) per row."""
+    Levenberg-Marquardt with the model's exact Jacobian and a trust region: at most 200 steps,
+    until an undamped step changes the sum of squares by under 1.5e-8 of itself (MINPACK's
+    ``ftol``) or each parameter by under 1.5e-8 of itself (``xtol``); then the same checks (``b``
+    within the bins' span widened by 3 moment spreads, ``c > 0``), else the row's mean and spread.
+    Rows of fewer than 3 pixels: NaN. Returns (mean, sigma = c / sqrt 2, converged) per row;
+    ``converged`` False where the steps ran out or the damping grew past 1e6 (a fit it cannot
+    vouch for: :func:`_fit_rows` asks scipy instead)."""
     nb, n = counts.shape
     mu = np.empty(nb)
     sg = np.empty(nb)
+    conv = np.ones(nb, np.bool_)
     for i in range(nb):
         y = counts[i]
         tot = 0.0
@@ -447,8 +463,9 @@ def _gauss_fit_rows_nb(counts, x):
                 if sse2 <= sse:
                     # converged: a small undamped step changes the sum by under ftol, or the
                     # parameters by under xtol (a damped step in a flat start is no minimum)
-                    small = abs(da) + abs(db) + abs(dc) <= 1.49012e-8 * (abs(a) + abs(b) + abs(c) + 1e-12)
-                    done = small or (sse - sse2 <= 1.49012e-8 * sse and lam <= 1e-2)
+                    small = (abs(da) <= 1.49012e-8 * (abs(a) + 1e-12) and abs(db) <= 1.49012e-8 * (abs(b) + abs(c))
+                             and abs(dc) <= 1.49012e-8 * abs(c))
+                    done = lam <= 1e-2 and (small or sse - sse2 <= 1.49012e-8 * sse)
                     a, b, c, sse = a2, b2, c2, sse2
                     lam = max(lam * 0.1, 1e-12)
                     improved = True
@@ -457,16 +474,19 @@ def _gauss_fit_rows_nb(counts, x):
                     break
                 lam *= 10.0
             if ok or not improved:
-                ok = ok or not improved          # no step lowers the sum: a minimum
+                ok = ok or (not improved and lam <= 1e6)    # no step lowers the sum: a minimum
+                break
+            if lam > 1e6:                        # damped to a crawl: no minimum it can vouch for
                 break
         cc = abs(c)
+        conv[i] = ok
         if ok and math.isfinite(b) and math.isfinite(cc) and cc > 0 and x[0] - 3 * s <= b <= x[n - 1] + 3 * s:
             mu[i] = b
             sg[i] = cc / math.sqrt(2.0)
         else:
             mu[i] = m
             sg[i] = s
-    return mu, sg
+    return mu, sg, conv
 
 
 def _profile_of_sample(x: np.ndarray) -> Optional[np.ndarray]:
