@@ -1195,9 +1195,9 @@ def pulse_marks(scores: dict, detectors: dict, top_hit: bool, bottom_hit: bool, 
         key = (detectors.get(f"pulse_{part}") or {}).get("score") if hit else None
         if key is None:
             continue
-        if score_info(key)[0] in ("band", "code"):
-            pre = "band" if key.startswith("band") else "code"
-            boxes += pulse_band_boxes(scores, part == "top", part == "bottom", shape, prefix=pre)
+        method = score_info(key)[0]
+        if method in ("band", "code"):                 # the prefix of the scores that placed the band
+            boxes += pulse_band_boxes(scores, part == "top", part == "bottom", shape, prefix=method)
             by_band.append(part)
         else:
             by_template[part] = True

@@ -463,11 +463,13 @@ def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: f
     uniq, starts = np.unique(ks, return_index=True)
     ends = np.append(starts[1:], len(ks))
     mb, mr = int(margin[0]), int(margin[1])
+    if saturation is not None:
+        A0 = np.minimum(A0, saturation)                # as the display caps it
     for kk, a, b in zip(uniq, starts, ends):
         r_, c_ = rs[a:b], cs[a:b]
         i0, i1 = max(0, int(r_.min()) - mb), min(nb, int(r_.max()) + 1 + mb)
         j0, j1 = max(0, int(c_.min()) - mr), min(nr, int(c_.max()) + 1 + mr)
-        win = A0[i0:i1, j0:j1] if saturation is None else np.minimum(A0[i0:i1, j0:j1], saturation)
+        win = A0[i0:i1, j0:j1]
         lab = labels[i0:i1, j0:j1]
         sur = (ids[i0:i1, j0:j1] == 0) & ((lab == 1) | (lab == 4))
         if not sur.any():
@@ -477,7 +479,7 @@ def obstacle_contrast(A0: np.ndarray, labels: np.ndarray, ids: np.ndarray, cv: f
         if L <= 0:
             continue
         T = 1.4826 * float(np.median(np.abs(v - L)))
-        pk = float(np.percentile(A0[r_, c_] if saturation is None else np.minimum(A0[r_, c_], saturation), peak_q))
+        pk = float(np.percentile(A0[r_, c_], peak_q))
         out[int(kk)] = (pk - L) / math.sqrt((L * cv) ** 2 + T ** 2)
     return out
 
@@ -582,6 +584,7 @@ def render(rng: np.random.Generator, p: FLSSimParams):
     np.sqrt(P, out=P)                               # noise-free amplitude
     # the noise-free amplitude, kept for the truth's contrasts (the obstacles', the pulse's)
     A0 = P.copy() if ids is not None or (p.kind == "scene" and p.pulse is not None) else None
+    saturation = display_saturation(ss, p.gain)      # the truth's contrasts are taken through the display
     u, cv = noise_field(rng, (nb, nr), ss)
     A = P
     A *= u
@@ -625,8 +628,7 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         inter.append((2, (1 + Am / m_bg_amp[sl]) ** 2 - 1, sl))
     if p.kind == "scene" and p.pulse is not None:
         Ap, (c0, c1) = pulse_layer(rng, p.pulse, nb, nr)
-        info["pulse_contrast"] = pulse_contrast(Ap, A0[:, c0:c1], cv_eff, p.pulse,
-                                                saturation=display_saturation(ss, p.gain))
+        info["pulse_contrast"] = pulse_contrast(Ap, A0[:, c0:c1], cv_eff, p.pulse, saturation=saturation)
         A[:, c0:c1] += Ap
         sl = (slice(None), slice(c0, c1))
         inter.append((3, (1 + Ap / m_bg_amp[sl]) ** 2 - 1, sl))
@@ -638,8 +640,7 @@ def render(rng: np.random.Generator, p: FLSSimParams):
         np.copyto(bsub, rr, where=w)
         if ids is not None:
             np.copyto(ids[sl], np.uint16(0), where=w)
-    info["contrast"] = obstacle_contrast(A0, labels, ids, cv_eff, saturation=display_saturation(ss, p.gain)) \
-        if ids is not None else {}
+    info["contrast"] = obstacle_contrast(A0, labels, ids, cv_eff, saturation=saturation) if ids is not None else {}
     if ss.psf_sigma > 0:
         A = cv2.GaussianBlur(A, (5, 5), ss.psf_sigma)
     display_counts(A, ss, p.gain)
